@@ -1,0 +1,1 @@
+"""The ``vrimit`` command line: one module per command under ``commands/``."""

@@ -1,0 +1,61 @@
+"""Argument types shared by the commands, each failing with a message argparse prints (exit 2)."""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+
+DEFAULT_LISTEN = ("127.0.0.1", 9000)
+
+
+def host_port(text: str) -> tuple[str, int]:
+    """Parse ``HOST:PORT`` (``[v6]:PORT`` for IPv6) into a tuple; argparse type."""
+    host, sep, port_text = text.rpartition(":")
+    if not sep or not host:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT, got {text!r}")
+    host = host.strip("[]")
+    try:
+        port = int(port_text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"port must be an integer, got {port_text!r}") from None
+    if not 0 <= port <= 65535:
+        raise argparse.ArgumentTypeError(f"port must be in 0..65535, got {port}")
+    if host != "localhost":
+        try:
+            ipaddress.ip_address(host)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"host must be an IP address or localhost, got {host!r}") from None
+    return host, port
+
+
+def _bounded(kind: type, lo: float | None, hi: float | None, what: str):
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
+        if value != value or (lo is not None and value < lo) or (hi is not None and value > hi):
+            span = f"[{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]"
+            raise argparse.ArgumentTypeError(f"{what} must be in {span}, got {text}")
+        return value
+
+    parse.__name__ = what
+    return parse
+
+
+def float_in(lo: float | None, hi: float | None, what: str = "value"):
+    """argparse type: a float in [lo, hi] (None = unbounded), NaN refused."""
+    return _bounded(float, lo, hi, what)
+
+
+def int_in(lo: int | None, hi: int | None, what: str = "value"):
+    """argparse type: an int in [lo, hi] (None = unbounded)."""
+    return _bounded(int, lo, hi, what)
+
+
+def add_listen_argument(parser: argparse.ArgumentParser) -> None:
+    """``--listen HOST:PORT`` with the contract's default, 127.0.0.1:9000."""
+    parser.add_argument(
+        "--listen", type=host_port, default=DEFAULT_LISTEN, metavar="HOST:PORT",
+        help="UDP address to receive hand samples on (default 127.0.0.1:9000)",
+    )

@@ -1,0 +1,30 @@
+"""``vrimit bench NAME``: run one benchmark and print its JSON result on stdout."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import pkgutil
+
+from vrimit_tui import bench
+
+NAME = "bench"
+HELP = "run a benchmark (loop, filter, ik, ...) and print its result as JSON"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="bench", metavar="BENCH", required=True)
+    for info in sorted(pkgutil.iter_modules(bench.__path__), key=lambda m: m.name):
+        if info.name.startswith("_"):
+            continue
+        module = importlib.import_module(f"{bench.__name__}.{info.name}")
+        cmd = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)
+        module.add_arguments(cmd)
+        cmd.set_defaults(_bench_run=module.run)
+
+
+def run(args: argparse.Namespace) -> int:
+    result = args._bench_run(args)
+    print(json.dumps(result, indent=2, sort_keys=False))
+    return 0

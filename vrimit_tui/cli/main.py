@@ -1,0 +1,56 @@
+"""Entry point of the console script ``vrimit``: builds the parser from the command modules."""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import pkgutil
+import sys
+from collections.abc import Sequence
+from types import ModuleType
+
+from vrimit_tui import __version__
+from vrimit_tui.cli import commands
+from vrimit_tui.errors import VrimitError
+
+
+def _command_modules() -> list[ModuleType]:
+    found = []
+    for info in sorted(pkgutil.iter_modules(commands.__path__), key=lambda m: m.name):
+        if not info.name.startswith("_"):
+            found.append(importlib.import_module(f"{commands.__name__}.{info.name}"))
+    return found
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full ``vrimit`` parser, one sub-command per module in ``cli/commands``."""
+    parser = argparse.ArgumentParser(
+        prog="vrimit", description="VR hand-tracking teleoperation, demo collection and imitation learning.",
+    )
+    parser.add_argument("--version", action="version", version=f"vrimit {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for module in _command_modules():
+        cmd = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)
+        module.add_arguments(cmd)
+        cmd.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run one command; user errors go to stderr with a non-zero status, never a traceback."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.command is None:
+        args = parser.parse_args(["engine", *(argv or sys.argv[1:])])
+    try:
+        return int(args._run(args) or 0)
+    except VrimitError as exc:
+        print(f"vrimit: error: {exc.message}", file=sys.stderr)
+        return exc.exit_status
+    except KeyboardInterrupt:
+        print("vrimit: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

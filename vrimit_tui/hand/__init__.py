@@ -1,0 +1,1 @@
+"""Hand input: joint layouts, the UDP wire formats, the receiver and the synthetic hand."""
