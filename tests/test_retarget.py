@@ -1,0 +1,101 @@
+"""Retargeting: frames, clutch anchoring, scale, workspace clamp, pinch hysteresis."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from vrimit_tui.errors import ConfigError
+from vrimit_tui.teleop.retarget import TOP_DOWN_QUAT_XYZW, RetargetConfig, Retargeter
+from vrimit_tui.transforms import R_BASE_XR, matrix_to_quat, quat_mul, quat_normalize, quat_to_matrix
+from vrimit_tui.types import HandState
+
+TCP = np.array([0.3, 0.0, 0.3])
+TOP = np.array(TOP_DOWN_QUAT_XYZW)
+
+
+def hand(wrist, tip_gap_m: float = 0.05, quat=None) -> HandState:
+    wrist = np.asarray(wrist, dtype=float)
+    thumb = wrist + np.array([0.0, 0.0, -0.1])
+    return HandState(tracked=True, wrist_m=wrist, thumb_tip_m=thumb,
+                     index_tip_m=thumb + np.array([tip_gap_m, 0, 0]), wrist_quat_xyzw=quat)
+
+
+def test_headset_to_base_axes() -> None:
+    # OpenXR forward (−Z) is robot +X, OpenXR up (+Y) is robot +Z, OpenXR right (+X) is robot −Y.
+    np.testing.assert_allclose(R_BASE_XR @ [0, 0, -1], [1, 0, 0])
+    np.testing.assert_allclose(R_BASE_XR @ [0, 1, 0], [0, 0, 1])
+    np.testing.assert_allclose(R_BASE_XR @ [1, 0, 0], [0, -1, 0])
+    assert np.isclose(np.linalg.det(R_BASE_XR), 1.0)
+
+
+def test_engage_does_not_move_and_motion_is_relative() -> None:
+    r = Retargeter(RetargetConfig(scale=2.0))
+    start = np.array([0.2, 1.1, -0.4])
+    r.engage(hand(start), TCP, TOP)
+    np.testing.assert_allclose(r.step(hand(start)).pos_m, TCP)
+    moved = r.step(hand(start + [0, 0, -0.05]))  # 5 cm forward in the headset frame
+    np.testing.assert_allclose(moved.pos_m, TCP + [0.10, 0, 0])  # scale 2 → 10 cm along robot +X
+    assert moved.engaged
+
+
+def test_reengage_reanchors_without_jump() -> None:
+    r = Retargeter()
+    r.engage(hand([0, 1, 0]), TCP, TOP)
+    far = r.step(hand([0, 1.1, 0]))
+    r.release()
+    held = r.step(hand([0.3, 1.5, 0.2]))
+    np.testing.assert_allclose(held.pos_m, far.pos_m)
+    assert not held.engaged
+    r.engage(hand([0.3, 1.5, 0.2]), far.pos_m, far.quat_xyzw)
+    np.testing.assert_allclose(r.step(hand([0.3, 1.5, 0.2])).pos_m, far.pos_m)
+
+
+def test_workspace_clamp() -> None:
+    cfg = RetargetConfig()
+    r = Retargeter(cfg)
+    r.engage(hand([0, 1, 0]), TCP, TOP)
+    out = r.step(hand([0, -5, 0])).pos_m  # 6 m down
+    assert out[2] == pytest.approx(cfg.workspace_min_m[2])
+    assert np.all(out >= np.array(cfg.workspace_min_m) - 1e-12)
+
+
+def test_pinch_hysteresis() -> None:
+    r = Retargeter(RetargetConfig())
+    r.engage(hand([0, 1, 0]), TCP, TOP)
+    assert r.step(hand([0, 1, 0], 0.06)).gripper_open == 1.0
+    mid = r.step(hand([0, 1, 0], 0.025)).gripper_open
+    assert 0.0 < mid < 1.0
+    assert r.step(hand([0, 1, 0], 0.015)).gripper_open == 0.0  # latched closed
+    assert r.step(hand([0, 1, 0], 0.025)).gripper_open == 0.0  # still closed inside the band
+    assert r.step(hand([0, 1, 0], 0.035)).gripper_open > 0.5  # released above grasp_release_m
+
+
+def test_follow_wrist_rotates_with_the_hand() -> None:
+    r = Retargeter(RetargetConfig(orientation="follow_wrist"))
+    q0 = np.array([0, 0, 0, 1.0])
+    r.engage(hand([0, 1, 0], quat=q0), TCP, TOP)
+    # 30° yaw of the hand about the headset's up axis (+Y) is 30° about the robot's +Z.
+    a = np.deg2rad(30)
+    q_yaw = np.array([0, np.sin(a / 2), 0, np.cos(a / 2)])
+    out = r.step(hand([0, 1, 0], quat=q_yaw)).quat_xyzw
+    expected = quat_normalize(quat_mul(matrix_to_quat(quat_to_matrix([0, 0, np.sin(a / 2), np.cos(a / 2)])), TOP))
+    np.testing.assert_allclose(np.abs(out @ expected), 1.0, atol=1e-9)
+
+
+def test_lost_hand_holds() -> None:
+    r = Retargeter()
+    r.engage(hand([0, 1, 0]), TCP, TOP)
+    r.step(hand([0, 1.05, 0]))
+    lost = HandState(tracked=False)
+    assert not r.step(lost).engaged
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"scale": 0.0}, {"scale": float("nan")}, {"workspace_min_m": (1, 0, 0), "workspace_max_m": (0, 1, 1)},
+    {"orientation": "sideways"}, {"pinch_closed_m": 0.05, "pinch_open_m": 0.01},
+    {"grasp_close_m": 0.04, "grasp_release_m": 0.03},
+])
+def test_bad_config_is_a_config_error(kwargs) -> None:
+    with pytest.raises(ConfigError):
+        RetargetConfig(**kwargs)

@@ -1,0 +1,1 @@
+"""The teleop engine: a fixed-rate loop receive → smooth → retarget → ik → sim → record."""

@@ -1,0 +1,261 @@
+"""The engine: one object owning the receiver, the stages and the simulator, ticked at a fixed rate.
+
+Each tick: drain UDP (latest wins) → Kalman smooth → clutch/retarget → placo IK → PyBullet step →
+telemetry. The engine is single-threaded and never blocks; a UI talks to it through
+``EngineProcess`` (commands in, telemetry snapshots out) and never touches the simulator.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from vrimit_tui.engine.rate import RateSchedule, Tick
+from vrimit_tui.engine.runlog import RunLog
+from vrimit_tui.engine.telemetry import STAGES, TelemetryBuffer
+from vrimit_tui.errors import ConfigError
+from vrimit_tui.hand.protocol import DROP_REASONS
+from vrimit_tui.hand.receiver import ReceiverConfig, UdpReceiver
+from vrimit_tui.robot.ik import IKConfig, IKSolver
+from vrimit_tui.robot.model import HOME_Q_RAD, TOP_DOWN_QUAT_XYZW
+from vrimit_tui.robot.sim import Sim, SimConfig
+from vrimit_tui.smooth.kalman import HandSmoother, SmootherConfig
+from vrimit_tui.teleop.retarget import RetargetConfig, Retargeter
+from vrimit_tui.types import Hand, HandState
+
+
+@dataclass(frozen=True, slots=True)
+class EngineConfig:
+    """Everything the engine needs; each stage keeps its own config dataclass."""
+
+    rate_hz: float = 500.0
+    """Control rate: one receive/smooth/IK/physics step per tick [Hz]."""
+    hand: Hand = "right"
+    """Which hand drives the arm."""
+    auto_engage: bool = True
+    """Engage the clutch whenever the hand is tracked (else only on an ``engage`` command)."""
+    publish_every: int = 2
+    """Publish the telemetry scalars every N ticks (the rings get every tick)."""
+    receiver: ReceiverConfig = field(default_factory=ReceiverConfig)
+    smoother: SmootherConfig = field(default_factory=SmootherConfig)
+    retarget: RetargetConfig = field(default_factory=lambda: RetargetConfig(fixed_quat_xyzw=TOP_DOWN_QUAT_XYZW))
+    ik: IKConfig = field(default_factory=IKConfig)
+    sim: SimConfig = field(default_factory=SimConfig)
+
+    def __post_init__(self) -> None:
+        if not 10.0 <= self.rate_hz <= 2000.0:
+            raise ConfigError(f"engine rate must be in [10, 2000] Hz, got {self.rate_hz}")
+        if self.hand not in ("left", "right"):
+            raise ConfigError(f"hand must be left or right, got {self.hand!r}")
+        if self.publish_every < 1:
+            raise ConfigError("publish_every must be >= 1")
+
+
+class Engine:
+    """Owns the control loop's state; ``tick()`` runs one period, ``run()`` runs the fixed-rate loop."""
+
+    def __init__(self, config: EngineConfig | None = None, telemetry: TelemetryBuffer | None = None) -> None:
+        self.config = config or EngineConfig()
+        c = self.config
+        self.dt_s = 1.0 / c.rate_hz
+        self.receiver = UdpReceiver(c.receiver)
+        try:
+            self.smoother = HandSmoother(c.smoother)
+            self.retargeter = Retargeter(c.retarget)
+            self.ik = IKSolver(c.ik)
+            self.sim = Sim(c.sim)
+        except BaseException:
+            self.receiver.close()
+            raise
+        self.telemetry = telemetry or TelemetryBuffer(DROP_REASONS)
+        self.log: RunLog | None = None
+        self._schedule: RateSchedule | None = None
+        self._hand = HandState(tracked=False)
+        self.engage_events: list[tuple[int, np.ndarray]] = []
+        self.reset_arm()
+
+    # -- operator commands ---------------------------------------------------------------------
+    def reset_arm(self, q_rad: np.ndarray | None = None) -> None:
+        """Put the arm at ``q_rad`` (default HOME), open the gripper, release the clutch."""
+        q = np.array(HOME_Q_RAD if q_rad is None else q_rad, dtype=np.float64)
+        self.sim.reset(q, gripper_open=1.0)
+        self.ik.reset(q)
+        self.retargeter.reset()
+        self.q_cmd_rad = q.copy()
+        self.gripper_cmd = 1.0
+        self.q_rad = self.sim.q_rad()
+        self._hold_here()
+        self._engage_requested = False
+        self.tick_count = 0
+        self.overruns = 0
+        self.ik_faults = 0
+        self._prev_start_ns = 0
+        self._last_publish_ns = 0
+        self._target_pos_m, self._target_quat = self.ik.fk(self.q_cmd_rad)
+
+    def engage(self) -> None:
+        """Engage the clutch at the next tick the hand is tracked."""
+        self._engage_requested = True
+
+    def release(self) -> None:
+        """Release the clutch: the arm holds its current command."""
+        self._engage_requested = False
+        self.retargeter.release()
+
+    @property
+    def engaged(self) -> bool:
+        return self.retargeter.engaged
+
+    @property
+    def hand_state(self) -> HandState:
+        return self._hand
+
+    def _hold_here(self) -> None:
+        pos, quat = self.ik.fk(self.q_cmd_rad)
+        self.retargeter.hold_at(pos, quat, self.gripper_cmd)
+
+    # -- the tick ------------------------------------------------------------------------------
+    def tick(self, tick: Tick | None = None) -> None:
+        """Run one control period; never raises because of what arrived on the socket."""
+        c = self.config
+        perf = time.perf_counter_ns
+        t0 = perf()
+        batch = self.receiver.drain()
+        frame = batch.latest.get(c.hand)
+        t1 = perf()
+
+        hand = self.smoother.step(time.time_ns(), frame)
+        self._hand = hand
+        t2 = perf()
+
+        if self.retargeter.engaged and not hand.tracked:
+            self.retargeter.release()
+            self._engage_requested = self._engage_requested or c.auto_engage
+        if hand.tracked and not self.retargeter.engaged and (c.auto_engage or self._engage_requested):
+            self.ik.reset(self.q_cmd_rad)
+            tcp_pos, tcp_quat = self.ik.fk(self.q_cmd_rad)
+            self.retargeter.engage(hand, tcp_pos, tcp_quat)
+            self._engage_requested = False
+            self.engage_events.append((self.tick_count, self.sim.tcp_pose()[0]))
+        target = self.retargeter.step(hand)
+        t3 = perf()
+
+        if target.engaged:
+            q_new = self.ik.solve(target.pos_m, target.quat_xyzw, self.dt_s)
+            if np.all(np.isfinite(q_new)):
+                self.q_cmd_rad = q_new
+                self.gripper_cmd = target.gripper_open
+                self._target_pos_m, self._target_quat = target.pos_m, target.quat_xyzw
+            else:
+                self.ik_faults += 1
+                self.ik.reset(self.q_cmd_rad)
+        t4 = perf()
+
+        self.sim.command(self.q_cmd_rad, self.gripper_cmd)
+        if hand.new_sample:
+            latency_ns = time.time_ns() - hand.t_last_sample_ns
+            self.telemetry.push_latency(latency_ns)
+            if self.log is not None:
+                self.log.add_latency(latency_ns)
+        self.sim.step()
+        self.q_rad = self.sim.q_rad()
+        t5 = perf()
+        t6 = perf()
+
+        stage_ns = [t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, self._last_publish_ns]
+        total_ns = t6 - t0 + self._last_publish_ns
+        start_ns = tick.start_ns if tick is not None else t0
+        late_ns = tick.late_ns if tick is not None else 0
+        period_ns = start_ns - self._prev_start_ns if self._prev_start_ns else 0
+        self._prev_start_ns = start_ns
+        if total_ns > 1e9 / c.rate_hz:
+            self.overruns += 1
+        self.telemetry.push_tick(stage_ns, total_ns, period_ns, late_ns)
+        if self.log is not None:
+            self.log.add_tick(
+                stage_ns, total_ns, tick.due_ns if tick else t0, late_ns, tick.skipped if tick else 0,
+            )
+        if self.tick_count % c.publish_every == 0:
+            self._publish()
+        self._last_publish_ns = perf() - t6
+        self.tick_count += 1
+
+    def _publish(self) -> None:
+        stats = self.receiver.stats
+        schedule = self._schedule
+        tcp_pos, tcp_quat = self.sim.tcp_pose()
+        self.telemetry.publish(
+            tick=self.tick_count, rate_hz=self.config.rate_hz, running=1.0,
+            engaged=float(self.retargeter.engaged), tracked=float(self._hand.tracked),
+            q_rad=self.q_rad, q_cmd_rad=self.q_cmd_rad, gripper_cmd=self.gripper_cmd,
+            gripper_open=self.sim.gripper_open(), tcp_pos_m=tcp_pos, tcp_quat_xyzw=tcp_quat,
+            target_pos_m=self._target_pos_m, target_quat_xyzw=self._target_quat,
+            packet_rate_hz=stats.packet_rate_hz, received=stats.received, accepted=stats.accepted,
+            overruns=self.overruns, ik_faults=self.ik_faults,
+            slots_total=schedule.slots_total if schedule else self.tick_count,
+            slots_skipped=schedule.slots_skipped if schedule else 0,
+        )
+        if self.tick_count % (self.config.publish_every * 50) == 0:
+            self.telemetry.publish_drops(stats.dropped)
+
+    # -- the loop ------------------------------------------------------------------------------
+    def run(self, duration_s: float | None = None, between_ticks: Callable[[], bool] | None = None) -> None:
+        """Tick at ``rate_hz`` until ``duration_s`` elapsed or ``between_ticks()`` (called after every
+        tick, so keep it cheap) returns True."""
+        self._schedule = schedule = RateSchedule(self.config.rate_hz)
+        end_ns = None if duration_s is None else time.perf_counter_ns() + int(duration_s * 1e9)
+        while True:
+            tick = schedule.wait()
+            if end_ns is not None and tick.start_ns >= end_ns:
+                break
+            self.tick(tick)
+            if between_ticks is not None and between_ticks():
+                break
+        self._publish()
+        self.telemetry.publish(running=0.0)
+
+    def summary(self) -> dict[str, object]:
+        """What a headless run reports: engagement, where the TCP went, packets and timing."""
+        stats = self.receiver.stats
+        tcp_pos, _ = self.sim.tcp_pose()
+        out: dict[str, object] = {
+            "rate_hz": self.config.rate_hz,
+            "ticks": self.tick_count,
+            "engaged": self.retargeter.engaged,
+            "hand_tracked": self._hand.tracked,
+            "engage_count": len(self.engage_events),
+            "tcp_at_engage_m": _r(self.engage_events[0][1]) if self.engage_events else None,
+            "tcp_final_m": _r(tcp_pos),
+            "q_final_rad": _r(self.q_rad),
+            "gripper_cmd": round(self.gripper_cmd, 4),
+            "packets": {
+                "received": stats.received, "accepted": stats.accepted,
+                "rate_hz": round(stats.packet_rate_hz, 2), "dropped": dict(stats.dropped),
+            },
+            "ik_faults": self.ik_faults,
+            "overruns": self.overruns,
+        }
+        if self.log is not None:
+            out["loop"] = self.log.summary(round(1e9 / self.config.rate_hz))
+        return out
+
+    def close(self) -> None:
+        """Release the socket and the simulator."""
+        self.receiver.close()
+        self.sim.close()
+
+    def __enter__(self) -> Engine:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _r(v: np.ndarray) -> list[float]:
+    return [round(float(x), 5) for x in v]
+
+
+__all__ = ["STAGES", "Engine", "EngineConfig"]

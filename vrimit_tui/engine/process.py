@@ -1,0 +1,166 @@
+"""The engine in a process of its own: commands over a pipe, telemetry in shared memory.
+
+A UI (or any client) never shares a GIL with the control loop, so a UI hiccup never stalls
+control, and a UI crash never takes the robot or an in-progress demo with it. The child ignores
+SIGINT (the client decides when to stop) and exits by itself when the client goes away.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing as mp
+import signal
+from multiprocessing import resource_tracker
+from multiprocessing.connection import Connection
+from multiprocessing.shared_memory import SharedMemory
+from typing import Any
+
+from vrimit_tui.engine.engine import Engine, EngineConfig
+from vrimit_tui.engine.telemetry import Telemetry, TelemetryBuffer
+from vrimit_tui.errors import ConfigError, RobotError, VrimitError
+from vrimit_tui.hand.protocol import DROP_REASONS
+
+POLL_EVERY_TICKS = 10
+"""Commands are picked up every N ticks (10 ms at 1 kHz): a pipe poll is a syscall."""
+
+_ERRORS: dict[str, type[VrimitError]] = {"ConfigError": ConfigError, "RobotError": RobotError}
+
+
+class EngineProcess:
+    """Starts an ``Engine`` in a child process; ``snapshot()`` and ``command()`` talk to it."""
+
+    def __init__(self, config: EngineConfig | None = None) -> None:
+        self.config = config or EngineConfig()
+        self._shm: SharedMemory | None = None
+        self._conn: Connection | None = None
+        self._proc: mp.process.BaseProcess | None = None
+        self._telemetry: TelemetryBuffer | None = None
+        self.address: tuple[str, int] | None = None
+
+    def start(self, timeout_s: float = 60.0) -> None:
+        """Spawn the engine and wait until it is ticking; raises the child's error if it fails."""
+        ctx = mp.get_context("spawn")
+        self._shm = SharedMemory(create=True, size=TelemetryBuffer.nbytes(DROP_REASONS))
+        self._telemetry = TelemetryBuffer(DROP_REASONS, self._shm.buf)
+        parent, child = ctx.Pipe()
+        self._conn = parent
+        self._proc = ctx.Process(target=_child_main, args=(self.config, self._shm.name, child), daemon=True)
+        self._proc.start()
+        child.close()
+        if not parent.poll(timeout_s):
+            self.stop()
+            raise RobotError(f"the engine did not start within {timeout_s:.0f} s")
+        try:
+            kind, *payload = parent.recv()
+        except EOFError:
+            self.stop()
+            raise RobotError("the engine process died while starting") from None
+        if kind == "error":
+            self.stop()
+            raise _ERRORS.get(payload[0], VrimitError)(payload[1])
+        self.address = tuple(payload[0])
+
+    def snapshot(self) -> Telemetry:
+        """A consistent copy of the engine's latest telemetry (no round trip to the engine)."""
+        if self._telemetry is None:
+            raise RobotError("the engine is not running")
+        return self._telemetry.snapshot()
+
+    def command(self, name: str, timeout_s: float = 5.0, **kwargs: Any) -> Any:
+        """Send one command (``engage``, ``release``, ``reset``, ``summary``…) and return its reply."""
+        if self._conn is None or self._proc is None or not self._proc.is_alive():
+            raise RobotError("the engine is not running")
+        self._conn.send((name, kwargs))
+        if not self._conn.poll(timeout_s):
+            raise RobotError(f"the engine did not answer {name!r} within {timeout_s} s")
+        kind, payload = self._conn.recv()
+        if kind == "error":
+            raise _ERRORS.get(payload[0], VrimitError)(payload[1])
+        return payload
+
+    @property
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.is_alive()
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        """Ask the engine to stop, wait for it, and free the shared memory."""
+        if self._conn is not None:
+            with contextlib.suppress(BrokenPipeError, OSError):
+                self._conn.send(("stop", {}))
+        if self._proc is not None:
+            self._proc.join(timeout_s)
+            if self._proc.is_alive():
+                self._proc.kill()
+                self._proc.join()
+        if self._conn is not None:
+            self._conn.close()
+        self._telemetry = None
+        if self._shm is not None:
+            self._shm.close()
+            self._shm.unlink()
+        self._shm = self._conn = self._proc = None
+
+    def __enter__(self) -> EngineProcess:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def _child_main(config: EngineConfig, shm_name: str, conn: Connection) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    shm = SharedMemory(name=shm_name)
+    # The client owns (and unlinks) the block; attaching must not register it a second time.
+    resource_tracker.unregister(shm._name, "shared_memory")
+    try:
+        engine = Engine(config, TelemetryBuffer(DROP_REASONS, shm.buf))
+    except VrimitError as exc:
+        conn.send(("error", type(exc).__name__, exc.message))
+        return
+    conn.send(("ready", engine.receiver.address))
+    try:
+        engine.run(between_ticks=_Commands(engine, conn).poll)
+    finally:
+        engine.close()
+
+
+class _Commands:
+    """Runs inside the child between ticks: drains the command pipe every few ticks."""
+
+    def __init__(self, engine: Engine, conn: Connection) -> None:
+        self.engine = engine
+        self.conn = conn
+        self._k = 0
+
+    def poll(self) -> bool:
+        self._k += 1
+        if self._k % POLL_EVERY_TICKS:
+            return False
+        try:
+            while self.conn.poll():
+                name, kwargs = self.conn.recv()
+                if name == "stop":
+                    return True
+                self.conn.send(self._handle(name, kwargs))
+        except (EOFError, OSError):
+            return True  # the client is gone: stop, never run unattended
+        return False
+
+    def _handle(self, name: str, kwargs: dict[str, Any]) -> tuple[str, Any]:
+        e = self.engine
+        try:
+            if name == "engage":
+                e.engage()
+                return "ok", None
+            if name == "release":
+                e.release()
+                return "ok", None
+            if name == "reset":
+                e.reset_arm()
+                return "ok", None
+            if name == "summary":
+                return "ok", e.summary()
+            return "error", ("ConfigError", f"unknown engine command {name!r}")
+        except VrimitError as exc:
+            return "error", (type(exc).__name__, exc.message)

@@ -1,0 +1,47 @@
+"""The built-in synthetic hand as a separate process (``vrimit send``), so it shares no GIL with the loop."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections.abc import Sequence
+
+
+class SyntheticSource:
+    """Runs ``vrimit send`` towards ``target``; a stand-in for a headset on the same machine."""
+
+    def __init__(self, target: tuple[str, int], extra_args: Sequence[str] = ()) -> None:
+        self.target = target
+        self.extra_args = list(extra_args)
+        self._proc: subprocess.Popen[bytes] | None = None
+
+    def start(self) -> None:
+        host, port = self.target
+        cmd = [sys.executable, "-m", "vrimit_tui", "send", "--to", f"{host}:{port}", *self.extra_args]
+        self._proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+
+    def check(self) -> str | None:
+        """None while the sender runs (or ended cleanly); its error text if it failed."""
+        if self._proc is None or self._proc.poll() is None or self._proc.returncode == 0:
+            return None
+        err = self._proc.stderr.read().decode(errors="replace").strip() if self._proc.stderr else ""
+        return err or f"synthetic sender exited with status {self._proc.returncode}"
+
+    def stop(self) -> None:
+        if self._proc is not None and self._proc.poll() is None:
+            self._proc.terminate()
+            try:
+                self._proc.wait(3)
+            except subprocess.TimeoutExpired:
+                self._proc.kill()
+                self._proc.wait()
+        if self._proc is not None and self._proc.stderr:
+            self._proc.stderr.close()
+        self._proc = None
+
+    def __enter__(self) -> SyntheticSource:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()

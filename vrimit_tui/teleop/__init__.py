@@ -1,0 +1,1 @@
+"""Retargeting: the smoothed hand → an end-effector target and a gripper opening."""
