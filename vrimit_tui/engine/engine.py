@@ -10,6 +10,7 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,8 +24,18 @@ from vrimit_tui.robot.ik import IKConfig, IKSolver
 from vrimit_tui.robot.model import HOME_Q_RAD, TOP_DOWN_QUAT_XYZW
 from vrimit_tui.robot.sim import Sim, SimConfig
 from vrimit_tui.smooth.kalman import HandSmoother, SmootherConfig
+from vrimit_tui.store.recorder import EpisodeRecorder, RecorderConfig
 from vrimit_tui.teleop.retarget import RetargetConfig, Retargeter
 from vrimit_tui.types import Hand, HandState
+
+if TYPE_CHECKING:
+    from vrimit_tui.store.store import DemoStore
+    from vrimit_tui.tasks.base import Task
+
+ACTION_NAMES: tuple[str, ...] = (*(f"q{i}_next" for i in range(1, 7)), "gripper")
+"""The paper's action: the next 6 joint targets [rad] and the gripper opening in [0, 1]."""
+FREE_STATE_NAMES: tuple[str, ...] = (*(f"q{i}" for i in range(1, 7)), "tcp_x", "tcp_y", "tcp_z")
+"""State recorded without a task: 6 joint angles and the TCP position (no target exists)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -44,6 +55,7 @@ class EngineConfig:
     retarget: RetargetConfig = field(default_factory=lambda: RetargetConfig(fixed_quat_xyzw=TOP_DOWN_QUAT_XYZW))
     ik: IKConfig = field(default_factory=IKConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    recorder: RecorderConfig = field(default_factory=RecorderConfig)
 
     def __post_init__(self) -> None:
         if not 10.0 <= self.rate_hz <= 2000.0:
@@ -57,7 +69,9 @@ class EngineConfig:
 class Engine:
     """Owns the control loop's state; ``tick()`` runs one period, ``run()`` runs the fixed-rate loop."""
 
-    def __init__(self, config: EngineConfig | None = None, telemetry: TelemetryBuffer | None = None) -> None:
+    def __init__(
+        self, config: EngineConfig | None = None, telemetry: TelemetryBuffer | None = None, task: Task | None = None,
+    ) -> None:
         self.config = config or EngineConfig()
         c = self.config
         self.dt_s = 1.0 / c.rate_hz
@@ -70,6 +84,10 @@ class Engine:
         except BaseException:
             self.receiver.close()
             raise
+        self.task = task
+        if task is not None:
+            task.build(self.sim)
+        self.recorder = EpisodeRecorder(c.recorder)
         self.telemetry = telemetry or TelemetryBuffer(DROP_REASONS)
         self.log: RunLog | None = None
         self._schedule: RateSchedule | None = None
@@ -95,6 +113,46 @@ class Engine:
         self._prev_start_ns = 0
         self._last_publish_ns = 0
         self._target_pos_m, self._target_quat = self.ik.fk(self.q_cmd_rad)
+
+    def reset_episode(self, seed: int) -> None:
+        """Start a new episode: the task samples its scene from ``seed``, the arm goes HOME, clutch released."""
+        if self.recorder.is_recording:
+            raise ConfigError("a demo is being recorded: save or discard it before resetting the episode")
+        if self.task is not None:
+            self.task.reset(self.sim, seed)
+        self.smoother.reset()
+        self.reset_arm()
+
+    # -- recording -----------------------------------------------------------------------------
+    def start_recording(self, operator: str = "", source: str = "operator", seed: int | None = None) -> None:
+        """Begin sampling state-action pairs (and keeping the raw stream) from the live loop."""
+        names = self.task.state_names if self.task is not None else FREE_STATE_NAMES
+        task_name = self.task.name if self.task is not None else "free"
+        self.recorder.start(task_name, names, ACTION_NAMES, operator=operator, source=source, seed=seed)
+        self.receiver.keep_raw = True
+
+    def stop_recording(self) -> None:
+        """Stop sampling; the episode stays in memory until saved or discarded."""
+        self.recorder.stop()
+        self.receiver.keep_raw = False
+
+    def save_recording(self, store: DemoStore, success: bool | None = None, label: str = "") -> str:
+        """Save the episode (success from the task when not given); returns its id."""
+        if self.recorder.is_recording:
+            self.stop_recording()
+        if success is None and self.task is not None:
+            success = self.task.success(self.sim)
+        return self.recorder.save(store, success=success, label=label)
+
+    def discard_recording(self) -> None:
+        """Throw the in-progress episode away."""
+        self.receiver.keep_raw = False
+        self.recorder.discard()
+
+    def _state(self) -> np.ndarray:
+        if self.task is not None:
+            return self.task.state(self.sim, self.q_rad, self.sim.gripper_open())
+        return np.concatenate([self.q_rad, self.sim.tcp_pose()[0]])
 
     def engage(self) -> None:
         """Engage the clutch at the next tick the hand is tracked."""
@@ -163,6 +221,15 @@ class Engine:
         self.sim.step()
         self.q_rad = self.sim.q_rad()
         t5 = perf()
+
+        if self.task is not None:
+            self.task.on_tick(self.sim)
+        if self.recorder.is_recording:
+            if batch.raw:
+                self.recorder.on_packets(batch.raw)
+            self.recorder.on_tick(
+                time.time_ns(), self.q_rad, self.q_cmd_rad, self.gripper_cmd, self._state(), not hand.tracked,
+            )
         t6 = perf()
 
         stage_ns = [t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, self._last_publish_ns]
@@ -190,6 +257,7 @@ class Engine:
         self.telemetry.publish(
             tick=self.tick_count, rate_hz=self.config.rate_hz, running=1.0,
             engaged=float(self.retargeter.engaged), tracked=float(self._hand.tracked),
+            recording=float(self.recorder.is_recording), pair_count=self.recorder.pair_count,
             q_rad=self.q_rad, q_cmd_rad=self.q_cmd_rad, gripper_cmd=self.gripper_cmd,
             gripper_open=self.sim.gripper_open(), tcp_pos_m=tcp_pos, tcp_quat_xyzw=tcp_quat,
             target_pos_m=self._target_pos_m, target_quat_xyzw=self._target_quat,
