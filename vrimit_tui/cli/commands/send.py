@@ -1,0 +1,103 @@
+"""``vrimit send``: stream a synthetic hand to a UDP receiver, with tracker noise and network faults."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+
+from vrimit_tui.cli.args import DEFAULT_LISTEN, float_in, host_port, int_in
+
+NAME = "send"
+HELP = "stream a synthetic hand over UDP (vrimit json/binary or Hand Tracking Streamer text)"
+
+PATHS = ("line", "circle", "reach", "pick", "still")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--to", type=host_port, default=DEFAULT_LISTEN, metavar="HOST:PORT",
+        help="receiver address (default 127.0.0.1:9000)",
+    )
+    parser.add_argument("--format", choices=("json", "binary", "hts"), default="json",
+                        help="wire format (default json)")
+    parser.add_argument("--rate", type=float_in(30, 120, "rate"), default=90.0,
+                        help="samples/s in [30, 120] (default 90)")
+    parser.add_argument("--hand", choices=("right", "left"), default="right")
+    parser.add_argument("--layout", choices=("openxr26", "mediapipe21"), default="openxr26",
+                        help="joint layout of json/binary datagrams (hts always sends 21 landmarks)")
+    parser.add_argument("--path", choices=PATHS, default="circle", help="wrist motion (default circle)")
+    parser.add_argument("--duration", type=float_in(0, None, "duration"), default=None, metavar="S",
+                        help="seconds to stream (default: the path's length; line/circle/still run until Ctrl-C)")
+    parser.add_argument("--noise-mm", type=float_in(0, 100, "noise"), default=0.0, help="white noise std per axis [mm]")
+    parser.add_argument("--tremor-mm", type=float_in(0, 100, "tremor"), default=0.0, help="tremor amplitude [mm]")
+    parser.add_argument("--tremor-hz", type=float_in(0, 50, "tremor frequency"), default=9.0,
+                        help="tremor frequency [Hz] (default 9)")
+    parser.add_argument("--outlier-prob", type=float_in(0, 1, "outlier probability"), default=0.0,
+                        help="probability per sample of a 5 cm outlier jump")
+    parser.add_argument("--dropout-prob", type=float_in(0, 1, "dropout probability"), default=0.0,
+                        help="probability per sample that a dropout starts")
+    parser.add_argument("--dropout-ms", type=float_in(0, 10_000, "dropout length"), default=100.0,
+                        help="length of each dropout [ms] (default 100)")
+    parser.add_argument("--latency-ms", type=float_in(0, 5_000, "latency"), default=0.0, help="added latency [ms]")
+    parser.add_argument("--jitter-ms", type=float_in(0, 1_000, "jitter"), default=0.0,
+                        help="std of extra random latency [ms]; large values reorder datagrams")
+    parser.add_argument("--key-file", metavar="PATH", help="file holding the shared HMAC key (binary format only)")
+    parser.add_argument("--seed", type=int_in(0, 2**32 - 1, "seed"), default=0, help="random seed (default 0)")
+    parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+
+
+def run(args: argparse.Namespace) -> int:
+    from vrimit_tui.hand.noise import NoiseConfig
+    from vrimit_tui.hand.protocol import read_key_file
+    from vrimit_tui.hand.sender import HandSender, SenderConfig
+    from vrimit_tui.hand.synthetic import make_path
+
+    key = read_key_file(args.key_file) if args.key_file else None
+    path = make_path(args.path, hand=args.hand)
+    duration_s = args.duration
+    if duration_s is None and math.isfinite(path.duration_s):
+        duration_s = path.duration_s
+    noise = NoiseConfig(
+        white_std_m=args.noise_mm * 1e-3, tremor_amp_m=args.tremor_mm * 1e-3, tremor_hz=args.tremor_hz,
+        outlier_prob=args.outlier_prob,
+    )
+    config = SenderConfig(
+        target=args.to, fmt=args.format, rate_hz=args.rate, hand=args.hand, layout=args.layout, path=args.path,
+        noise=noise, dropout_prob=args.dropout_prob, dropout_burst_s=args.dropout_ms * 1e-3,
+        latency_ms=args.latency_ms, latency_jitter_ms=args.jitter_ms, key=key, duration_s=duration_s,
+        seed=args.seed,
+    )
+    host, port = args.to
+    sender = HandSender(config, path)
+    if not args.json:
+        until = f"for {duration_s:.1f} s" if duration_s is not None else "until Ctrl-C"
+        print(f"vrimit send: {args.format} {args.hand} hand, path {args.path}, {args.rate:g} Hz to {host}:{port} "
+              f"{until}", file=sys.stderr)
+    interrupted = False
+    try:
+        sender.run()
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        sender.close()
+    # Over the intervals between sends: n datagrams at f Hz span (n - 1) / f seconds.
+    rate_hz = (sender.sent - 1) / sender.elapsed_s if sender.sent > 1 and sender.elapsed_s > 0 else 0.0
+    summary = {
+        "target": f"{host}:{port}", "format": args.format, "hand": args.hand, "path": args.path,
+        "samples": sender.samples, "sent": sender.sent, "dropped_by_dropout": sender.dropped,
+        "send_errors": sender.send_errors, "last_send_error": sender.last_send_error,
+        "elapsed_s": round(sender.elapsed_s, 3), "rate_hz": round(rate_hz, 2),
+        "interrupted": interrupted,
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        errors = f", {sender.send_errors} send errors ({sender.last_send_error})" if sender.send_errors else ""
+        print(f"sent {sender.sent} of {sender.samples} samples ({args.format}) to {host}:{port} in "
+              f"{sender.elapsed_s:.1f} s ({summary['rate_hz']:g}/s), {sender.dropped} dropped by dropout{errors}")
+    if sender.sent == 0 and sender.send_errors:
+        print(f"vrimit: error: no datagram could be sent to {host}:{port}: {sender.last_send_error}", file=sys.stderr)
+        return 1
+    return 0

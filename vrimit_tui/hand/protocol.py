@@ -1,0 +1,403 @@
+"""The UDP wire formats of hand samples: vrimit JSON v1, vrimit binary v1, Hand Tracking Streamer text.
+
+One datagram is one hand sample. ``decode`` recognises the format of each datagram, validates it
+and returns a ``HandFrame`` in the headset frame (OpenXR convention: right-handed, +Y up, −Z
+forward, metres); any other input raises ``DecodeError`` with a reason from ``DROP_REASONS``.
+The contract, byte layout and frame conversions are written down in docs/protocol.md.
+"""
+
+from __future__ import annotations
+
+import hmac
+import json
+import re
+import struct
+from pathlib import Path
+from typing import Final
+
+import numpy as np
+
+from vrimit_tui.errors import ConfigError, VrimitError
+from vrimit_tui.hand.layout import JOINT_COUNT, LAYOUT_CODES, MEDIAPIPE21_TO_OPENXR26
+from vrimit_tui.transforms import quat_to_matrix
+from vrimit_tui.types import HandFrame
+
+DEFAULT_PORT: Final = 9000
+"""UDP port of the contract; Hand Tracking Streamer's default too, so it works without configuration."""
+MAX_DATAGRAM_BYTES: Final = 4096
+"""Larger datagrams are dropped unread ("oversized"); the biggest valid one is ~1.5 kB."""
+MAX_ABS_COORD_M: Final = 3.0
+"""A decoded joint farther than this from the headset-frame origin on any axis is "out_of_range"."""
+MIN_KEY_BYTES: Final = 16
+"""Shortest accepted HMAC key: shorter keys are guessable."""
+
+DECODE_REASONS: Final[tuple[str, ...]] = (
+    "oversized", "truncated", "malformed", "bad_magic", "bad_version", "unknown_layout", "bad_hand",
+    "joint_count", "non_finite", "out_of_range", "bad_hmac", "missing_hmac", "unsupported",
+)
+"""Why ``decode`` rejected a datagram (see docs/protocol.md for each)."""
+RECEIVER_REASONS: Final[tuple[str, ...]] = ("stale_seq", "source_not_allowed")
+"""Why the receiver dropped a datagram that may well decode."""
+DROP_REASONS: Final[tuple[str, ...]] = DECODE_REASONS + RECEIVER_REASONS
+
+BINARY_MAGIC: Final = b"VRH1"
+_BINARY_FAMILY = b"VRH"  # the magic without its version byte: b"VRH2" is a version we do not speak
+BINARY_HEADER: Final = struct.Struct("<4sBBBBIQ")
+"""magic, layout, hand, flags, n_joints, seq (u32), t_ns (u64): 20 bytes, little-endian."""
+FLAG_VALID_MASK: Final = 0x01
+FLAG_HMAC: Final = 0x02
+HMAC_BYTES: Final = 32
+HAND_CODES: Final[dict[str, int]] = {"left": 0, "right": 1}
+_HAND_BY_CODE = {code: hand for hand, code in HAND_CODES.items()}
+_LAYOUT_BY_CODE = {code: layout for layout, code in LAYOUT_CODES.items()}
+_MASK = struct.Struct("<I")
+
+UNITY_TO_OPENXR: Final = np.array([1.0, 1.0, -1.0])
+"""Per-axis sign that maps a Unity (left-handed, +Y up, +Z forward) vector to OpenXR and back."""
+IDENTITY_QUAT_XYZW: Final = np.array([0.0, 0.0, 0.0, 1.0])
+
+_HTS_LABEL = re.compile(r"(Right|Left) (wrist|landmarks)(?: \| f = (\d{1,10}) \| t = (\d{1,20}))?:")
+_HTS_SIDES = {"Right": "right", "Left": "left"}
+_HTS_STARTS = (b"Right ", b"Left ", b"Head ")
+_HTS_LANDMARKS = 21
+_HTS_TO_SIDE = {hand: side for side, hand in _HTS_SIDES.items()}
+_QUAT_NORM_TOL = 0.05  # 3 printed decimals put a real quaternion within ±0.001 of unit norm; more is not one
+_NUMBER_TYPES = frozenset((int, float))  # type() not isinstance(): bool is an int subclass
+
+
+class DecodeError(VrimitError):
+    """A datagram that is not a valid hand sample; ``reason`` is one of ``DROP_REASONS``."""
+
+    title = "Bad hand datagram"
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(f"{reason}: {detail}")
+        self.reason = reason
+        self.detail = detail
+
+
+# -- frame conversions --------------------------------------------------------------------------
+
+
+def unity_to_openxr_quat(q_xyzw: np.ndarray) -> np.ndarray:
+    """Re-express a Unity rotation in OpenXR axes (mirroring z negates the x and y parts); self-inverse."""
+    q = np.asarray(q_xyzw, dtype=np.float64)
+    return np.array([-q[0], -q[1], q[2], q[3]])
+
+
+# -- decoding -----------------------------------------------------------------------------------
+
+
+def decode(datagram: bytes, t_recv_ns: int, key: bytes | None = None) -> HandFrame:
+    """Decode and validate one datagram of any supported format into a headset-frame ``HandFrame``.
+
+    With a ``key``, only HMAC-signed binary datagrams are accepted. Raises ``DecodeError`` only.
+    """
+    size = len(datagram)
+    if size > MAX_DATAGRAM_BYTES:
+        raise DecodeError("oversized", f"{size} bytes, the limit is {MAX_DATAGRAM_BYTES}")
+    if size == 0:
+        raise DecodeError("truncated", "empty datagram")
+    if datagram[:3] == _BINARY_FAMILY:
+        return _decode_binary(datagram, t_recv_ns, key)
+    start = datagram.lstrip()[:6]  # HTS sends "\nRight landmarks:…" alone when it has no wrist pose
+    if start[:1] == b"{":
+        if key is not None:
+            raise DecodeError("missing_hmac", "a key is configured: only signed binary datagrams are accepted")
+        return _decode_json(datagram, t_recv_ns)
+    if start.startswith(_HTS_STARTS):
+        if key is not None:
+            raise DecodeError("missing_hmac", "a key is configured: Hand Tracking Streamer text cannot be signed")
+        return _decode_hts(datagram, t_recv_ns)
+    raise DecodeError("bad_magic", f"not a vrimit or Hand Tracking Streamer datagram (starts {bytes(datagram[:8])!r})")
+
+
+def _check_coordinates(joints_m: np.ndarray) -> None:
+    # One reduction on the fast path: max() propagates NaN, and inf is beyond any bound.
+    worst = float(np.max(np.abs(joints_m)))
+    if worst <= MAX_ABS_COORD_M:
+        return
+    if not np.isfinite(worst):
+        raise DecodeError("non_finite", "a joint coordinate is NaN or infinite")
+    raise DecodeError("out_of_range", f"a joint coordinate is {worst:.3f} m off the origin, limit ±{MAX_ABS_COORD_M} m")
+
+
+def _decode_binary(datagram: bytes, t_recv_ns: int, key: bytes | None) -> HandFrame:
+    size = len(datagram)
+    if size < BINARY_HEADER.size:
+        raise DecodeError("truncated", f"{size} bytes, a binary header is {BINARY_HEADER.size}")
+    magic, layout_code, hand_code, flags, n_joints, seq, t_ns = BINARY_HEADER.unpack_from(datagram)
+    if magic != BINARY_MAGIC:
+        raise DecodeError("bad_version", f"binary magic {magic!r}, this receiver speaks {BINARY_MAGIC!r}")
+    layout = _LAYOUT_BY_CODE.get(layout_code)
+    if layout is None:
+        raise DecodeError("unknown_layout", f"layout code {layout_code}")
+    hand = _HAND_BY_CODE.get(hand_code)
+    if hand is None:
+        raise DecodeError("bad_hand", f"hand code {hand_code}, expected 0 (left) or 1 (right)")
+    if flags & ~(FLAG_VALID_MASK | FLAG_HMAC):
+        raise DecodeError("malformed", f"reserved flag bits set (flags 0x{flags:02x})")
+    if n_joints != JOINT_COUNT[layout]:
+        raise DecodeError("joint_count", f"{n_joints} joints, layout {layout} has {JOINT_COUNT[layout]}")
+    joints_end = BINARY_HEADER.size + 12 * n_joints
+    mask_end = joints_end + (_MASK.size if flags & FLAG_VALID_MASK else 0)
+    expected = mask_end + (HMAC_BYTES if flags & FLAG_HMAC else 0)
+    if size < expected:
+        raise DecodeError("truncated", f"{size} bytes, the header announces {expected}")
+    if size > expected:
+        raise DecodeError("malformed", f"{size - expected} trailing bytes after a {expected}-byte datagram")
+    if key is not None:
+        if not flags & FLAG_HMAC:
+            raise DecodeError("missing_hmac", "a key is configured and the datagram is unsigned")
+        digest = hmac.digest(key, datagram[:mask_end], "sha256")
+        if not hmac.compare_digest(digest, datagram[mask_end:expected]):
+            raise DecodeError("bad_hmac", "HMAC-SHA256 does not match the configured key")
+    joints_f32 = np.frombuffer(datagram, dtype="<f4", count=3 * n_joints, offset=BINARY_HEADER.size)
+    _check_coordinates(joints_f32)  # before the cast, which warns on signalling NaNs
+    joints_m = joints_f32.astype(np.float64).reshape(n_joints, 3)
+    if flags & FLAG_VALID_MASK:
+        (mask,) = _MASK.unpack_from(datagram, joints_end)
+        if mask >> n_joints:
+            raise DecodeError("malformed", f"validity mask 0x{mask:08x} has bits beyond joint {n_joints - 1}")
+        valid = np.unpackbits(np.frombuffer(datagram, np.uint8, 4, joints_end), bitorder="little")[:n_joints]
+        valid = valid.astype(bool)
+    else:
+        valid = np.ones(n_joints, dtype=bool)
+    return HandFrame(
+        hand=hand, layout=layout, joints_m=joints_m, valid=valid, t_recv_ns=t_recv_ns,
+        seq=seq, t_sample_s=t_ns * 1e-9, wire="binary",
+    )
+
+
+def _json_float(value: object, what: str) -> float:
+    if type(value) not in _NUMBER_TYPES:
+        raise DecodeError("malformed", f"{what} must be a number, got {type(value).__name__}")
+    try:
+        number = float(value)  # type: ignore[arg-type]
+    except OverflowError:
+        raise DecodeError("out_of_range", f"{what} is too large") from None
+    if not np.isfinite(number):
+        raise DecodeError("non_finite", f"{what} is NaN or infinite")
+    return number
+
+
+def _decode_json(datagram: bytes, t_recv_ns: int) -> HandFrame:
+    try:
+        obj = json.loads(datagram)
+    except (ValueError, RecursionError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
+        raise DecodeError("malformed", f"not valid JSON: {exc}") from None
+    if type(obj) is not dict:
+        raise DecodeError("malformed", f"JSON datagram must be an object, got {type(obj).__name__}")
+    if "v" not in obj:
+        raise DecodeError("malformed", "JSON datagram has no version field 'v'")
+    version = obj["v"]
+    if type(version) is not int or version != 1:
+        raise DecodeError("bad_version", f"JSON version {version!r}, this receiver speaks 1")
+    seq = obj.get("seq")
+    if type(seq) is not int or not 0 <= seq < 2**63:
+        raise DecodeError("malformed", f"'seq' must be an integer in [0, 2**63), got {seq!r:.40}")
+    if "t" not in obj:
+        raise DecodeError("malformed", "JSON datagram has no sample time 't'")
+    t_sample_s = _json_float(obj["t"], "'t'")
+    hand = obj.get("hand")
+    if type(hand) is not str or hand not in HAND_CODES:  # type first: an unhashable value cannot be looked up
+        raise DecodeError("bad_hand", f"'hand' must be 'left' or 'right', got {hand!r:.40}")
+    layout = obj.get("layout")
+    if type(layout) is not str or layout not in JOINT_COUNT:
+        raise DecodeError("unknown_layout", f"'layout' must be 'openxr26' or 'mediapipe21', got {layout!r:.40}")
+    n_joints = JOINT_COUNT[layout]
+    joints = obj.get("joints")
+    if type(joints) is not list:
+        raise DecodeError("malformed", "'joints' must be a list of [x, y, z]")
+    if len(joints) != n_joints:
+        raise DecodeError("joint_count", f"{len(joints)} joints, layout {layout} has {n_joints}")
+    for point in joints:
+        if type(point) is not list or len(point) != 3:
+            raise DecodeError("malformed", "each joint must be a list of 3 numbers")
+    flat = [c for point in joints for c in point]
+    if not {type(c) for c in flat} <= _NUMBER_TYPES:
+        raise DecodeError("malformed", "joint coordinates must be numbers (not bool, string or null)")
+    try:
+        joints_m = np.array(flat, dtype=np.float64).reshape(n_joints, 3)
+    except OverflowError:
+        raise DecodeError("out_of_range", "a joint coordinate is too large") from None
+    _check_coordinates(joints_m)
+    valid_list = obj.get("valid")
+    if valid_list is None:
+        valid = np.ones(n_joints, dtype=bool)
+    else:
+        if type(valid_list) is not list or len(valid_list) != n_joints or any(type(b) is not bool for b in valid_list):
+            raise DecodeError("malformed", f"'valid' must be a list of {n_joints} booleans")
+        valid = np.array(valid_list, dtype=bool)
+    pinch = obj.get("pinch")
+    if pinch is not None:
+        pinch = _json_float(pinch, "'pinch'")
+        if not 0.0 <= pinch <= 1.0:
+            raise DecodeError("out_of_range", f"'pinch' must be in [0, 1], got {pinch}")
+    return HandFrame(
+        hand=hand, layout=layout, joints_m=joints_m, valid=valid, t_recv_ns=t_recv_ns,
+        seq=seq, t_sample_s=t_sample_s, pinch=pinch, wire="json",
+    )
+
+
+def _decode_hts(datagram: bytes, t_recv_ns: int) -> HandFrame:
+    try:
+        text = datagram.decode("utf-8")
+    except UnicodeDecodeError:
+        raise DecodeError("malformed", "Hand Tracking Streamer text is not UTF-8") from None
+    side: str | None = None
+    values: dict[str, list[float]] = {}
+    meta: set[tuple[str, str]] = set()
+    for line in text.splitlines():
+        line = line.strip()
+        if not line:
+            continue
+        label, _, rest = line.partition(",")
+        match = _HTS_LABEL.fullmatch(label.strip())
+        if match is None:
+            if label.startswith("Head "):
+                raise DecodeError("unsupported", "Hand Tracking Streamer head pose (not a hand sample)")
+            raise DecodeError("malformed", f"unknown Hand Tracking Streamer line label {label[:40]!r}")
+        line_side, kind, frame_id, stamp = match.groups()
+        if side is not None and line_side != side:
+            raise DecodeError("malformed", "wrist and landmarks lines of different hands in one datagram")
+        side = line_side
+        if kind in values:
+            raise DecodeError("malformed", f"two {kind} lines in one datagram")
+        try:
+            values[kind] = [float(v) for v in rest.split(",")]
+        except ValueError:
+            raise DecodeError("malformed", f"{kind} line holds a value that is not a number") from None
+        if frame_id is not None:
+            meta.add((frame_id, stamp))
+    if side is None:
+        raise DecodeError("malformed", "no Hand Tracking Streamer line")
+    if "wrist" not in values or "landmarks" not in values:
+        missing = "wrist" if "wrist" not in values else "landmarks"
+        raise DecodeError("malformed", f"no {missing} line: a hand sample needs both")
+    if len(meta) > 1:
+        raise DecodeError("malformed", "wrist and landmarks lines carry different frame ids")
+    wrist = np.array(values["wrist"])
+    if wrist.size != 7:
+        raise DecodeError("malformed", f"wrist line has {wrist.size} values, expected 7 (x, y, z, qx, qy, qz, qw)")
+    landmarks = np.array(values["landmarks"])
+    if landmarks.size != 3 * _HTS_LANDMARKS:
+        if landmarks.size % 3:
+            raise DecodeError("malformed", f"landmarks line has {landmarks.size} values, not a multiple of 3")
+        raise DecodeError("joint_count", f"{landmarks.size // 3} landmarks, expected {_HTS_LANDMARKS}")
+    if not (np.isfinite(wrist).all() and np.isfinite(landmarks).all()):
+        raise DecodeError("non_finite", "a wrist or landmark value is NaN or infinite")
+    norm = float(np.linalg.norm(wrist[3:]))
+    if abs(norm - 1.0) > _QUAT_NORM_TOL:
+        raise DecodeError("malformed", f"wrist quaternion has norm {norm:.3f}, expected 1")
+    quat = unity_to_openxr_quat(wrist[3:] / norm)
+    # HTS landmarks are IHand.GetJointPosesFromWrist: in the wrist's own axes (docs/protocol.md).
+    local_m = landmarks.reshape(_HTS_LANDMARKS, 3) * UNITY_TO_OPENXR
+    joints_m = wrist[:3] * UNITY_TO_OPENXR + local_m @ quat_to_matrix(quat).T
+    _check_coordinates(joints_m)
+    seq = t_sample_s = None
+    if meta:
+        frame_id, stamp = next(iter(meta))
+        seq, t_sample_s = int(frame_id), int(stamp) * 1e-9
+    return HandFrame(
+        hand=_HTS_SIDES[side], layout="mediapipe21", joints_m=joints_m, valid=np.ones(_HTS_LANDMARKS, dtype=bool),
+        t_recv_ns=t_recv_ns, seq=seq, t_sample_s=t_sample_s, wrist_quat_xyzw=quat, wire="hts",
+    )
+
+
+# -- encoding -----------------------------------------------------------------------------------
+
+
+def _checked_joints(frame: HandFrame) -> np.ndarray:
+    if frame.hand not in HAND_CODES:
+        raise ConfigError(f"hand must be 'left' or 'right', got {frame.hand!r}")
+    if frame.layout not in JOINT_COUNT:
+        raise ConfigError(f"unknown layout {frame.layout!r}")
+    joints_m = np.asarray(frame.joints_m, dtype=np.float64)
+    n_joints = JOINT_COUNT[frame.layout]
+    if joints_m.shape != (n_joints, 3):
+        raise ConfigError(f"layout {frame.layout} needs joints of shape ({n_joints}, 3), got {joints_m.shape}")
+    return joints_m
+
+
+def _sample_time_s(frame: HandFrame) -> float:
+    return frame.t_sample_s if frame.t_sample_s is not None else frame.t_recv_ns * 1e-9
+
+
+def _required_seq(frame: HandFrame, fmt: str) -> int:
+    if frame.seq is None:
+        raise ConfigError(f"the {fmt} format carries a sequence number: set HandFrame.seq before encoding")
+    if frame.seq < 0:
+        raise ConfigError(f"sequence numbers are >= 0, got {frame.seq}")
+    return int(frame.seq)
+
+
+def encode_json(frame: HandFrame) -> bytes:
+    """vrimit JSON v1; coordinates rounded to 1 µm, ``valid`` sent only when some joint is untracked."""
+    joints_m = _checked_joints(frame)
+    obj: dict[str, object] = {
+        "v": 1, "seq": _required_seq(frame, "json"), "t": float(_sample_time_s(frame)), "hand": frame.hand,
+        "layout": frame.layout, "joints": np.round(joints_m, 6).tolist(),
+    }
+    valid = np.asarray(frame.valid, dtype=bool)
+    if not valid.all():
+        obj["valid"] = valid.tolist()
+    if frame.pinch is not None:
+        obj["pinch"] = float(frame.pinch)
+    return json.dumps(obj, separators=(",", ":")).encode()
+
+
+def encode_binary(frame: HandFrame, key: bytes | None = None) -> bytes:
+    """vrimit binary v1, signed with HMAC-SHA256 when ``key`` is given; seq is sent modulo 2**32."""
+    joints_m = _checked_joints(frame)
+    seq = _required_seq(frame, "binary") & 0xFFFFFFFF
+    t_ns = round(_sample_time_s(frame) * 1e9)
+    if not 0 <= t_ns < 2**64:
+        raise ConfigError(f"binary sample time must be in [0, 2**64) ns, got {t_ns}")
+    valid = np.asarray(frame.valid, dtype=bool)
+    flags = (0 if valid.all() else FLAG_VALID_MASK) | (FLAG_HMAC if key is not None else 0)
+    n_joints = len(joints_m)
+    body = BINARY_HEADER.pack(
+        BINARY_MAGIC, LAYOUT_CODES[frame.layout], HAND_CODES[frame.hand], flags, n_joints, seq, t_ns,
+    ) + joints_m.astype("<f4").tobytes()
+    if flags & FLAG_VALID_MASK:
+        body += _MASK.pack(sum(1 << int(i) for i in np.flatnonzero(valid)))
+    if key is not None:
+        body += hmac.digest(key, body, "sha256")
+    return body
+
+
+def _fixed(value: float, decimals: int) -> str:
+    text = f"{value:.{decimals}f}"
+    return text[1:] if text.startswith("-") and not text.strip("-0.") else text  # "-0.0000" → "0.0000"
+
+
+def encode_hts(frame: HandFrame) -> bytes:
+    """Hand Tracking Streamer text, as the Quest app prints it (Unity frame, landmarks in wrist axes).
+
+    The wrist orientation is ``frame.wrist_quat_xyzw`` (identity when absent); an openxr26 frame
+    sends its mediapipe21 subset.
+    """
+    joints_m = _checked_joints(frame)
+    if frame.layout == "openxr26":
+        joints_m = joints_m[list(MEDIAPIPE21_TO_OPENXR26)]
+    quat = IDENTITY_QUAT_XYZW if frame.wrist_quat_xyzw is None else np.asarray(frame.wrist_quat_xyzw, float)
+    quat = quat / np.linalg.norm(quat)
+    wrist_m = joints_m[0]
+    local_m = (joints_m - wrist_m) @ quat_to_matrix(quat)  # row-vector form of R^T (p - wrist)
+    pose = [*(wrist_m * UNITY_TO_OPENXR), *unity_to_openxr_quat(quat)]
+    side = _HTS_TO_SIDE[frame.hand]
+    wrist_line = f"{side} wrist:, " + ", ".join([_fixed(v, 4) for v in pose[:3]] + [_fixed(v, 3) for v in pose[3:]])
+    landmark_line = f"{side} landmarks:, " + ", ".join(_fixed(v, 4) for v in (local_m * UNITY_TO_OPENXR).ravel())
+    return f"{wrist_line}\n{landmark_line}".encode()
+
+
+def read_key_file(path: str | Path) -> bytes:
+    """The shared HMAC key: the file's bytes without surrounding whitespace, at least ``MIN_KEY_BYTES`` long."""
+    try:
+        key = Path(path).read_bytes().strip()
+    except OSError as exc:
+        raise ConfigError(f"cannot read key file {path}: {exc.strerror or exc}") from None
+    if len(key) < MIN_KEY_BYTES:
+        raise ConfigError(f"key file {path} holds {len(key)} bytes; a shared key needs at least {MIN_KEY_BYTES}")
+    return key

@@ -1,0 +1,266 @@
+"""The UDP hand-sample receiver: a non-blocking socket drained once per control tick, latest wins.
+
+``drain()`` reads every pending datagram, decodes and validates it, drops stale sequence numbers
+and unknown sources, and returns the newest valid frame per hand, so latency never builds up in
+a queue. Every drop is counted under its reason; nothing that arrives can raise out of ``drain``.
+"""
+
+from __future__ import annotations
+
+import errno
+import ipaddress
+import math
+import socket
+import struct
+import sys
+import time
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Final
+
+from vrimit_tui.errors import ConfigError, VrimitError
+from vrimit_tui.hand.protocol import DEFAULT_PORT, DROP_REASONS, MAX_DATAGRAM_BYTES, MIN_KEY_BYTES, DecodeError, decode
+from vrimit_tui.types import HandFrame
+
+SEQ_RESTART_JUMP: Final = 1000
+"""A sequence number this far below the last accepted one means the sender restarted (~8 s at 120 Hz)."""
+RATE_WINDOW_NS: Final = 1_000_000_000
+_RATE_MAX_PER_S = 8192  # the rate estimate saturates here; trackers send 30-120 per hand
+_SEQ_STATE_PRUNE_AT = 256  # streams remembered before silent ones are forgotten
+
+# Linux's SO_TIMESTAMPNS (== SCM_TIMESTAMPNS) is 35 on every mainstream architecture; Python does not export it.
+_SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
+_TIMESPEC = struct.Struct("@ll")
+_ANC_BYTES = socket.CMSG_SPACE(_TIMESPEC.size)
+
+
+@dataclass(frozen=True, slots=True)
+class ReceiverConfig:
+    """Where to listen and whom to trust."""
+
+    host: str = "127.0.0.1"
+    """Address to bind. Anything but loopback needs ``allow_sources`` or ``key``."""
+    port: int = DEFAULT_PORT
+    """UDP port (0 = any free port, for tests). 9000 is also Hand Tracking Streamer's default."""
+    allow_sources: tuple[str, ...] = ()
+    """Source addresses or networks ("192.168.1.20", "10.0.0.0/24") accepted; empty = any."""
+    key: bytes | None = None
+    """Shared HMAC-SHA256 key: when set, only signed binary datagrams are accepted."""
+    max_datagrams_per_drain: int = 256
+    """Cap on datagrams read by one ``drain()``, so a flood cannot stall a control tick."""
+    seq_reset_after_s: float = 1.0
+    """After this much silence a stream's sequence numbers start afresh (sender restart)."""
+
+    def __post_init__(self) -> None:
+        try:
+            loopback = self.host == "localhost" or ipaddress.ip_address(self.host).is_loopback
+        except ValueError:
+            raise ConfigError(f"receiver host must be an IP address or localhost, got {self.host!r}") from None
+        if type(self.port) is not int or not 0 <= self.port <= 65535:
+            raise ConfigError(f"receiver port must be an integer in 0..65535, got {self.port!r}")
+        if isinstance(self.allow_sources, str):
+            raise ConfigError("allow_sources must be a tuple of addresses, not one string")
+        object.__setattr__(self, "allow_sources", tuple(self.allow_sources))
+        for source in self.allow_sources:
+            try:
+                ipaddress.ip_network(source, strict=False)
+            except (TypeError, ValueError):
+                raise ConfigError(f"allow_sources entry {source!r} is not an IP address or network") from None
+        if self.key is not None and (not isinstance(self.key, bytes) or len(self.key) < MIN_KEY_BYTES):
+            raise ConfigError(f"the receiver key must be at least {MIN_KEY_BYTES} bytes")
+        if type(self.max_datagrams_per_drain) is not int or self.max_datagrams_per_drain < 1:
+            raise ConfigError(f"max_datagrams_per_drain must be an integer >= 1, got {self.max_datagrams_per_drain!r}")
+        if not (math.isfinite(self.seq_reset_after_s) and self.seq_reset_after_s > 0):
+            raise ConfigError(f"seq_reset_after_s must be a finite number > 0, got {self.seq_reset_after_s}")
+        if not loopback and not self.allow_sources and self.key is None:
+            raise ConfigError(
+                f"listening on {self.host} accepts hand samples from the network: "
+                "give an allow-list of source addresses or a shared key (or listen on 127.0.0.1)"
+            )
+
+
+@dataclass(slots=True)
+class ReceiveBatch:
+    """What one ``drain()`` produced."""
+
+    latest: dict[str, HandFrame]
+    """Newest valid frame per hand ("left"/"right") since the previous drain."""
+    raw: list[tuple[int, bytes]] = field(default_factory=list)
+    """Accepted datagrams with their receive time [ns], filled only while ``keep_raw`` is on."""
+
+
+@dataclass(frozen=True, slots=True)
+class ReceiverStats:
+    """Counters since the receiver opened, and the current packet rate."""
+
+    received: int
+    accepted: int
+    dropped: dict[str, int]
+    """Drops by reason; every reason of ``DROP_REASONS`` is present."""
+    packet_rate_hz: float
+    """Accepted datagrams in the last second."""
+    last_t_recv_ns: int | None
+    """Receive time of the newest accepted datagram."""
+
+    @property
+    def dropped_total(self) -> int:
+        return sum(self.dropped.values())
+
+
+def _bind_error(host: str, port: int, exc: OSError) -> ConfigError:
+    where = f"UDP {host}:{port}"
+    if exc.errno == errno.EADDRINUSE:
+        return ConfigError(f"{where} is already in use: is another vrimit or hand-tracking receiver running?")
+    if exc.errno == errno.EADDRNOTAVAIL:
+        return ConfigError(f"cannot listen on {where}: that address is not one of this machine's")
+    if exc.errno == errno.EACCES:
+        return ConfigError(f"cannot listen on {where}: permission denied (ports below 1024 need privileges)")
+    return ConfigError(f"cannot listen on {where}: {exc.strerror or exc}")
+
+
+class UdpReceiver:
+    """Owns the UDP socket; ``drain()`` once per control tick. A context manager."""
+
+    def __init__(self, config: ReceiverConfig | None = None) -> None:
+        self.config = c = config or ReceiverConfig()
+        host = "127.0.0.1" if c.host == "localhost" else c.host
+        family = socket.AF_INET6 if ipaddress.ip_address(host).version == 6 else socket.AF_INET
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            sock.bind((host, c.port))
+        except OSError as exc:
+            sock.close()
+            raise _bind_error(host, c.port, exc) from None
+        sock.setblocking(False)
+        self.kernel_timestamps = False
+        """True when receive times come from the kernel (SO_TIMESTAMPNS), else from ``time.time_ns()``."""
+        if _SO_TIMESTAMPNS is not None:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                self.kernel_timestamps = True
+            except OSError:
+                pass
+        self._sock: socket.socket | None = sock
+        self.keep_raw = False
+        """Fill ``ReceiveBatch.raw`` (the recorder turns this on while recording)."""
+        exact = set()
+        networks = []
+        for source in c.allow_sources:
+            net = ipaddress.ip_network(source, strict=False)
+            if net.num_addresses == 1:
+                exact.add(str(net.network_address))
+            else:
+                networks.append(net)
+        self._allow_exact = frozenset(exact)
+        self._allow_networks = tuple(networks)
+        self._filter = bool(c.allow_sources)
+        self._reset_ns = int(c.seq_reset_after_s * 1e9)
+        self._seq: dict[tuple[object, str], tuple[int, int]] = {}
+        self._received = 0
+        self._accepted = 0
+        self._dropped = dict.fromkeys(DROP_REASONS, 0)
+        self._accept_times: deque[int] = deque(maxlen=_RATE_MAX_PER_S)
+        self._last_ns: int | None = None
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The bound (host, port): with port 0 in the config, the port the OS picked."""
+        host, port = self._open().getsockname()[:2]
+        return host, port
+
+    def fileno(self) -> int:
+        """The socket's descriptor, to wait on it with ``select`` when the caller wants to block."""
+        return self._open().fileno()
+
+    def _open(self) -> socket.socket:
+        if self._sock is None:
+            raise VrimitError("the UDP receiver is closed")
+        return self._sock
+
+    def _source_allowed(self, host: str) -> bool:
+        if host in self._allow_exact:
+            return True
+        addr = ipaddress.ip_address(host.partition("%")[0])  # strip an IPv6 zone id
+        # A dual-stack IPv6 socket reports IPv4 senders as ::ffff:a.b.c.d.
+        mapped = addr.ipv4_mapped if addr.version == 6 else None
+        if mapped is not None and str(mapped) in self._allow_exact:
+            return True
+        candidates = (addr,) if mapped is None else (addr, mapped)
+        return any(a in net for net in self._allow_networks for a in candidates)
+
+    def drain(self) -> ReceiveBatch:
+        """Read everything pending (up to ``max_datagrams_per_drain``): newest valid frame per hand."""
+        sock = self._open()
+        latest: dict[str, HandFrame] = {}
+        raw: list[tuple[int, bytes]] = []
+        dropped = self._dropped
+        key = self.config.key
+        for _ in range(self.config.max_datagrams_per_drain):
+            try:
+                data, ancillary, _flags, addr = sock.recvmsg(MAX_DATAGRAM_BYTES + 1, _ANC_BYTES)
+            except (BlockingIOError, InterruptedError):
+                break
+            t_ns = 0
+            for level, kind, payload in ancillary:
+                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) == _TIMESPEC.size:
+                    sec, nsec = _TIMESPEC.unpack(payload)
+                    t_ns = sec * 1_000_000_000 + nsec
+            if not t_ns:
+                t_ns = time.time_ns()
+            self._received += 1
+            if self._filter and not self._source_allowed(addr[0]):
+                dropped["source_not_allowed"] += 1
+                continue
+            try:
+                frame = decode(data, t_ns, key)
+            except DecodeError as exc:
+                dropped[exc.reason] += 1
+                continue
+            if frame.seq is not None and not self._fresh(addr[:2], frame.hand, frame.seq, t_ns):
+                dropped["stale_seq"] += 1
+                continue
+            self._accepted += 1
+            self._accept_times.append(t_ns)
+            self._last_ns = t_ns
+            latest[frame.hand] = frame
+            if self.keep_raw:
+                raw.append((t_ns, data))
+        return ReceiveBatch(latest, raw)
+
+    def _fresh(self, source: object, hand: str, seq: int, t_ns: int) -> bool:
+        """Per (source, hand): accept increasing seq; after silence or a big jump back, start afresh."""
+        stream = (source, hand)
+        last = self._seq.get(stream)
+        if last is not None:
+            last_seq, last_ns = last
+            if seq <= last_seq and t_ns - last_ns <= self._reset_ns and last_seq - seq < SEQ_RESTART_JUMP:
+                return False
+        elif len(self._seq) >= _SEQ_STATE_PRUNE_AT:
+            # Forgetting a stream silent for longer than the reset time changes nothing: it would restart anyway.
+            self._seq = {s: v for s, v in self._seq.items() if t_ns - v[1] <= self._reset_ns}
+        self._seq[stream] = (seq, t_ns)
+        return True
+
+    @property
+    def stats(self) -> ReceiverStats:
+        """Counters and the packet rate over the last second (cheap: called from the control loop)."""
+        times = self._accept_times
+        cutoff = time.time_ns() - RATE_WINDOW_NS
+        while times and times[0] < cutoff:
+            times.popleft()
+        return ReceiverStats(
+            received=self._received, accepted=self._accepted, dropped=dict(self._dropped),
+            packet_rate_hz=len(times) * 1e9 / RATE_WINDOW_NS, last_t_recv_ns=self._last_ns,
+        )
+
+    def close(self) -> None:
+        """Close the socket; further ``drain()`` calls raise ``VrimitError``."""
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+    def __enter__(self) -> UdpReceiver:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
