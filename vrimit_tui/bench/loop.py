@@ -55,14 +55,9 @@ def run(args: argparse.Namespace) -> dict:
     from vrimit_tui.engine.source import SyntheticSource
     from vrimit_tui.engine.telemetry import STAGES
     from vrimit_tui.hand.receiver import ReceiverConfig
-    from vrimit_tui.robot.ik import IKConfig
-    from vrimit_tui.robot.sim import SimConfig
 
     base = EngineConfig()
-    config = replace(
-        base, rate_hz=args.rate, receiver=ReceiverConfig(port=0),
-        ik=replace(IKConfig(), dt=1.0 / args.rate), sim=replace(SimConfig(), rate_hz=args.rate),
-    )
+    config = replace(base, rate_hz=args.rate, receiver=ReceiverConfig(port=0))
     n_windows = max(2, round(args.seconds / args.window))
     period_ns = round(1e9 / args.rate)
     eng_logs: list[RunLog] = []

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -54,7 +54,9 @@ class EngineConfig:
     smoother: SmootherConfig = field(default_factory=SmootherConfig)
     retarget: RetargetConfig = field(default_factory=lambda: RetargetConfig(fixed_quat_xyzw=TOP_DOWN_QUAT_XYZW))
     ik: IKConfig = field(default_factory=IKConfig)
+    """IK settings; its time step is always the engine's period."""
     sim: SimConfig = field(default_factory=SimConfig)
+    """Simulator settings; its rate is always the engine's rate."""
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
 
     def __post_init__(self) -> None:
@@ -79,8 +81,9 @@ class Engine:
         try:
             self.smoother = HandSmoother(c.smoother)
             self.retargeter = Retargeter(c.retarget)
-            self.ik = IKSolver(c.ik)
-            self.sim = Sim(c.sim)
+            # One physics step and one IK step per tick: both run at the engine's rate.
+            self.ik = IKSolver(replace(c.ik, dt_s=self.dt_s))
+            self.sim = Sim(replace(c.sim, rate_hz=c.rate_hz))
         except BaseException:
             self.receiver.close()
             raise
@@ -107,6 +110,7 @@ class Engine:
         self.q_rad = self.sim.q_rad()
         self._hold_here()
         self._engage_requested = False
+        self._operator_released = False
         self.tick_count = 0
         self.overruns = 0
         self.ik_faults = 0
@@ -155,12 +159,15 @@ class Engine:
         return np.concatenate([self.q_rad, self.sim.tcp_pose()[0]])
 
     def engage(self) -> None:
-        """Engage the clutch at the next tick the hand is tracked."""
+        """Engage the clutch at the next tick the hand is tracked (and resume auto-engage)."""
         self._engage_requested = True
+        self._operator_released = False
 
     def release(self) -> None:
-        """Release the clutch: the arm holds its current command."""
+        """Release the clutch: the arm holds its current command until the next ``engage``,
+        even with auto-engage on (the operator's release wins over the hand being tracked)."""
         self._engage_requested = False
+        self._operator_released = True
         self.retargeter.release()
 
     @property
@@ -191,8 +198,8 @@ class Engine:
 
         if self.retargeter.engaged and not hand.tracked:
             self.retargeter.release()
-            self._engage_requested = self._engage_requested or c.auto_engage
-        if hand.tracked and not self.retargeter.engaged and (c.auto_engage or self._engage_requested):
+        wants = self._engage_requested or (c.auto_engage and not self._operator_released)
+        if hand.tracked and not self.retargeter.engaged and wants:
             self.ik.reset(self.q_cmd_rad)
             tcp_pos, tcp_quat = self.ik.fk(self.q_cmd_rad)
             self.retargeter.engage(hand, tcp_pos, tcp_quat)

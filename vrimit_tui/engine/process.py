@@ -10,7 +10,6 @@ from __future__ import annotations
 import contextlib
 import multiprocessing as mp
 import signal
-from multiprocessing import resource_tracker
 from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
 from typing import Any
@@ -110,9 +109,8 @@ class EngineProcess:
 
 def _child_main(config: EngineConfig, shm_name: str, conn: Connection) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # With "spawn" the child shares the client's resource tracker, so attaching adds no second owner.
     shm = SharedMemory(name=shm_name)
-    # The client owns (and unlinks) the block; attaching must not register it a second time.
-    resource_tracker.unregister(shm._name, "shared_memory")
     try:
         engine = Engine(config, TelemetryBuffer(DROP_REASONS, shm.buf))
     except VrimitError as exc:

@@ -41,20 +41,11 @@ def build_config(args: argparse.Namespace):
     from dataclasses import replace
 
     from vrimit_tui.engine.engine import EngineConfig
-    from vrimit_tui.errors import ConfigError
+    from vrimit_tui.hand.protocol import read_key_file
     from vrimit_tui.hand.receiver import ReceiverConfig
-    from vrimit_tui.robot.ik import IKConfig
-    from vrimit_tui.robot.sim import SimConfig
     from vrimit_tui.smooth.kalman import SmootherConfig
 
-    key = None
-    if args.key_file is not None:
-        try:
-            key = args.key_file.read_bytes().strip()
-        except OSError as exc:
-            raise ConfigError(f"cannot read key file {args.key_file}: {exc.strerror}") from None
-        if len(key) < 16:
-            raise ConfigError(f"key file {args.key_file} must hold at least 16 bytes")
+    key = read_key_file(args.key_file) if args.key_file is not None else None
     base = EngineConfig()
     host, port = args.listen
     return EngineConfig(
@@ -64,8 +55,6 @@ def build_config(args: argparse.Namespace):
         receiver=ReceiverConfig(host=host, port=port, allow_sources=tuple(args.allow), key=key),
         smoother=replace(SmootherConfig(), lost_timeout_s=args.lost_timeout_ms / 1000.0),
         retarget=replace(base.retarget, scale=args.scale, orientation=args.orientation),
-        ik=replace(IKConfig(), dt=1.0 / args.rate),
-        sim=replace(SimConfig(), rate_hz=args.rate),
     )
 
 
