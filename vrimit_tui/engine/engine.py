@@ -48,8 +48,9 @@ class EngineConfig:
     """Which hand drives the arm."""
     auto_engage: bool = True
     """Engage the clutch whenever the hand is tracked (else only on an ``engage`` command)."""
-    publish_every: int = 2
-    """Publish the telemetry scalars every N ticks (the rings get every tick)."""
+    publish_period_s: float = 0.004
+    """Publish the telemetry scalars at most this often (the rings get every tick); 250 Hz is far
+    more than a 10–20 Hz UI reads, and each publish costs a forward-kinematics call."""
     receiver: ReceiverConfig = field(default_factory=ReceiverConfig)
     smoother: SmootherConfig = field(default_factory=SmootherConfig)
     retarget: RetargetConfig = field(default_factory=lambda: RetargetConfig(fixed_quat_xyzw=TOP_DOWN_QUAT_XYZW))
@@ -64,8 +65,8 @@ class EngineConfig:
             raise ConfigError(f"engine rate must be in [10, 2000] Hz, got {self.rate_hz}")
         if self.hand not in ("left", "right"):
             raise ConfigError(f"hand must be left or right, got {self.hand!r}")
-        if self.publish_every < 1:
-            raise ConfigError("publish_every must be >= 1")
+        if not 0.0 <= self.publish_period_s <= 1.0:
+            raise ConfigError(f"publish_period_s must be in [0, 1] s, got {self.publish_period_s}")
 
 
 class Engine:
@@ -77,6 +78,9 @@ class Engine:
         self.config = config or EngineConfig()
         c = self.config
         self.dt_s = 1.0 / c.rate_hz
+        self._publish_period_ns = round(c.publish_period_s * 1e9)
+        self._published_at_ns = 0
+        self._publishes = 0
         self.receiver = UdpReceiver(c.receiver)
         try:
             self.smoother = HandSmoother(c.smoother)
@@ -252,9 +256,12 @@ class Engine:
             self.log.add_tick(
                 stage_ns, total_ns, tick.due_ns if tick else t0, late_ns, tick.skipped if tick else 0,
             )
-        if self.tick_count % c.publish_every == 0:
+        if t6 - self._published_at_ns >= self._publish_period_ns:
+            self._published_at_ns = t6
             self._publish()
-        self._last_publish_ns = perf() - t6
+            self._last_publish_ns = perf() - t6
+        else:
+            self._last_publish_ns = 0
         self.tick_count += 1
 
     def _publish(self) -> None:
@@ -273,7 +280,8 @@ class Engine:
             slots_total=schedule.slots_total if schedule else self.tick_count,
             slots_skipped=schedule.slots_skipped if schedule else 0,
         )
-        if self.tick_count % (self.config.publish_every * 50) == 0:
+        self._publishes += 1
+        if self._publishes % 25 == 0:  # drop counters change rarely: ~10 Hz is plenty
             self.telemetry.publish_drops(stats.dropped)
 
     # -- the loop ------------------------------------------------------------------------------
@@ -290,6 +298,7 @@ class Engine:
             if between_ticks is not None and between_ticks():
                 break
         self._publish()
+        self.telemetry.publish_drops(self.receiver.stats.dropped)
         self.telemetry.publish(running=0.0)
 
     def summary(self) -> dict[str, object]:

@@ -7,6 +7,7 @@ So engaging or re-engaging never moves the arm, and the operator can re-centre t
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -108,21 +109,22 @@ class Retargeter:
     def gripper_opening(self, hand: HandState) -> float:
         """Pinch distance → opening in [0, 1], latched closed below ``grasp_close_m`` until ``grasp_release_m``."""
         c = self.config
-        d = float(np.linalg.norm(hand.thumb_tip_m - hand.index_tip_m))
+        d = math.dist(hand.thumb_tip_m, hand.index_tip_m)
         if self._latched_closed and d > c.grasp_release_m:
             self._latched_closed = False
         elif not self._latched_closed and d < c.grasp_close_m:
             self._latched_closed = True
         if self._latched_closed:
             return 0.0
-        return float(np.clip((d - c.pinch_closed_m) / (c.pinch_open_m - c.pinch_closed_m), 0.0, 1.0))
+        return min(1.0, max(0.0, (d - c.pinch_closed_m) / (c.pinch_open_m - c.pinch_closed_m)))
 
     def step(self, hand: HandState) -> EETarget:
         """The target for this tick: relative hand motion while engaged, else the held pose."""
         if not (self._engaged and hand.tracked):
             return self._hold
         delta_base = self._R @ (hand.wrist_m - self._hand_anchor_m)
-        pos = np.clip(self._tcp_anchor_m + self.config.scale * delta_base, self._lo, self._hi)
+        # minimum/maximum: np.clip costs several µs on a 3-vector, and this runs every tick.
+        pos = np.minimum(np.maximum(self._tcp_anchor_m + self.config.scale * delta_base, self._lo), self._hi)
         quat = self._tcp_anchor_quat
         if (
             self.config.orientation == "follow_wrist"
