@@ -191,11 +191,12 @@ def _tracking(args: argparse.Namespace, kind: str) -> dict:
 
 def _grasp(args: argparse.Namespace) -> dict:
     """Close on a 4 cm, 100 g cube on the table, lift it 23 cm, and time the physics while holding it."""
-    import pybullet as pb
-
+    from vrimit_tui.robot.bullet import pybullet_module
     from vrimit_tui.robot.ik import IKConfig, IKSolver
     from vrimit_tui.robot.model import TOP_DOWN_QUAT_XYZW
     from vrimit_tui.robot.sim import TABLE_TOP_Z_M, Sim, SimConfig
+
+    pb = pybullet_module()
 
     half, rate = 0.02, args.rate
     ik = IKSolver(IKConfig(dt_s=1.0 / rate))

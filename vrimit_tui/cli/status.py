@@ -21,11 +21,11 @@ def status_table(t: Telemetry) -> Table:
         "[green]hand tracked[/]" if t.tracked else "[red]hand lost[/]"
     )
     table.add_row("clutch", state)
-    table.add_row("q [rad]", _vec(t.q_rad))
-    table.add_row("q_cmd [rad]", _vec(t.q_cmd_rad))
+    table.add_row(r"q \[rad]", _vec(t.q_rad))
+    table.add_row(r"q_cmd \[rad]", _vec(t.q_cmd_rad))
     table.add_row("gripper", f"cmd {t.gripper_cmd:.2f}  measured {t.gripper_open:.2f}")
-    table.add_row("TCP [m]", _vec(t.tcp_pos_m))
-    table.add_row("target [m]", _vec(t.target_pos_m))
+    table.add_row(r"TCP \[m]", _vec(t.tcp_pos_m))
+    table.add_row(r"target \[m]", _vec(t.target_pos_m))
     err_mm = 1000.0 * float(np.linalg.norm(t.tcp_pos_m - t.target_pos_m))
     table.add_row("TCP error", f"{err_mm:.1f} mm")
     period = t.period_us[t.period_us > 0]
@@ -33,7 +33,7 @@ def status_table(t: Telemetry) -> Table:
     table.add_row("loop", f"{rate:.0f} Hz (set {t.rate_hz:.0f})  on time {100 * t.on_time_fraction:.1f}%  "
                   f"skipped {t.slots_skipped}  overruns {t.overruns}")
     p50, p99 = t.stage_percentiles(50), t.stage_percentiles(99)
-    table.add_row("compute [µs]", "  ".join(f"{k} {p50[k]:.0f}/{p99[k]:.0f}" for k in p50))
+    table.add_row(r"compute \[µs] p50/p99", "  ".join(f"{k} {p50[k]:.0f}/{p99[k]:.0f}" for k in p50))
     lat = t.latency_us
     lat_text = "–"
     if lat.size:

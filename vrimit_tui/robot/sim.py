@@ -15,6 +15,7 @@ from types import TracebackType
 import numpy as np
 
 from vrimit_tui.errors import ConfigError, RobotError
+from vrimit_tui.robot.bullet import pybullet_module
 from vrimit_tui.robot.model import (
     ARM_JOINTS,
     GRIPPER_JOINTS,
@@ -108,8 +109,7 @@ class Sim:
     """One PyBullet DIRECT world with the xArm6 + gripper fixed at the origin (and a table)."""
 
     def __init__(self, config: SimConfig | None = None) -> None:
-        import pybullet
-
+        pybullet = pybullet_module()
         self.config = config if config is not None else SimConfig()
         self._pb = pybullet
         self.client_id: int = pybullet.connect(pybullet.DIRECT)
