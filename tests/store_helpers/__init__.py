@@ -1,0 +1,1 @@
+"""Helpers of the store tests: deterministic episodes and the subprocess the kill tests SIGKILL."""

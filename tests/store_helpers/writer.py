@@ -1,0 +1,112 @@
+"""A store writer for the kill tests: ``python -m store_helpers.writer MODE STORE [N]``, run from tests/.
+
+Modes ``save-loop`` and ``compact-loop`` write until killed and print one line per committed
+step (flushed), so the parent knows what must survive. ``crash-POINT`` opens a prepared store
+and SIGKILLs itself at one exact point of a save or a compact, by wrapping the store function
+that runs next.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+from pathlib import Path
+
+from store_helpers.episodes import make_episode
+from vrimit_tui.store import fsio
+from vrimit_tui.store import store as store_mod
+from vrimit_tui.store.store import DemoStore
+
+
+def say(line: str) -> None:
+    sys.stdout.write(line + "\n")
+    sys.stdout.flush()
+
+
+def die() -> None:
+    os.kill(os.getpid(), signal.SIGKILL)
+
+
+def next_seed(store: DemoStore) -> int:
+    return max((i.seed or 0 for i in store.episodes()), default=0) + 1
+
+
+def save_loop(store: DemoStore) -> None:
+    seed = next_seed(store)
+    say("ready")
+    while True:
+        episode_id = store.append_episode(make_episode(seed))
+        say(f"saved {episode_id} {seed}")
+        seed += 1
+
+
+def compact_loop(store: DemoStore) -> None:
+    seed = next_seed(store)
+    say("ready")
+    while True:
+        ids = [store.append_episode(make_episode(seed + k)) for k in range(3)]
+        seed += 3
+        store.discard(ids[1])
+        say(f"discarded {ids[1]}")
+        say("compact-start")
+        report = store.compact()
+        say(f"compacted {report.generation}")
+
+
+def arm(point: str) -> None:
+    """Replace the function that runs right after ``point`` by a SIGKILL of this process."""
+    if point == "after-rows":
+        store_mod.DemoStore._write_pending = lambda self, *a, **k: die()  # type: ignore[method-assign]
+    elif point == "after-pending":
+        store_mod.DemoStore._write_commit = lambda self, *a, **k: die()  # type: ignore[method-assign]
+    elif point == "after-commit":
+        store_mod.DemoStore._sync_mirrors = lambda self, *a, **k: die()  # type: ignore[method-assign]
+    elif point == "compact-before-swap":
+        fsio.exchange_dirs = lambda a, b: die()  # type: ignore[assignment]
+    elif point == "compact-after-swap":
+        real = fsio.exchange_dirs
+
+        def swap_then_die(a: Path, b: Path) -> bool:
+            real(a, b)
+            die()
+            return True
+
+        fsio.exchange_dirs = swap_then_die  # type: ignore[assignment]
+    elif point in ("compact-fallback-between", "compact-fallback-ok"):
+        fsio.exchange_dirs = lambda a, b: False  # type: ignore[assignment]
+        real_rename = os.rename
+
+        def rename(src: object, dst: object) -> None:
+            if point == "compact-fallback-between" and str(src).endswith(".vrimit-compact"):
+                die()
+            real_rename(src, dst)  # type: ignore[arg-type]
+
+        store_mod.os.rename = rename  # type: ignore[assignment]
+    else:
+        raise SystemExit(f"unknown crash point {point}")
+
+
+def main() -> None:
+    mode, path = sys.argv[1], Path(sys.argv[2])
+    store = DemoStore.open(path, writable=True, create=True, unfinished="keep")
+    if mode == "save-loop":
+        save_loop(store)
+    elif mode == "compact-loop":
+        compact_loop(store)
+    elif mode.startswith("crash-"):
+        point = mode.removeprefix("crash-")
+        seed = next_seed(store)
+        say("ready")
+        arm(point)
+        if point.startswith("compact"):
+            store.compact()
+        else:
+            store.append_episode(make_episode(seed))
+        say("survived")
+    else:
+        raise SystemExit(f"unknown mode {mode}")
+
+
+if __name__ == "__main__":
+    main()

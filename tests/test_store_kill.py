@@ -1,0 +1,198 @@
+"""Nothing saved is ever lost: real writer processes are SIGKILLed mid-save and mid-compact.
+
+Each run reopens the store afterwards and checks every episode it holds against the seed it was
+generated from, that every episode the writer reported as saved is there, and that a plain zarr
+reader sees a consistent ReplayBuffer layout again.
+"""
+
+from __future__ import annotations
+
+import os
+import random
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import pytest
+import zarr
+from store_helpers.episodes import make_episode, same_data
+
+from vrimit_tui.errors import StoreError
+from vrimit_tui.store.errors import StoreLockedError, UnfinishedSaveError
+from vrimit_tui.store.store import DemoStore
+
+TESTS = Path(__file__).resolve().parent
+
+
+def spawn(mode: str, path: Path) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "store_helpers.writer", mode, str(path)], cwd=TESTS, stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True,
+    )
+
+
+def expect_line(proc: subprocess.Popen[str], word: str) -> str:
+    line = proc.stdout.readline() if proc.stdout else ""
+    if not line.startswith(word):
+        proc.kill()
+        raise AssertionError(f"writer said {line!r}, expected {word!r}; stderr: {proc.communicate()[1][-2000:]}")
+    return line
+
+
+def check_intact(store: DemoStore) -> list[str]:
+    """Every episode matches its seed, and a plain zarr reader sees consistent ends; returns the ids."""
+    for info in store.episodes():
+        assert same_data(store.get_episode(info.id), make_episode(info.seed)) == [], info.id
+    ids = [i.id for i in store.episodes()]
+    root = zarr.open_group(str(store.path), mode="r")
+    ends = root["meta/episode_ends"][:]
+    assert len(ends) == len(ids)
+    if len(ids):
+        for key in ("state", "action", "t_s", "lost"):
+            assert root["data"][key].shape[0] == ends[-1]
+        assert root["traj/t_ns"].shape[0] == root["traj/episode_ends"][-1]
+    assert not [p for p in store.path.parent.iterdir() if p.name.startswith(f".{store.path.name}.")]
+    return ids
+
+
+def test_kill_at_every_step_of_a_save_and_of_a_compact(tmp_path: Path) -> None:
+    template = tmp_path / "template.zarr"
+    with DemoStore.create(template) as store:
+        for seed in (1, 2, 3):
+            store.append_episode(make_episode(seed))
+        store.discard("ep-00002")
+    points = {p: p for p in ("after-rows", "after-pending", "after-commit", "compact-before-swap",
+                             "compact-after-swap", "compact-fallback-between", "compact-fallback-ok")}
+    points["after-pending-2"] = "after-pending"
+    runs = {}
+    for name, point in points.items():
+        path = tmp_path / "runs" / f"{name}.zarr"
+        path.parent.mkdir(exist_ok=True)
+        shutil.copytree(template, path)
+        runs[name] = (path, spawn(f"crash-{point}", path))
+    for point, (_path, proc) in runs.items():
+        out, err = proc.communicate(timeout=60)
+        expected = 0 if point == "compact-fallback-ok" else -signal.SIGKILL
+        assert proc.returncode == expected, f"{point}: rc {proc.returncode}\n{out}\n{err[-2000:]}"
+        assert out.startswith("ready")
+
+    def reopen(point: str, **kwargs: object) -> DemoStore:
+        return DemoStore.open(runs[point][0], writable=True, **kwargs)
+
+    # Killed after the rows were written, before they were marked complete: the save is dropped.
+    with DemoStore.open(runs["after-rows"][0]) as reader:
+        assert [i.seed for i in reader.episodes(status=None)] == [1, 2, 3], "readers see committed episodes only"
+    with reopen("after-rows") as store:
+        assert any("removed an incomplete save (12 pairs)" in n for n in store.notices)
+        assert check_intact(store) == ["ep-00001", "ep-00002", "ep-00003"]
+        assert store.append_episode(make_episode(9)) == "ep-00004"
+
+    # Killed with the rows complete but not committed: offered for recovery, or discarded.
+    with DemoStore.open(runs["after-pending"][0]) as reader:
+        assert reader.unfinished is not None and len(reader.episodes()) == 3
+    with reopen("after-pending") as store:
+        assert store.unfinished is not None and store.unfinished.id == "ep-00004"
+        with pytest.raises(UnfinishedSaveError, match="recover it"):
+            store.append_episode(make_episode(9))
+        assert store.recover_unfinished() == "ep-00004"
+        assert check_intact(store)[-1] == "ep-00004"
+    with reopen("after-pending-2", unfinished="discard") as store:
+        assert store.unfinished is None and any("discarded the unfinished save" in n for n in store.notices)
+        assert check_intact(store) == ["ep-00001", "ep-00002", "ep-00003"]
+        assert store.append_episode(make_episode(9)) == "ep-00004"
+
+    # Killed after the commit, before the episode_ends mirrors: the episode is saved, mirrors rebuilt.
+    with reopen("after-commit") as store:
+        assert any("rebuilt the episode_ends" in n for n in store.notices)
+        assert check_intact(store) == ["ep-00001", "ep-00002", "ep-00003", "ep-00004"]
+
+    # Compaction killed before the swap: the old store is untouched, the half copy removed.
+    with reopen("compact-before-swap") as store:
+        assert check_intact(store) == ["ep-00001", "ep-00002", "ep-00003"] and store.generation == 0
+    # ... right after the atomic swap: the new store is in place, the old one removed on open.
+    with reopen("compact-after-swap") as store:
+        assert check_intact(store) == ["ep-00001", "ep-00003"] and store.generation == 1
+    # Without an atomic exchange, killed between the two renames: the next writer finishes the swap.
+    with pytest.raises(StoreError, match="mid-compaction"):
+        DemoStore.open(runs["compact-fallback-between"][0])
+    with reopen("compact-fallback-between") as store:
+        assert any("finished a compaction" in n for n in store.notices)
+        assert check_intact(store) == ["ep-00001", "ep-00003"] and store.generation == 1
+    with reopen("compact-fallback-ok") as store:
+        assert check_intact(store) == ["ep-00001", "ep-00003"] and store.notices == []
+
+
+def _save_kills(path: Path, rng: random.Random, rounds: int) -> int:
+    """Kill a save loop at random moments; returns how many episodes the store ends with."""
+    reported: set[str] = set()
+    for _ in range(rounds):
+        proc = spawn("save-loop", path)
+        expect_line(proc, "ready")
+        time.sleep(rng.uniform(0.05, 0.35))
+        proc.send_signal(signal.SIGKILL)
+        out, _err = proc.communicate(timeout=30)
+        reported |= {line.split()[1] for line in out.splitlines() if line.startswith("saved")}
+        with DemoStore.open(path, writable=True, unfinished="recover") as store:
+            ids = check_intact(store)
+        assert reported <= set(ids), f"lost saved episodes {reported - set(ids)}"
+    return len(ids)
+
+
+def _compact_kills(path: Path, rng: random.Random, rounds: int) -> int:
+    """Kill a compact loop at random moments inside ``compact``; returns how many kills hit one."""
+    survivors: set[str] = set()
+    hits = 0
+    duration = 0.3
+    for k in range(rounds):
+        proc = spawn("compact-loop", path)
+        expect_line(proc, "ready")
+        if k == 0:
+            # Let one compaction finish, to learn how long one takes on this machine.
+            expect_line(proc, "discarded")
+            expect_line(proc, "compact-start")
+            started = time.monotonic()
+            expect_line(proc, "compacted")
+            duration = time.monotonic() - started
+        expect_line(proc, "discarded")
+        expect_line(proc, "compact-start")
+        time.sleep(rng.uniform(0.0, 0.9 * duration))
+        proc.send_signal(signal.SIGKILL)
+        out, _err = proc.communicate(timeout=30)
+        hits += "compacted" not in out
+        with DemoStore.open(path, writable=True, unfinished="recover") as store:
+            ids = check_intact(store)
+            kept = {i.id for i in store.episodes(status="kept")}
+        assert survivors <= set(ids), f"lost kept episodes {survivors - set(ids)}"
+        survivors = kept
+    return hits
+
+
+def test_sigkill_at_random_moments_never_loses_a_saved_episode(tmp_path: Path) -> None:
+    rng = random.Random(20240607)
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        saves = pool.submit(_save_kills, tmp_path / "saves.zarr", random.Random(rng.random()), 3)
+        compacts = pool.submit(_compact_kills, tmp_path / "compacts.zarr", random.Random(rng.random()), 3)
+        assert saves.result() > 0
+        assert compacts.result() >= 1, "no kill landed inside a compaction"
+
+
+def test_the_lock_names_the_writer_process_and_dies_with_it(tmp_path: Path) -> None:
+    path = tmp_path / "s.zarr"
+    proc = spawn("save-loop", path)
+    try:
+        expect_line(proc, "ready")
+        with pytest.raises(StoreLockedError, match=rf"pid {proc.pid} on .*writer.py save-loop"):
+            DemoStore.open(path, writable=True)
+        with DemoStore.open(path) as reader:
+            assert reader.writer() is not None and reader.writer().pid == proc.pid
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.communicate(timeout=30)
+    # kill -9 released the flock: no stale lock file to clean up by hand.
+    with DemoStore.open(path, writable=True, unfinished="recover") as store:
+        assert store.writer().pid == os.getpid()
+        check_intact(store)

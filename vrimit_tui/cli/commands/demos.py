@@ -1,0 +1,306 @@
+"""``vrimit demos``: list, show, label, discard, restore, compact, export, replay and recover demos.
+
+Read-only actions (list, show, replay) take no lock and run beside a recording engine; the
+others take the store's writer lock and say who holds it when they cannot.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import ctypes
+import json
+import os
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+from vrimit_tui.cli.args import float_in, int_in
+from vrimit_tui.store.layout import DEFAULT_STORE_PATH
+
+NAME = "demos"
+HELP = "list, show, label, discard, restore, compact, export or replay recorded demos"
+
+_SUCCESS = ("yes", "no", "unknown")
+
+
+def _store_arg(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--store", type=Path, default=DEFAULT_STORE_PATH, metavar="PATH",
+                        help=f"demo store directory (default {DEFAULT_STORE_PATH})")
+
+
+def _filter_args(parser: argparse.ArgumentParser, status_default: str | None) -> None:
+    parser.add_argument("--task", help="only episodes of this task")
+    parser.add_argument("--status", choices=("kept", "discarded", "all"), default=status_default or "all",
+                        help=f"only kept or discarded episodes (default {status_default or 'all'})")
+    parser.add_argument("--label", help="only episodes with exactly this label")
+    parser.add_argument("--success", choices=_SUCCESS, help="only successful / failed / unjudged episodes")
+    parser.add_argument("--source", choices=("operator", "synthetic", "augmented"), help="only this source")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sub = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
+
+    p = sub.add_parser("list", help="a table of the episodes", description="List the episodes of a demo store.")
+    _store_arg(p)
+    _filter_args(p, None)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+    p = sub.add_parser("show", help="metadata and a plot of one episode",
+                       description="Show an episode's metadata and a terminal plot of its joint trajectories.")
+    _store_arg(p)
+    p.add_argument("id", help="episode id, e.g. ep-00012")
+    p.add_argument("--no-plot", action="store_true", help="metadata only")
+    p.add_argument("--width", type=int_in(40, 400, "width"), default=100, help="plot width [characters] (100)")
+    p.add_argument("--height", type=int_in(8, 100, "height"), default=22, help="plot height [lines] (22)")
+    p.add_argument("--json", action="store_true", help="print the metadata as one JSON object")
+
+    p = sub.add_parser("label", help="set an episode's label (and success)",
+                       description="Set the operator label of an episode, optionally its success.")
+    _store_arg(p)
+    p.add_argument("id")
+    p.add_argument("text", metavar="LABEL", help='the label ("" clears it)')
+    p.add_argument("--success", choices=_SUCCESS, help="also record whether the demo succeeded")
+    p.add_argument("--json", action="store_true")
+
+    for action, what in (("discard", "mark episodes discarded (compact drops them)"),
+                         ("restore", "mark discarded episodes kept again")):
+        p = sub.add_parser(action, help=what, description=what[0].upper() + what[1:] + ".")
+        _store_arg(p)
+        p.add_argument("ids", nargs="+", metavar="ID")
+        p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("compact", help="drop discarded episodes for good",
+                       description="Rewrite the store without its discarded episodes (atomic swap).")
+    _store_arg(p)
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("export", help="write a new store holding a selection",
+                       description="Write the selected episodes into a new store (never overwrites).")
+    _store_arg(p)
+    p.add_argument("--to", type=Path, required=True, metavar="DEST", help="the new store's directory")
+    p.add_argument("--ids", nargs="+", metavar="ID", help="only these episodes")
+    _filter_args(p, "kept")
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("replay", help="drive a saved episode through the simulator",
+                       description="Replay an episode's commanded joints in PyBullet; report the TCP path.")
+    _store_arg(p)
+    p.add_argument("id")
+    p.add_argument("--sim-rate", type=float_in(50, 10_000, "sim rate"), default=500.0, metavar="HZ",
+                   help="physics rate [Hz] (500)")
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("recover", help="recover (or discard) a save a crashed writer left unfinished",
+                       description="Commit the complete save a killed writer left, or drop it with --discard.")
+    _store_arg(p)
+    p.add_argument("--discard", action="store_true", help="drop the unfinished save instead")
+    p.add_argument("--json", action="store_true")
+
+
+def _status(value: str) -> str | None:
+    return None if value == "all" else value
+
+
+def _emit(args: argparse.Namespace, obj: dict[str, Any], text: str) -> None:
+    print(json.dumps(obj) if args.json else text)
+
+
+def _notices(store: Any) -> None:
+    for notice in store.notices:
+        print(f"vrimit: note: {notice}", file=sys.stderr)
+
+
+def _row(info: Any) -> list[str]:
+    q = info.quality
+    ok = {True: "yes", False: "no", None: "-"}[info.success]
+    jerk = "-" if q.jerk_rms_rad_s3 is None else f"{q.jerk_rms_rad_s3:.3g}"
+    return [info.id, info.task, info.status, ok, info.label or "-", info.source, info.created[:19].replace("T", " "),
+            f"{info.duration_s:.1f}", str(info.n_pairs), f"{q.path_length_rad:.2f}", jerk,
+            f"{100 * q.idle_fraction:.0f}%", f"{q.lost_s:.2f}"]
+
+
+_HEADER = ["ID", "TASK", "STATUS", "OK", "LABEL", "SOURCE", "CREATED (UTC)", "DUR_S", "PAIRS", "PATH_RAD",
+           "JERK", "IDLE", "LOST_S"]
+
+
+def _table(rows: list[list[str]]) -> str:
+    widths = [max(len(r[i]) for r in [_HEADER, *rows]) for i in range(len(_HEADER))]
+    return "\n".join("  ".join(c.ljust(w) for c, w in zip(r, widths, strict=True)).rstrip() for r in [_HEADER, *rows])
+
+
+def _list(args: argparse.Namespace) -> int:
+    from vrimit_tui.store.store import DemoStore
+
+    with DemoStore.open(args.store) as store:
+        _notices(store)
+        infos = store.episodes(task=args.task, status=_status(args.status), label=args.label, success=args.success,
+                               source=args.source)
+        every = store.episodes()
+        writer = store.writer()
+    kept = sum(1 for i in every if i.status == "kept")
+    summary = f"{len(infos)} of {len(every)} episodes shown ({kept} kept, {len(every) - kept} discarded)"
+    if writer is not None:
+        summary += f"; being written by {writer.describe()}"
+    if args.json:
+        print(json.dumps({"store": str(args.store), "episodes": [i.to_json() for i in infos], "total": len(every),
+                          "kept": kept, "writer": writer.to_json() if writer else None}))
+    else:
+        print(_table([_row(i) for i in infos]) if infos else "no episodes match")
+        print(summary)
+    return 0
+
+
+def _describe(info: Any, schema: Any) -> str:
+    q = info.quality
+    lines = [
+        f"episode   {info.id} (index {info.index})", f"task      {info.task}", f"status    {info.status}",
+        f"success   {info.success}", f"label     {info.label or '-'}", f"operator  {info.operator or '-'}",
+        f"source    {info.source}", f"created   {info.created}", f"seed      {info.seed}",
+        f"duration  {info.duration_s:.3f} s", f"pairs     {info.n_pairs} at {info.demo_rate_hz:g} Hz",
+        f"ticks     {info.n_ticks} (full-rate trajectory)",
+        f"raw       {info.n_packets} datagrams, {info.n_raw_bytes} bytes",
+        f"state     {', '.join(schema.state_names)}", f"action    {', '.join(schema.action_names)}",
+        f"quality   path {q.path_length_rad:.3f} rad, jerk "
+        + ("-" if q.jerk_rms_rad_s3 is None else f"{q.jerk_rms_rad_s3:.3g} rad/s³")
+        + f", idle {100 * q.idle_fraction:.1f}%, hand lost {q.lost_s:.2f} s ({q.lost_pairs} pairs flagged)",
+    ]
+    return "\n".join(lines)
+
+
+def _show(args: argparse.Namespace) -> int:
+    from vrimit_tui.store.plot import plot_joints
+    from vrimit_tui.store.store import DemoStore
+
+    with DemoStore.open(args.store) as store:
+        _notices(store)
+        info = store.info(args.id)
+        schema = store.schema
+        if args.json:
+            print(json.dumps({**info.to_json(), **schema.to_json()}))
+            return 0
+        print(_describe(info, schema))
+        if not args.no_plot:
+            episode = store.get_episode(args.id, with_raw=False)
+            print()
+            print(plot_joints(episode, width=args.width, height=args.height, color=sys.stdout.isatty()))
+    return 0
+
+
+def _parse_success(value: str | None) -> bool | None:
+    return {"yes": True, "no": False, "unknown": None}[value] if value is not None else None
+
+
+def _label(args: argparse.Namespace) -> int:
+    from vrimit_tui.store.store import DemoStore
+
+    with DemoStore.open(args.store, writable=True) as store:
+        _notices(store)
+        info = store.label(args.id, args.text)
+        if args.success is not None:
+            info = store.set_success(args.id, _parse_success(args.success))
+    _emit(args, info.to_json(), f"{info.id}: label {info.label!r}, success {info.success}")
+    return 0
+
+
+def _mark(args: argparse.Namespace) -> int:
+    from vrimit_tui.store.store import DemoStore
+
+    with DemoStore.open(args.store, writable=True) as store:
+        _notices(store)
+        for episode_id in args.ids:
+            store.info(episode_id)
+        infos = [store.discard(i) if args.action == "discard" else store.restore(i) for i in args.ids]
+    done = "discarded" if args.action == "discard" else "restored"
+    _emit(args, {done: [i.id for i in infos]}, "\n".join(f"{done} {i.id}" for i in infos))
+    return 0
+
+
+def _compact(args: argparse.Namespace) -> int:
+    from vrimit_tui.store.store import DemoStore
+
+    with DemoStore.open(args.store, writable=True) as store:
+        _notices(store)
+        report = store.compact()
+    text = (f"dropped {len(report.dropped_ids)} discarded episode(s), kept {report.kept}; "
+            f"{report.bytes_before / 1e6:.1f} MB → {report.bytes_after / 1e6:.1f} MB")
+    _emit(args, report.to_json(), text if report.dropped_ids else f"nothing to drop ({report.kept} kept)")
+    return 0
+
+
+def _export(args: argparse.Namespace) -> int:
+    from vrimit_tui.store.store import DemoStore
+
+    with DemoStore.open(args.store) as store:
+        _notices(store)
+        ids = store.export(args.to, ids=args.ids, task=args.task, status=_status(args.status), label=args.label,
+                           success=args.success, source=args.source)
+    _emit(args, {"dest": str(args.to), "exported": ids}, f"exported {len(ids)} episode(s) to {args.to}")
+    return 0
+
+
+@contextlib.contextmanager
+def _stdout_to_stderr() -> Iterator[None]:
+    """Send what C libraries print on stdout (PyBullet's banner) to stderr, so --json stays clean."""
+    sys.stdout.flush()
+    libc = ctypes.CDLL(None)
+    saved = os.dup(1)
+    os.dup2(2, 1)
+    try:
+        yield
+    finally:
+        libc.fflush(None)
+        os.dup2(saved, 1)
+        os.close(saved)
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from vrimit_tui.robot.sim import SimConfig
+    from vrimit_tui.store.replay import replay_episode
+    from vrimit_tui.store.store import DemoStore
+
+    with DemoStore.open(args.store) as store:
+        _notices(store)
+        episode = store.get_episode(args.id, with_raw=False)
+    with _stdout_to_stderr():
+        result = replay_episode(episode, SimConfig(rate_hz=args.sim_rate))
+    out = {"id": args.id, **result.to_json()}
+    tracking = "" if result.tracking_max_rad is None else (
+        f"\ntracking vs recorded q: max {result.tracking_max_rad:.4f} rad, rms {result.tracking_rms_rad:.4f} rad")
+    text = (f"{args.id}: replayed {result.steps} steps ({result.duration_s:.2f} s) from its {result.source}\n"
+            f"TCP {_fmt(result.tcp_start_m)} → {_fmt(result.tcp_final_m)} m, path {result.tcp_path_m:.3f} m\n"
+            f"final q {_fmt(result.q_final_rad)} rad, gripper {result.gripper_final:.2f}" + tracking)
+    _emit(args, out, text)
+    return 0
+
+
+def _fmt(values: tuple[float, ...]) -> str:
+    return "(" + ", ".join(f"{v:.3f}" for v in values) + ")"
+
+
+def _recover(args: argparse.Namespace) -> int:
+    from vrimit_tui.store.store import DemoStore
+
+    with DemoStore.open(args.store, writable=True) as store:
+        _notices(store)
+        if store.unfinished is None:
+            _emit(args, {"recovered": None, "discarded": None}, "no unfinished save: nothing to do")
+            return 0
+        what = store.unfinished.describe()
+        if args.discard:
+            unfinished_id = store.unfinished.id
+            store.discard_unfinished()
+            _emit(args, {"recovered": None, "discarded": unfinished_id}, f"discarded the unfinished save of {what}")
+        else:
+            episode_id = store.recover_unfinished()
+            _emit(args, {"recovered": episode_id, "discarded": None}, f"recovered {what}")
+    return 0
+
+
+_ACTIONS = {"list": _list, "show": _show, "label": _label, "discard": _mark, "restore": _mark,
+            "compact": _compact, "export": _export, "replay": _replay, "recover": _recover}
+
+
+def run(args: argparse.Namespace) -> int:
+    return _ACTIONS[args.action](args)

@@ -1,0 +1,53 @@
+"""Errors of the demo store and the recorder, each with a message an operator can act on."""
+
+from __future__ import annotations
+
+from vrimit_tui.errors import StoreError, VrimitError
+
+
+class StoreLockedError(StoreError):
+    """Another process holds the store's writer lock."""
+
+    title = "Demo store is busy"
+
+
+class StoreCorruptError(StoreError):
+    """The store's files contradict each other or cannot be parsed; nothing is changed."""
+
+    title = "Demo store is damaged"
+
+
+class ForeignDirectoryError(StoreError):
+    """The path exists but is not a vrimit demo store; it is never written to."""
+
+    title = "Not a demo store"
+
+
+class SchemaMismatchError(StoreError):
+    """An episode's state or action fields differ from the ones the store holds."""
+
+    title = "Episode does not fit this store"
+
+
+class UnknownEpisodeError(StoreError):
+    """No episode with the given id."""
+
+    title = "No such episode"
+
+
+class EpisodeError(StoreError):
+    """An episode's arrays are malformed (shape, dtype, NaN, out of range); it was not saved."""
+
+    title = "Episode rejected"
+
+
+class UnfinishedSaveError(StoreError):
+    """A complete but uncommitted save from a crashed writer waits to be recovered or discarded."""
+
+    title = "Unfinished save found"
+
+
+class RecorderError(VrimitError):
+    """A recorder command that does not fit its state (save with nothing recorded, ...)."""
+
+    title = "Recorder error"

@@ -1,0 +1,265 @@
+"""The episode recorder the engine calls every control tick: pure numpy, no per-tick allocation.
+
+It keeps the full-rate joint trajectory in preallocated buffers that grow by doubling, samples
+the paper's state-action pairs on the tick times at the demo rate, and keeps the raw datagrams.
+Pair k is (s_k, a_k) with a_k = (q_cmd, gripper_cmd) at sample k + 1, so the last sample, which
+has no successor, is dropped. A pair whose span saw a lost hand is flagged, never filled in.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from array import array
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from vrimit_tui.errors import ConfigError
+from vrimit_tui.store.episode import SOURCES, Episode, Source, check_names, check_text
+from vrimit_tui.store.errors import EpisodeError, RecorderError
+
+if TYPE_CHECKING:
+    from vrimit_tui.store.store import DemoStore
+
+_NEVER_NS = -(1 << 62)
+
+
+@dataclass(frozen=True, slots=True)
+class RecorderConfig:
+    """Demo sampling and buffer sizes."""
+
+    demo_rate_hz: float = 10.0
+    """Rate of the state-action pairs [Hz]; 10 Hz gives the paper's 32–78 pairs per demo."""
+    max_duration_s: float = 600.0
+    """A recording stops itself after this long [s], so a forgotten one cannot eat the memory."""
+    initial_ticks: int = 8192
+    """Full-rate rows preallocated per episode (the buffers double when full)."""
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.demo_rate_hz) and 0.1 <= self.demo_rate_hz <= 1000.0):
+            raise ConfigError(f"recorder demo_rate_hz must be in [0.1, 1000], got {self.demo_rate_hz}")
+        if not (math.isfinite(self.max_duration_s) and 1.0 <= self.max_duration_s <= 86_400.0):
+            raise ConfigError(f"recorder max_duration_s must be in [1, 86400], got {self.max_duration_s}")
+        if not 16 <= self.initial_ticks <= 10_000_000:
+            raise ConfigError(f"recorder initial_ticks must be in [16, 1e7], got {self.initial_ticks}")
+
+
+class EpisodeRecorder:
+    """Owns the in-progress episode: ``start`` → ``on_tick``/``on_packets`` → ``stop`` → ``save``/``discard``."""
+
+    def __init__(self, config: RecorderConfig | None = None) -> None:
+        self.config = config or RecorderConfig()
+        self._period_ns = round(1e9 / self.config.demo_rate_hz)
+        self._max_ns = round(self.config.max_duration_s * 1e9)
+        self._recording = False
+        self._has_episode = False
+        self.stopped_reason = ""
+        """Why the last recording ended by itself ("" after a ``stop`` call)."""
+        self._alloc(6, 9, self.config.initial_ticks)
+        self._reset_counters()
+
+    def _alloc(self, n_joints: int, n_state: int, ticks: int) -> None:
+        self._nj, self._ns = n_joints, n_state
+        self._cap = ticks
+        self._t = np.zeros(ticks, np.int64)
+        self._q = np.zeros((ticks, n_joints))
+        self._qc = np.zeros((ticks, n_joints))
+        self._g = np.zeros(ticks)
+        self._lost = np.zeros(ticks, bool)
+        kcap = 1024
+        self._kcap = kcap
+        self._s_state = np.zeros((kcap, n_state))
+        self._s_tick = np.zeros(kcap, np.int64)
+        self._pair_lost = np.zeros(kcap, bool)
+
+    def _reset_counters(self) -> None:
+        self._n = 0
+        self._k = 0
+        self._next_ns = _NEVER_NS
+        self._t0_ns = 0
+        self._lost_acc = False
+        self._raw = bytearray()
+        self._raw_ends = array("q")
+        self._raw_t = array("q")
+
+    # -- commands ------------------------------------------------------------------------------
+    def start(
+        self, task: str, state_names: Sequence[str], action_names: Sequence[str], operator: str = "",
+        source: Source = "operator", seed: int | None = None,
+    ) -> None:
+        """Begin a new episode. ``action_names`` are the joint targets then the gripper opening."""
+        if self._recording:
+            raise RecorderError("a recording is already running: stop and save or discard it first")
+        if self._has_episode:
+            raise RecorderError("an unsaved episode is in memory: save or discard it first")
+        try:
+            check_text(task, "task", empty_ok=False)
+            check_text(operator, "operator")
+            states = check_names(state_names, "state_names", 1)
+            actions = check_names(action_names, "action_names", 2)
+        except EpisodeError as exc:
+            raise RecorderError(exc.message) from None
+        if source not in SOURCES:
+            raise RecorderError(f"source must be one of {', '.join(SOURCES)}, got {source!r}")
+        if seed is not None and not isinstance(seed, int):
+            raise RecorderError(f"seed must be an integer or None, got {seed!r}")
+        if (len(actions) - 1, len(states)) != (self._nj, self._ns):
+            self._alloc(len(actions) - 1, len(states), self._cap)
+        self._reset_counters()
+        self._task, self._state_names, self._action_names = task, states, actions
+        self._operator, self._source, self._seed = operator, source, seed
+        self._created_unix_s = time.time()
+        self.stopped_reason = ""
+        self._recording = True
+        self._has_episode = True
+
+    def on_tick(
+        self, t_ns: int, q_rad: np.ndarray, q_cmd_rad: np.ndarray, gripper_cmd: float, state: np.ndarray, lost: bool,
+    ) -> None:
+        """Record one control tick (call it every tick while recording; a no-op otherwise)."""
+        if not self._recording:
+            return
+        i = self._n
+        if i == self._cap:
+            self._grow_ticks()
+        self._t[i] = t_ns
+        self._q[i] = q_rad
+        self._qc[i] = q_cmd_rad
+        self._g[i] = gripper_cmd
+        self._lost[i] = lost
+        self._n = i + 1
+        if lost:
+            self._lost_acc = True
+        if t_ns >= self._next_ns:
+            self._sample(i, t_ns, state, lost)
+
+    def _sample(self, i: int, t_ns: int, state: np.ndarray, lost: bool) -> None:
+        k = self._k
+        if k == 0:
+            self._t0_ns = t_ns
+            self._next_ns = t_ns
+        elif t_ns - self._t0_ns > self._max_ns:
+            self._recording = False
+            self.stopped_reason = f"reached max_duration_s = {self.config.max_duration_s:g} s"
+            return
+        if k == self._kcap:
+            self._grow_samples()
+        self._s_state[k] = state
+        self._s_tick[k] = i
+        if k > 0:
+            # Pair k-1 spans the ticks of samples k-1..k; the shared tick counts for both pairs.
+            self._pair_lost[k - 1] = self._lost_acc
+        self._lost_acc = lost
+        self._k = k + 1
+        self._next_ns += self._period_ns
+        if self._next_ns <= t_ns:
+            # The loop stalled past whole demo periods: stay on the grid, one sample now.
+            self._next_ns += ((t_ns - self._next_ns) // self._period_ns + 1) * self._period_ns
+
+    def _grow_ticks(self) -> None:
+        cap = self._cap * 2
+        for name in ("_t", "_q", "_qc", "_g", "_lost"):
+            old = getattr(self, name)
+            new = np.zeros((cap, *old.shape[1:]), old.dtype)
+            new[: self._cap] = old
+            setattr(self, name, new)
+        self._cap = cap
+
+    def _grow_samples(self) -> None:
+        cap = self._kcap * 2
+        for name in ("_s_state", "_s_tick", "_pair_lost"):
+            old = getattr(self, name)
+            new = np.zeros((cap, *old.shape[1:]), old.dtype)
+            new[: self._kcap] = old
+            setattr(self, name, new)
+        self._kcap = cap
+
+    def on_packets(self, raw: list[tuple[int, bytes]]) -> None:
+        """Keep the accepted datagrams ``(t_recv_ns, bytes)`` exactly as received."""
+        if not self._recording:
+            return
+        for t_recv_ns, data in raw:
+            self._raw += data
+            self._raw_ends.append(len(self._raw))
+            self._raw_t.append(t_recv_ns)
+
+    def stop(self) -> None:
+        """Stop sampling; the episode stays in memory for ``save`` or ``discard``."""
+        self._recording = False
+
+    def discard(self) -> None:
+        """Forget the in-progress episode (the buffers are kept for the next one)."""
+        self._recording = False
+        self._has_episode = False
+        self._reset_counters()
+
+    def episode(self, success: bool | None = None, label: str = "") -> Episode:
+        """The recorded episode as an ``Episode`` (copies; the recorder keeps its buffers)."""
+        if not self._has_episode:
+            raise RecorderError("nothing recorded: start a recording first")
+        k, n, nj = self._k, self._n, self._nj
+        if k < 2:
+            raise RecorderError(
+                f"the recording has {k} demo sample(s); a state-action pair needs two "
+                f"(record at least {2 / self.config.demo_rate_hz:g} s)"
+            )
+        ticks = self._s_tick[:k]
+        action = np.empty((k - 1, nj + 1), np.float32)
+        action[:, :nj] = self._qc[ticks[1:]]
+        action[:, nj] = self._g[ticks[1:]]
+        return Episode(
+            task=self._task, state_names=self._state_names, action_names=self._action_names,
+            state=self._s_state[: k - 1].astype(np.float32),
+            action=action,
+            t_s=(self._t[ticks[: k - 1]] - self._t0_ns).astype(np.float64) * 1e-9,
+            lost=self._pair_lost[: k - 1].copy(),
+            traj_t_ns=self._t[:n].copy(),
+            traj_q_rad=self._q[:n].astype(np.float32),
+            traj_q_cmd_rad=self._qc[:n].astype(np.float32),
+            traj_gripper_cmd=self._g[:n].astype(np.float32),
+            traj_lost=self._lost[:n].copy(),
+            raw_bytes=np.frombuffer(bytes(self._raw), np.uint8),
+            raw_ends=np.frombuffer(self._raw_ends.tobytes(), np.int64).copy(),
+            raw_t_recv_ns=np.frombuffer(self._raw_t.tobytes(), np.int64).copy(),
+            operator=self._operator, source=self._source, success=success, label=label, seed=self._seed,
+            demo_rate_hz=self.config.demo_rate_hz, created_unix_s=self._created_unix_s,
+        )
+
+    def save(self, store: DemoStore, success: bool | None = None, label: str = "") -> str:
+        """Stop, write the episode to ``store`` and return its id. On failure it stays in memory."""
+        self._recording = False
+        episode_id = store.append_episode(self.episode(success=success, label=label))
+        self.discard()
+        return episode_id
+
+    # -- state ---------------------------------------------------------------------------------
+    @property
+    def is_recording(self) -> bool:
+        return self._recording
+
+    @property
+    def has_episode(self) -> bool:
+        """True from ``start`` until ``save`` or ``discard``."""
+        return self._has_episode
+
+    @property
+    def pair_count(self) -> int:
+        """State-action pairs completed so far (samples − 1)."""
+        return max(0, self._k - 1)
+
+    @property
+    def tick_count(self) -> int:
+        return self._n
+
+    @property
+    def duration_s(self) -> float:
+        """Recorded time from the first to the last tick [s]."""
+        return float(self._t[self._n - 1] - self._t[0]) * 1e-9 if self._n else 0.0
+
+    @property
+    def next_sample_ns(self) -> int:
+        """Tick time at or after which the next demo sample is taken (the state is used only then)."""
+        return self._next_ns
