@@ -218,3 +218,29 @@ def test_bad_engine_arguments_exit_2_with_a_message(args, message) -> None:
     assert out.returncode == 2, out.stdout + out.stderr
     assert message in out.stderr
     assert "Traceback" not in out.stderr
+
+
+def test_engine_process_records_and_saves_a_demo(tmp_path) -> None:
+    from vrimit_tui.store.store import DemoStore
+
+    config = replace(EngineConfig(), receiver=ReceiverConfig(port=0))
+    store_path = tmp_path / "demos.zarr"
+    path = WaypointPath([Waypoint(tuple(START), duration_s=0.0, hold_s=0.5),
+                         Waypoint(tuple(FORWARD_10CM), duration_s=1.5, hold_s=30.0)], start_pos_m=START)
+    with EngineProcess(config) as proc, sender_for(proc.address, path):
+        deadline = time.monotonic() + 10.0
+        while not proc.snapshot().engaged and time.monotonic() < deadline:
+            time.sleep(0.05)
+        proc.command("record_start", operator="tester")
+        time.sleep(2.5)
+        snap = proc.snapshot()
+        assert snap.recording and snap.pair_count >= 15
+        pairs = proc.command("record_stop")
+        episode_id = proc.command("save", store=str(store_path), label="first")
+    with DemoStore.open(store_path) as store:
+        (info,) = store.episodes()
+        assert info.id == episode_id and info.label == "first" and info.task == "free"
+        ep = store.get_episode(episode_id)
+        assert ep.state.shape == (pairs, 9) and ep.action.shape == (pairs, 7)
+        # The arm moved forward while recording: the recorded joint targets changed.
+        assert np.ptp(ep.action[:, 0]) > 0.01 or np.ptp(ep.action[:, 1]) > 0.01

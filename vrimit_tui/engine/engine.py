@@ -95,6 +95,7 @@ class Engine:
         if task is not None:
             task.build(self.sim)
         self.recorder = EpisodeRecorder(c.recorder)
+        self._sample_state = np.zeros(0)
         self.telemetry = telemetry or TelemetryBuffer(DROP_REASONS)
         self.log: RunLog | None = None
         self._schedule: RateSchedule | None = None
@@ -238,8 +239,11 @@ class Engine:
         if self.recorder.is_recording:
             if batch.raw:
                 self.recorder.on_packets(batch.raw)
+            t_ns = time.time_ns()
+            if t_ns >= self.recorder.next_sample_ns:  # the state is only read on demo-rate samples
+                self._sample_state = self._state()
             self.recorder.on_tick(
-                time.time_ns(), self.q_rad, self.q_cmd_rad, self.gripper_cmd, self._state(), not hand.tracked,
+                t_ns, self.q_rad, self.q_cmd_rad, self.gripper_cmd, self._sample_state, not hand.tracked,
             )
         t6 = perf()
 

@@ -16,13 +16,13 @@ from typing import Any
 
 from vrimit_tui.engine.engine import Engine, EngineConfig
 from vrimit_tui.engine.telemetry import Telemetry, TelemetryBuffer
-from vrimit_tui.errors import ConfigError, RobotError, VrimitError
+from vrimit_tui.errors import ConfigError, RobotError, StoreError, VrimitError
 from vrimit_tui.hand.protocol import DROP_REASONS
 
 POLL_EVERY_TICKS = 10
 """Commands are picked up every N ticks (10 ms at 1 kHz): a pipe poll is a syscall."""
 
-_ERRORS: dict[str, type[VrimitError]] = {"ConfigError": ConfigError, "RobotError": RobotError}
+_ERRORS: dict[str, type[VrimitError]] = {"ConfigError": ConfigError, "RobotError": RobotError, "StoreError": StoreError}
 
 
 class EngineProcess:
@@ -66,7 +66,9 @@ class EngineProcess:
         return self._telemetry.snapshot()
 
     def command(self, name: str, timeout_s: float = 5.0, **kwargs: Any) -> Any:
-        """Send one command (``engage``, ``release``, ``reset``, ``summary``…) and return its reply."""
+        """Send one command and return its reply: ``engage``, ``release``, ``reset``, ``reset_episode(seed)``,
+        ``record_start(operator, source)``, ``record_stop``, ``save(store, success, label)`` → episode id,
+        ``discard``, ``summary``."""
         if self._conn is None or self._proc is None or not self._proc.is_alive():
             raise RobotError("the engine is not running")
         self._conn.send((name, kwargs))
@@ -145,6 +147,16 @@ class _Commands:
             return True  # the client is gone: stop, never run unattended
         return False
 
+    def _save(self, kwargs: dict[str, Any]) -> str:
+        """Open the store just for this save, so other tools (``vrimit demos label``) can write between saves.
+
+        A save takes tens of ms; the loop skips those ticks (the simulated arm simply holds still).
+        """
+        from vrimit_tui.store.store import DemoStore
+
+        with DemoStore.open(kwargs["store"], writable=True, create=True) as store:
+            return self.engine.save_recording(store, success=kwargs.get("success"), label=str(kwargs.get("label", "")))
+
     def _handle(self, name: str, kwargs: dict[str, Any]) -> tuple[str, Any]:
         e = self.engine
         try:
@@ -159,6 +171,22 @@ class _Commands:
                 return "ok", None
             if name == "summary":
                 return "ok", e.summary()
+            if name == "reset_episode":
+                e.reset_episode(int(kwargs.get("seed", 0)))
+                return "ok", None
+            if name == "record_start":
+                e.start_recording(
+                    operator=str(kwargs.get("operator", "")), source=str(kwargs.get("source", "operator")),
+                )
+                return "ok", None
+            if name == "record_stop":
+                e.stop_recording()
+                return "ok", e.recorder.pair_count
+            if name == "discard":
+                e.discard_recording()
+                return "ok", None
+            if name == "save":
+                return "ok", self._save(kwargs)
             return "error", ("ConfigError", f"unknown engine command {name!r}")
         except VrimitError as exc:
             return "error", (type(exc).__name__, exc.message)
