@@ -206,7 +206,7 @@ def test_port_in_use_is_a_config_error() -> None:
 
 
 def test_drain_cap_stats_and_close(client: socket.socket) -> None:
-    rx = receiver(max_datagrams_per_drain=3)
+    rx = receiver(max_datagrams_per_drain=3, drain_budget_s=1.0)
     stats = rx.stats
     assert (stats.received, stats.accepted, stats.packet_rate_hz, stats.last_t_recv_ns) == (0, 0, 0.0, None)
     assert set(stats.dropped) == set(DROP_REASONS) and not any(stats.dropped.values())
@@ -220,6 +220,16 @@ def test_drain_cap_stats_and_close(client: socket.socket) -> None:
     rx.close()
     with pytest.raises(VrimitError, match="closed"):
         rx.drain()
+
+
+def test_drain_time_budget_leaves_the_rest_for_the_next_tick(client: socket.socket) -> None:
+    rx = receiver(drain_budget_s=1e-9)
+    send_all(client, rx, [encode_json(frame(seq)) for seq in range(1, 4)])
+    select.select([rx], [], [], 1.0)
+    time.sleep(0.01)
+    assert [rx.drain().latest["right"].seq for _ in range(3)] == [1, 2, 3]  # one per drain, none lost
+    assert rx.drain().latest == {}
+    rx.close()
 
 
 # -- the sender -----------------------------------------------------------------------------------

@@ -34,6 +34,10 @@ _TIMESPEC = struct.Struct("@ll")
 _ANC_BYTES = socket.CMSG_SPACE(_TIMESPEC.size)
 
 
+RECV_BUFFER_BYTES: Final = 64 * 1024
+"""Requested SO_RCVBUF (Linux doubles it for bookkeeping)."""
+
+
 @dataclass(frozen=True, slots=True)
 class ReceiverConfig:
     """Where to listen and whom to trust."""
@@ -48,6 +52,9 @@ class ReceiverConfig:
     """Shared HMAC-SHA256 key: when set, only signed binary datagrams are accepted."""
     max_datagrams_per_drain: int = 256
     """Cap on datagrams read by one ``drain()``, so a flood cannot stall a control tick."""
+    drain_budget_s: float = 0.0003
+    """Stop reading once a ``drain()`` has spent this long [s]; the rest waits for the next tick.
+    A flood of packets that take long to reject (big JSON) then costs each tick at most this."""
     seq_reset_after_s: float = 1.0
     """After this much silence a stream's sequence numbers start afresh (sender restart)."""
 
@@ -70,6 +77,8 @@ class ReceiverConfig:
             raise ConfigError(f"the receiver key must be at least {MIN_KEY_BYTES} bytes")
         if type(self.max_datagrams_per_drain) is not int or self.max_datagrams_per_drain < 1:
             raise ConfigError(f"max_datagrams_per_drain must be an integer >= 1, got {self.max_datagrams_per_drain!r}")
+        if not (math.isfinite(self.drain_budget_s) and self.drain_budget_s > 0):
+            raise ConfigError(f"drain_budget_s must be a finite number > 0, got {self.drain_budget_s}")
         if not (math.isfinite(self.seq_reset_after_s) and self.seq_reset_after_s > 0):
             raise ConfigError(f"seq_reset_after_s must be a finite number > 0, got {self.seq_reset_after_s}")
         if not loopback and not self.allow_sources and self.key is None:
@@ -132,6 +141,9 @@ class UdpReceiver:
             sock.close()
             raise _bind_error(host, c.port, exc) from None
         sock.setblocking(False)
+        # A small kernel buffer bounds the backlog a flood can queue in front of the newest valid sample
+        # (latest wins anyway); it still holds ~50 JSON hand samples, half a second at 90 Hz.
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECV_BUFFER_BYTES)
         self.kernel_timestamps = False
         """True when receive times come from the kernel (SO_TIMESTAMPNS), else from ``time.time_ns()``."""
         if _SO_TIMESTAMPNS is not None:
@@ -143,6 +155,7 @@ class UdpReceiver:
         self._sock: socket.socket | None = sock
         self.keep_raw = False
         """Fill ``ReceiveBatch.raw`` (the recorder turns this on while recording)."""
+        self._budget_ns = round(c.drain_budget_s * 1e9)
         exact = set()
         networks = []
         for source in c.allow_sources:
@@ -189,13 +202,17 @@ class UdpReceiver:
         return any(a in net for net in self._allow_networks for a in candidates)
 
     def drain(self) -> ReceiveBatch:
-        """Read everything pending (up to ``max_datagrams_per_drain``): newest valid frame per hand."""
+        """Read what is pending (up to ``max_datagrams_per_drain`` or ``drain_budget_s``): newest valid
+        frame per hand."""
         sock = self._open()
         latest: dict[str, HandFrame] = {}
         raw: list[tuple[int, bytes]] = []
         dropped = self._dropped
         key = self.config.key
-        for _ in range(self.config.max_datagrams_per_drain):
+        give_up_ns = time.perf_counter_ns() + self._budget_ns
+        for k in range(self.config.max_datagrams_per_drain):
+            if k and time.perf_counter_ns() > give_up_ns:  # always read one: progress under any load
+                break
             try:
                 data, ancillary, _flags, addr = sock.recvmsg(MAX_DATAGRAM_BYTES + 1, _ANC_BYTES)
             except (BlockingIOError, InterruptedError):
