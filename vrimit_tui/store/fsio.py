@@ -13,6 +13,7 @@ import errno
 import fcntl
 import json
 import os
+import shutil
 import socket
 import sys
 import time
@@ -74,9 +75,14 @@ def atomic_write_bytes(path: Path, data: bytes, *, durable: bool) -> None:
         fsync_path(path.parent)
 
 
+def dumps(obj: Any) -> str:
+    """Compact strict JSON (no NaN), the encoding of every attribute file the store writes."""
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False)
+
+
 def write_json(path: Path, obj: Any, *, durable: bool) -> None:
     """Atomically write ``obj`` as JSON (zarr's own attribute format, so zarr readers see it)."""
-    atomic_write_bytes(path, json.dumps(obj, separators=(",", ":"), allow_nan=False).encode(), durable=durable)
+    atomic_write_bytes(path, dumps(obj).encode(), durable=durable)
 
 
 def read_json(path: Path) -> Any | None:
@@ -89,6 +95,29 @@ def read_json(path: Path) -> Any | None:
         return json.loads(text)
     except (json.JSONDecodeError, UnicodeDecodeError) as exc:
         raise StoreCorruptError(f"{path} is not valid JSON ({exc}); the store is damaged") from None
+
+
+def fsync_tree(path: Path) -> None:
+    """Flush every file and directory under ``path``."""
+    for root, _dirs, files in os.walk(path):
+        for name in files:
+            fsync_path(Path(root) / name)
+        fsync_path(Path(root))
+
+
+def remove_tree(path: Path) -> None:
+    """Delete the directory ``path`` and everything in it, if it is there."""
+    shutil.rmtree(path, ignore_errors=True)
+
+
+def dir_bytes(path: Path) -> int:
+    """Bytes the files under ``path`` take (files vanishing meanwhile are skipped)."""
+    total = 0
+    for root, _dirs, files in os.walk(path):
+        for name in files:
+            with contextlib.suppress(OSError):
+                total += os.stat(os.path.join(root, name)).st_size
+    return total
 
 
 _AT_FDCWD = -100

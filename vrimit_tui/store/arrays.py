@@ -1,0 +1,226 @@
+"""The zarr layer of the demo store: creating the groups and arrays, and moving rows in and out.
+
+zarr is imported inside the functions only, so modules that just list a store never load it.
+Rows go through zarr's asynchronous API so the arrays of one save proceed concurrently.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import functools
+import os
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from vrimit_tui.store import fsio
+from vrimit_tui.store.commit import Ends, Schema, new_marker
+from vrimit_tui.store.episode import Episode, EpisodeInfo
+from vrimit_tui.store.errors import StoreCorruptError
+from vrimit_tui.store.layout import ARRAYS, COMMIT_KEY, GROUPS, MARKER_KEY, MIRRORS, WRITER_KEY, ArraySpec
+from vrimit_tui.store.options import StoreOptions
+
+if TYPE_CHECKING:
+    from zarr import AsyncArray
+
+
+def zsync(coro: Any) -> Any:
+    """Run a zarr coroutine on zarr's own event loop (what zarr's synchronous API does)."""
+    from zarr.core.sync import sync
+
+    return sync(coro)
+
+
+def column_count(spec: ArraySpec, schema: Schema) -> int | None:
+    """The column count of ``spec`` under ``schema``; None for a one-dimensional array."""
+    if spec.cols == "state":
+        return len(schema.state_names)
+    if spec.cols == "action":
+        return len(schema.action_names)
+    if spec.cols == "joints":
+        return schema.n_joints
+    return None
+
+
+def _compressor() -> Any:
+    import numcodecs
+
+    # lz4 with byte shuffle: ~GB/s on floats, so a save stays well inside its time budget.
+    return numcodecs.Blosc(cname="lz4", clevel=5, shuffle=numcodecs.Blosc.SHUFFLE)
+
+
+def init_layout(path: Path, *, generation: int, commit: dict[str, Any], created: str, durable: bool,
+                options: StoreOptions) -> None:
+    """Create the empty groups, the ``episode_ends`` mirrors and the vrimit attributes in a new directory."""
+    import zarr
+    from zarr.storage import LocalStore
+
+    path.mkdir()
+    zstore = LocalStore(path)
+    root = zarr.open_group(zstore, mode="w-", zarr_format=2)
+    for group in GROUPS:
+        root.create_group(group)
+    for key, _space in MIRRORS:
+        zarr.create_array(zstore, name=key, shape=(0,), chunks=(options.ends_chunk,), dtype="int64",
+                          compressors=None, zarr_format=2)
+    fsio.write_json(path / "data" / ".zattrs", {}, durable=False)
+    fsio.write_json(path / "meta" / ".zattrs", {COMMIT_KEY: commit}, durable=False)
+    root_attrs = {MARKER_KEY: new_marker(generation, created), WRITER_KEY: fsio.Holder.me().to_json()}
+    fsio.write_json(path / ".zattrs", root_attrs, durable=False)
+    if durable:
+        fsio.fsync_tree(path)
+
+
+def create_episode_arrays(path: Path, schema: Schema, options: StoreOptions) -> None:
+    """Create (or replace) the empty episode arrays, their widths and column names taken from ``schema``."""
+    import zarr
+    from zarr.storage import LocalStore
+
+    zstore = LocalStore(path)
+    names = {"state": list(schema.state_names), "action": list(schema.action_names)}
+    for spec in ARRAYS:
+        cols = column_count(spec, schema)
+        rows = options.chunk_rows(spec.space)
+        attributes = {"names": names[spec.cols]} if spec.cols in names else {}
+        zarr.create_array(
+            zstore, name=spec.key, shape=(0,) if cols is None else (0, cols),
+            chunks=(rows,) if cols is None else (rows, cols), dtype=spec.dtype, compressors=_compressor(),
+            zarr_format=2, attributes=attributes, overwrite=True,
+        )
+
+
+@functools.cache
+def _array_store_class() -> type:
+    """zarr's LocalStore, minus rewrites of unchanged attribute files.
+
+    A resize rewrites ``.zattrs`` with the same bytes as ``.zarray``'s companion; every rewrite is
+    a temp file + rename, which on ext4 costs ~0.2 ms, a tenth of a save over the 15 arrays.
+    """
+    from zarr.storage import LocalStore
+
+    class ArrayStore(LocalStore):
+        async def set(self, key: str, value: Any) -> None:
+            if key.endswith(".zattrs"):
+                try:
+                    if (self.root / key).read_bytes() == value.to_bytes():
+                        return
+                except FileNotFoundError:
+                    pass
+            await super().set(key, value)
+
+    return ArrayStore
+
+
+async def open_arrays(path: Path, keys: Sequence[str], read_only: bool) -> dict[str, AsyncArray]:
+    """Open the arrays ``keys`` of the store at ``path``, all at once."""
+    from zarr.api.asynchronous import open_array
+
+    zstore = _array_store_class()(path, read_only=read_only)
+    mode = "r" if read_only else "r+"
+    # Writing every chunk, even an all-zero one, spares zarr a full compare per chunk, and keeps
+    # "a chunk file exists for every written row range" true (what the fsync after a save relies on).
+    arrays = await asyncio.gather(*(open_array(store=zstore, path=k, zarr_format=2, mode=mode) for k in keys))
+    return {k: a.with_config({"write_empty_chunks": True}) for k, a in zip(keys, arrays, strict=True)}
+
+
+async def append_rows(arrays: dict[str, AsyncArray], writes: Sequence[tuple[str, int, np.ndarray]]) -> None:
+    """Grow each array and write its new rows; the arrays proceed concurrently."""
+
+    async def one(key: str, start: int, rows: np.ndarray) -> None:
+        arr = arrays[key]
+        if arr.shape[0] != start + len(rows):
+            await arr.resize((start + len(rows), *arr.shape[1:]), delete_outside_chunks=arr.shape[0] > start)
+        await arr.setitem(slice(start, start + len(rows)), rows)
+
+    await asyncio.gather(*(one(*w) for w in writes))
+
+
+async def read_rows(arrays: dict[str, AsyncArray], reads: Sequence[tuple[str, int, int]]) -> list[np.ndarray]:
+    """Rows ``[start, end)`` of each ``(key, start, end)``, read concurrently."""
+    return list(await asyncio.gather(*(arrays[k].getitem(slice(a, b)) for k, a, b in reads)))
+
+
+async def resize(arrays: dict[str, AsyncArray], rows: dict[str, int]) -> None:
+    """Cut (or grow) each array ``key`` to ``rows[key]`` rows."""
+    await asyncio.gather(*(arrays[k].resize((n, *arrays[k].shape[1:])) for k, n in rows.items()))
+
+
+def episode_blocks(ep: Episode, starts: Ends) -> dict[str, np.ndarray]:
+    """The rows ``ep`` adds to each array, for a save whose rows start at ``starts``."""
+    return {
+        "data/state": ep.state, "data/action": ep.action, "data/t_s": ep.t_s, "data/lost": ep.lost,
+        "traj/t_ns": ep.traj_t_ns, "traj/q_rad": ep.traj_q_rad, "traj/q_cmd_rad": ep.traj_q_cmd_rad,  # type: ignore[dict-item]
+        "traj/gripper_cmd": ep.traj_gripper_cmd, "traj/lost": ep.traj_lost, "raw/bytes": ep.raw_bytes,
+        "raw/packet_ends": ep.raw_ends + starts[3], "raw/t_recv_ns": ep.raw_t_recv_ns,
+    }
+
+
+def assemble_episode(info: EpisodeInfo, rec: dict[str, Any], schema: Schema, path: Path,
+                     reads: list[tuple[str, int, int]], got: list[np.ndarray]) -> Episode:
+    """The Episode ``info`` (commit record ``rec``) from the rows ``got`` for the non-empty ``reads``."""
+    rows: dict[str, np.ndarray] = {}
+    it = iter(got)
+    for key, a, b in reads:
+        rows[key] = next(it) if b > a else np.zeros((0,), np.dtype(next(s.dtype for s in ARRAYS if s.key == key)))
+        if rows[key].shape[0] != b - a:
+            raise StoreCorruptError(f"{path}: {key} is shorter than the saved episodes; the store is damaged")
+    nj = schema.n_joints
+    has_traj = "traj/t_ns" in rows and info.n_ticks > 0
+    return Episode(
+        task=info.task, state_names=schema.state_names, action_names=schema.action_names,
+        state=rows["data/state"], action=rows["data/action"], t_s=rows["data/t_s"], lost=rows["data/lost"],
+        traj_t_ns=rows.get("traj/t_ns", np.zeros(0, np.int64)),
+        traj_q_rad=rows["traj/q_rad"].reshape(-1, nj) if has_traj else None,
+        traj_q_cmd_rad=rows["traj/q_cmd_rad"].reshape(-1, nj) if has_traj else None,
+        traj_gripper_cmd=rows.get("traj/gripper_cmd", np.zeros(0, np.float32)),
+        traj_lost=rows.get("traj/lost", np.zeros(0, bool)),
+        raw_bytes=rows.get("raw/bytes", np.zeros(0, np.uint8)),
+        raw_ends=rows["raw/packet_ends"] - info.spans.raw_bytes[0] if "raw/packet_ends" in rows
+        else np.zeros(0, np.int64),
+        raw_t_recv_ns=rows.get("raw/t_recv_ns", np.zeros(0, np.int64)),
+        operator=info.operator, source=info.source, success=info.success, label=info.label, seed=info.seed,
+        demo_rate_hz=info.demo_rate_hz, created_unix_s=float(rec.get("created_unix_s") or 0.0), id=info.id,
+        status=info.status,
+    )
+
+
+def flush_rows(path: Path, options: StoreOptions, writes: list[tuple[str, int, np.ndarray]]) -> None:
+    """Flush the files a save wrote: one syncfs where Linux has it, else fsync each file."""
+    if fsio.sync_filesystem(path):
+        return
+    for key, start, rows in writes:
+        _fsync_rows(path, options, key, start, start + len(rows))
+
+
+def _fsync_rows(path: Path, options: StoreOptions, key: str, start: int, end: int) -> None:
+    spec = next(s for s in ARRAYS if s.key == key)
+    c = options.chunk_rows(spec.space)
+    suffix = "" if spec.cols is None else ".0"
+    folder = path / key
+    for i in range(start // c, (end - 1) // c + 1):
+        # zarr skips chunks that are all fill value, so a chunk file may rightly be absent.
+        with contextlib.suppress(FileNotFoundError):
+            fsio.fsync_path(folder / f"{i}{suffix}")
+    fsio.fsync_path(folder / ".zarray")
+    fsio.fsync_path(folder)
+
+
+def remove_temp_files(path: Path) -> int:
+    """Delete the temporary files (ours and zarr's ``.partial``) an interrupted write left; returns how many."""
+    count = 0
+    dirs = [path] + [path / g for g in GROUPS]
+    dirs += [path / k for k, _s in MIRRORS] + [path / s.key for s in ARRAYS]
+    for d in dirs:
+        try:
+            entries = list(os.scandir(d))
+        except (FileNotFoundError, NotADirectoryError):
+            continue
+        for entry in entries:
+            if entry.name.endswith((fsio.TMP_SUFFIX, ".partial")) and entry.is_file():
+                with contextlib.suppress(FileNotFoundError):
+                    os.unlink(entry.path)
+                    count += 1
+    return count
