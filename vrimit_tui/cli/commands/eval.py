@@ -1,0 +1,65 @@
+"""``vrimit eval``: closed-loop rollouts of a policy on a task, success rate with a 95 % Wilson interval."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+
+from vrimit_tui.cli.args import float_in, int_in
+
+NAME = "eval"
+HELP = "evaluate a policy (checkpoint, 'expert' or 'random') by closed-loop rollouts in the simulator"
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--policy", required=True, metavar="CKPT",
+                        help="checkpoint written by `vrimit train`, or a built-in: expert, random")
+    parser.add_argument("--task", required=True, choices=("reach", "pick_place"), help="task to evaluate on")
+    parser.add_argument("--episodes", type=int_in(1, 100_000, "episodes"), default=100, help="rollouts (100)")
+    parser.add_argument("--seed", type=int_in(0, None, "seed"), default=0,
+                        help="rollout i uses seed 1000000 + seed + i: never a demo's seed (0)")
+    parser.add_argument("--workers", type=int_in(1, 64, "workers"), default=None,
+                        help="worker processes (default: one per core)")
+    parser.add_argument("--rate", type=float_in(50, 2000, "rate"), default=500.0, help="control (physics) rate [Hz]")
+    parser.add_argument("--demo-rate", type=float_in(1, 100, "demo rate"), default=10.0,
+                        help="policy rate [Hz]: each action is held for 1/demo-rate s (10)")
+    parser.add_argument("--time-limit", type=float_in(0.1, 600, "time limit"), default=None,
+                        help="episode time limit [s] (default: the task's)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+
+
+def run(args: argparse.Namespace) -> int:
+    from vrimit_tui.evaluation.parallel import default_workers, run_episodes, summarize
+    from vrimit_tui.evaluation.policies import check_policy_spec
+    from vrimit_tui.evaluation.rollout import RolloutConfig
+    from vrimit_tui.evaluation.seeds import eval_seeds
+
+    check_policy_spec(args.policy)
+    config = RolloutConfig(demo_rate_hz=args.demo_rate, control_rate_hz=args.rate, time_limit_s=args.time_limit)
+    seeds = eval_seeds(args.seed, args.episodes)
+    workers = min(args.workers or default_workers(), args.episodes)
+
+    def progress(done: int, total: int) -> None:
+        if not args.json and (done == total or done % 10 == 0):
+            print(f"  {done}/{total} episodes", file=sys.stderr, flush=True)
+
+    t0 = time.perf_counter()
+    outcomes, steps = run_episodes(args.task, args.policy, seeds, workers=workers, config=config, progress=progress)
+    wall_s = time.perf_counter() - t0
+    result = {"task": args.task, "policy": args.policy, "seed": args.seed, "seeds": [seeds[0], seeds[-1]],
+              "workers": workers, "wall_s": round(wall_s, 2), "physics_steps": steps}
+    result |= summarize(outcomes)
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    for o in outcomes:
+        mark = "ok  " if o.success else "fail"
+        extra = f" ({o.error})" if o.error else ""
+        print(f"{mark} seed {o.seed}: {o.actions} actions, {o.duration_s:.1f} s{extra}")
+    lo, hi = result["wilson_95"]
+    print(f"{args.task} / {args.policy}: success {result['successes']}/{result['episodes']} = "
+          f"{result['success_rate']:.2f} (95% Wilson {lo:.2f}–{hi:.2f}), mean length "
+          f"{result['mean_length_actions']} actions ({result['mean_length_s']} s), {wall_s:.1f} s wall")
+    return 0

@@ -1,0 +1,1 @@
+"""Closed-loop evaluation: policies, rollouts in PyBullet, parallel runs and success statistics."""

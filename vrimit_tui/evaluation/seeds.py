@@ -1,0 +1,33 @@
+"""Episode seeds: demos and evaluations draw from disjoint ranges, so no test scene was ever demonstrated.
+
+Demo episode i of ``vrimit collect --seed S`` uses seed ``S + i`` and must stay below
+``EVAL_SEED_BASE``; evaluation episode i of ``vrimit eval --seed S`` uses ``EVAL_SEED_BASE + S + i``.
+"""
+
+from __future__ import annotations
+
+from vrimit_tui.errors import ConfigError
+
+DEMO_SEED_BASE = 0
+"""First demo seed."""
+EVAL_SEED_BASE = 1_000_000
+"""First evaluation seed; demo seeds are all below it."""
+
+
+def demo_seeds(seed: int, episodes: int) -> list[int]:
+    """Seeds of ``episodes`` demos starting at ``seed``; ConfigError if they would reach the eval range."""
+    if seed < DEMO_SEED_BASE or episodes < 0:
+        raise ConfigError(f"demo seed must be >= {DEMO_SEED_BASE} and episodes >= 0, got {seed}, {episodes}")
+    if seed + episodes > EVAL_SEED_BASE:
+        raise ConfigError(
+            f"demo seeds {seed}..{seed + episodes - 1} reach the evaluation range (>= {EVAL_SEED_BASE}); "
+            "use a smaller --seed"
+        )
+    return list(range(DEMO_SEED_BASE + seed, DEMO_SEED_BASE + seed + episodes))
+
+
+def eval_seeds(seed: int, episodes: int) -> list[int]:
+    """Seeds of ``episodes`` evaluation rollouts for ``--seed seed``: ``EVAL_SEED_BASE + seed + i``."""
+    if seed < 0 or episodes < 0:
+        raise ConfigError(f"evaluation seed and episodes must be >= 0, got {seed}, {episodes}")
+    return list(range(EVAL_SEED_BASE + seed, EVAL_SEED_BASE + seed + episodes))
