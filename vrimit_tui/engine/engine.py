@@ -25,6 +25,7 @@ from vrimit_tui.robot.model import HOME_Q_RAD, TOP_DOWN_QUAT_XYZW
 from vrimit_tui.robot.sim import Sim, SimConfig
 from vrimit_tui.smooth.kalman import HandSmoother, SmootherConfig
 from vrimit_tui.store.recorder import EpisodeRecorder, RecorderConfig
+from vrimit_tui.tasks.base import ACTION_NAMES, JOINT_STATE_NAMES, sim_config_for
 from vrimit_tui.teleop.retarget import RetargetConfig, Retargeter
 from vrimit_tui.types import Hand, HandState
 
@@ -32,9 +33,7 @@ if TYPE_CHECKING:
     from vrimit_tui.store.store import DemoStore
     from vrimit_tui.tasks.base import Task
 
-ACTION_NAMES: tuple[str, ...] = (*(f"q{i}_next" for i in range(1, 7)), "gripper")
-"""The paper's action: the next 6 joint targets [rad] and the gripper opening in [0, 1]."""
-FREE_STATE_NAMES: tuple[str, ...] = (*(f"q{i}" for i in range(1, 7)), "tcp_x", "tcp_y", "tcp_z")
+FREE_STATE_NAMES: tuple[str, ...] = (*JOINT_STATE_NAMES, "tcp_x", "tcp_y", "tcp_z")
 """State recorded without a task: 6 joint angles and the TCP position (no target exists)."""
 
 
@@ -57,7 +56,7 @@ class EngineConfig:
     ik: IKConfig = field(default_factory=IKConfig)
     """IK settings; its time step is always the engine's period."""
     sim: SimConfig = field(default_factory=SimConfig)
-    """Simulator settings; its rate is always the engine's rate."""
+    """Simulator settings; its rate is always the engine's rate, and a task's overrides apply on top."""
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
 
     def __post_init__(self) -> None:
@@ -87,7 +86,8 @@ class Engine:
             self.retargeter = Retargeter(c.retarget)
             # One physics step and one IK step per tick: both run at the engine's rate.
             self.ik = IKSolver(replace(c.ik, dt_s=self.dt_s))
-            self.sim = Sim(replace(c.sim, rate_hz=c.rate_hz))
+            sim_config = sim_config_for(task, c.sim) if task is not None else c.sim
+            self.sim = Sim(replace(sim_config, rate_hz=c.rate_hz))
         except BaseException:
             self.receiver.close()
             raise
@@ -346,4 +346,4 @@ def _r(v: np.ndarray) -> list[float]:
     return [round(float(x), 5) for x in v]
 
 
-__all__ = ["STAGES", "Engine", "EngineConfig"]
+__all__ = ["ACTION_NAMES", "FREE_STATE_NAMES", "STAGES", "Engine", "EngineConfig"]

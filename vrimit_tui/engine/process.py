@@ -18,6 +18,7 @@ from vrimit_tui.engine.engine import Engine, EngineConfig
 from vrimit_tui.engine.telemetry import Telemetry, TelemetryBuffer
 from vrimit_tui.errors import ConfigError, RobotError, StoreError, VrimitError
 from vrimit_tui.hand.protocol import DROP_REASONS
+from vrimit_tui.tasks.registry import make_task
 
 POLL_EVERY_TICKS = 10
 """Commands are picked up every N ticks (10 ms at 1 kHz): a pipe poll is a syscall."""
@@ -28,8 +29,10 @@ _ERRORS: dict[str, type[VrimitError]] = {"ConfigError": ConfigError, "RobotError
 class EngineProcess:
     """Starts an ``Engine`` in a child process; ``snapshot()`` and ``command()`` talk to it."""
 
-    def __init__(self, config: EngineConfig | None = None) -> None:
+    def __init__(self, config: EngineConfig | None = None, task: str | None = None) -> None:
         self.config = config or EngineConfig()
+        self.task = task
+        """Name of the task whose scene the engine builds (``reach``, ``pick_place``), or None."""
         self._shm: SharedMemory | None = None
         self._conn: Connection | None = None
         self._proc: mp.process.BaseProcess | None = None
@@ -43,7 +46,7 @@ class EngineProcess:
         self._telemetry = TelemetryBuffer(DROP_REASONS, self._shm.buf)
         parent, child = ctx.Pipe()
         self._conn = parent
-        self._proc = ctx.Process(target=_child_main, args=(self.config, self._shm.name, child), daemon=True)
+        self._proc = ctx.Process(target=_child_main, args=(self.config, self.task, self._shm.name, child), daemon=True)
         self._proc.start()
         child.close()
         if not parent.poll(timeout_s):
@@ -109,12 +112,13 @@ class EngineProcess:
         self.stop()
 
 
-def _child_main(config: EngineConfig, shm_name: str, conn: Connection) -> None:
+def _child_main(config: EngineConfig, task_name: str | None, shm_name: str, conn: Connection) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     # With "spawn" the child shares the client's resource tracker, so attaching adds no second owner.
     shm = SharedMemory(name=shm_name)
     try:
-        engine = Engine(config, TelemetryBuffer(DROP_REASONS, shm.buf))
+        task = make_task(task_name) if task_name is not None else None
+        engine = Engine(config, TelemetryBuffer(DROP_REASONS, shm.buf), task=task)
     except VrimitError as exc:
         conn.send(("error", type(exc).__name__, exc.message))
         return
