@@ -232,6 +232,16 @@ def test_drain_time_budget_leaves_the_rest_for_the_next_tick(client: socket.sock
     rx.close()
 
 
+def test_flush_discards_the_backlog(client: socket.socket) -> None:
+    rx = receiver()
+    send_all(client, rx, [encode_json(frame(seq)) for seq in range(1, 6)])
+    select.select([rx], [], [], 1.0)
+    time.sleep(0.01)
+    assert rx.flush() == 5
+    assert rx.drain().latest == {}
+    rx.close()
+
+
 # -- the sender -----------------------------------------------------------------------------------
 
 

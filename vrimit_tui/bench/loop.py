@@ -70,7 +70,7 @@ def run(args: argparse.Namespace) -> dict:
         with sender:
             engine.run(duration_s=1.5)  # sender start-up, first engagement, warm caches
             for _ in range(n_windows):
-                engine.receiver.drain()  # the backlog of the reference window is not the engine's latency
+                engine.receiver.flush()  # the backlog of the reference window is not the engine's latency
                 engine.log = RunLog(capacity=int(args.window * args.rate * 1.2) + 16)
                 engine.run(duration_s=args.window)
                 eng_logs.append(engine.log)

@@ -244,6 +244,18 @@ class UdpReceiver:
                 raw.append((t_ns, data))
         return ReceiveBatch(latest, raw)
 
+    def flush(self) -> int:
+        """Discard every pending datagram unread and return how many: after a deliberate pause the
+        backlog is history, not input (it would count as latency and replay old motion)."""
+        sock = self._open()
+        n = 0
+        while True:
+            try:
+                sock.recv(MAX_DATAGRAM_BYTES + 1)
+            except (BlockingIOError, InterruptedError):
+                return n
+            n += 1
+
     def _fresh(self, source: object, hand: str, seq: int, t_ns: int) -> bool:
         """Per (source, hand): accept increasing seq; after silence or a big jump back, start afresh."""
         stream = (source, hand)
