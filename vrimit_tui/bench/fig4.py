@@ -1,0 +1,69 @@
+"""``vrimit bench fig4``: the paper's Figure 4 — pure BC vs BC + augmentation — with the controls it lacks.
+
+Same demos (default: 10 collected by the scripted operator), same seeds, closed-loop evaluation
+every K epochs; plus pure BC at equal gradient steps, several seeds and a sweep over the number
+of demos. Curves go to OUT/fig4.json and OUT/fig4.png; a killed bench resumes where it stopped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from vrimit_tui.cli.args import float_in, int_in
+from vrimit_tui.cli.commands.train import add_training_arguments, training_config
+
+NAME = "fig4"
+HELP = "Figure 4: success vs epochs of pure BC and BC + augmentation (+ equal gradient steps, seeds, demo sweep)"
+
+
+def int_list(text: str) -> tuple[int, ...]:
+    """argparse type: comma-separated non-negative integers, e.g. ``10,25,50``."""
+    try:
+        values = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected integers separated by commas, got {text!r}") from None
+    if not values or any(v < 0 for v in values):
+        raise argparse.ArgumentTypeError(f"expected non-negative integers, got {text!r}")
+    return values
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--task", required=True, choices=("reach", "pick_place"))
+    parser.add_argument("--store", type=Path, default=None,
+                        help="demo store (default: OUT/demos, collected by the scripted operator as needed)")
+    parser.add_argument("--demos", type=int_list, default=(10,), metavar="N[,N…]",
+                        help="numbers of demos to compare on, e.g. 10,25,50 (10)")
+    parser.add_argument("--seeds", type=int_list, default=(0,), metavar="S[,S…]", help="training seeds (0)")
+    parser.add_argument("--eval-every", type=int_in(1, 10_000_000, "eval every"), default=250, metavar="K",
+                        help="evaluate every K epochs (250)")
+    parser.add_argument("--episodes", type=int_in(1, 100_000, "episodes"), default=100,
+                        help="rollouts per evaluation (100)")
+    parser.add_argument("--per-state", type=int_in(1, 1000, "per state"), default=4, metavar="K",
+                        help="augmented pairs per demo state (4)")
+    parser.add_argument("--std-scale", type=float_in(0.0, 10.0, "std scale"), default=1.0)
+    parser.add_argument("--stage1-epochs", type=int_in(1, 10_000_000, "stage-1 epochs"), default=10_000,
+                        help="epochs of BC and IBC in stage 1 (10000, the paper's)")
+    parser.add_argument("--no-equal-steps", action="store_true", help="skip pure BC at equal gradient steps")
+    parser.add_argument("--threshold", type=float_in(0.01, 1.0, "threshold"), default=0.9,
+                        help="success rate to report the epochs to (0.9)")
+    parser.add_argument("--workers", type=int_in(1, 64, "workers"), default=None,
+                        help="evaluation worker processes (default: one per core)")
+    parser.add_argument("--out", type=Path, default=None, help="output folder (default runs/fig4-TASK)")
+    parser.add_argument("--json", action="store_true", help="accepted for symmetry: a bench always prints JSON")
+    add_training_arguments(parser, epochs_default=2500)
+
+
+def run(args: argparse.Namespace) -> dict:
+    from vrimit_tui.evaluation.parallel import default_workers
+    from vrimit_tui.learning.fig4 import Fig4Config, run_fig4
+
+    config = Fig4Config(
+        task=args.task, out=args.out or Path("runs") / f"fig4-{args.task}", store=args.store, demos=args.demos,
+        seeds=args.seeds, epochs=args.epochs, eval_every=args.eval_every, episodes=args.episodes,
+        per_state=args.per_state, std_scale=args.std_scale, stage1_epochs=args.stage1_epochs,
+        equal_steps=not args.no_equal_steps, threshold=args.threshold,
+        workers=args.workers or default_workers(), train=training_config(args),
+    )
+    return run_fig4(config, log=lambda message: print(f"fig4: {message}", file=sys.stderr, flush=True))

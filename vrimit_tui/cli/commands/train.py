@@ -1,0 +1,151 @@
+"""``vrimit train``: BC on the kept demos of a task (+ augmented pairs), evaluated every K epochs."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from vrimit_tui.cli.args import float_in, int_in
+
+NAME = "train"
+HELP = "train a BC policy on the demos of a task (optionally + augmented pairs), evaluating every K epochs"
+
+
+def hidden_sizes(text: str) -> tuple[int, ...]:
+    """argparse type: comma-separated hidden layer widths, e.g. ``256,256``."""
+    try:
+        sizes = tuple(int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"hidden sizes must be integers separated by commas, got {text!r}") from None
+    if not sizes or any(not 1 <= v <= 8192 for v in sizes):
+        raise argparse.ArgumentTypeError(f"hidden sizes must lie in 1..8192, got {text!r}")
+    return sizes
+
+
+def add_training_arguments(parser: argparse.ArgumentParser, epochs_default: int, epochs_help: str = "") -> None:
+    """The network and optimiser options ``train``, ``augment`` and ``bench fig4`` share.
+
+    ``--preset`` picks a starting point; every option given explicitly overrides it.
+    """
+    parser.add_argument("--preset", choices=("paper", "strong"), default="paper",
+                        help="paper: the paper's BC (delta joints); strong: + TCP features, state noise, "
+                             "action chunks, sampled gripper, 5-member ensemble (paper)")
+    parser.add_argument("--epochs", type=int_in(0, 10_000_000, "epochs"), default=None,
+                        help=f"training epochs ({epochs_default}{epochs_help})")
+    parser.set_defaults(_epochs_default=epochs_default)
+    parser.add_argument("--batch-size", type=int_in(1, 1_000_000, "batch size"), default=None, help="minibatch (64)")
+    parser.add_argument("--lr", type=float_in(1e-7, 1.0, "learning rate"), default=None, help="Adam lr (1e-3)")
+    parser.add_argument("--hidden", type=hidden_sizes, default=None, metavar="W,W",
+                        help="hidden layer widths (256,256)")
+    parser.add_argument("--members", type=int_in(1, 64, "members"), default=None,
+                        help="ensemble members; the policy acts on their mean (paper 1, strong 5)")
+    parser.add_argument("--parametrisation", choices=("delta", "absolute"), default=None,
+                        help="predict joints as the change from the current ones (delta, the default) or as they are")
+    parser.add_argument("--features", choices=("none", "tcp"), default=None,
+                        help="tcp: the network also sees the TCP position and each target relative to it "
+                             "(paper none, strong tcp)")
+    parser.add_argument("--state-noise", type=float_in(0.0, 1.0, "state noise"), default=None, metavar="RAD",
+                        help="std of noise on the current joints with the demo's target kept [rad] "
+                             "(paper 0, strong 0.02)")
+    parser.add_argument("--chunk", type=int_in(1, 50, "chunk"), default=None,
+                        help="actions predicted ahead per state (paper 1, strong 5; >1 needs demos only)")
+    parser.add_argument("--chunk-exec", type=int_in(0, 50, "chunk exec"), default=None,
+                        help="actions of a chunk executed before predicting again, 0 = all (strong 3)")
+    parser.add_argument("--gripper", choices=("mean", "sample"), default=None,
+                        help="command the regressed gripper opening (mean) or draw open/closed (sample)")
+    parser.add_argument("--seed", type=int_in(0, None, "seed"), default=0, help="training seed (0)")
+    parser.add_argument("--threads", type=int_in(1, 64, "threads"), default=1, help="torch threads (1)")
+
+
+_OVERRIDES = {"batch_size": "batch_size", "lr": "lr", "hidden": "hidden", "members": "members",
+              "parametrisation": "parametrisation", "features": "features", "state_noise": "state_noise_rad",
+              "chunk": "chunk", "chunk_exec": "chunk_exec", "gripper": "gripper"}
+
+
+def training_config(args: argparse.Namespace):
+    """The ``TrainConfig`` the shared options describe: the preset, then every option given."""
+    from vrimit_tui.learning.train import preset_config
+
+    given = {field: getattr(args, arg) for arg, field in _OVERRIDES.items() if getattr(args, arg) is not None}
+    epochs = args._epochs_default if args.epochs is None else args.epochs
+    return preset_config(args.preset, epochs=epochs, seed=args.seed, threads=args.threads, **given)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--store", required=True, type=Path, help="demo store to train on")
+    parser.add_argument("--task", required=True, choices=("reach", "pick_place"), help="task of the demos")
+    parser.add_argument("--augmented", type=Path, default=None, metavar="STORE",
+                        help="store of augmented pairs (`vrimit augment`) to train on as well")
+    parser.add_argument("--demos", type=int_in(1, 1_000_000, "demos"), default=None,
+                        help="use the first N kept demos (default: all)")
+    parser.add_argument("--include-failed", action="store_true", help="also train on demos marked failed")
+    add_training_arguments(parser, epochs_default=10_000, epochs_help="; with --resume: the run's own")
+    parser.add_argument("--eval-every", type=int_in(0, 10_000_000, "eval every"), default=500, metavar="K",
+                        help="evaluate every K epochs, 0 = never (500)")
+    parser.add_argument("--episodes", type=int_in(1, 100_000, "episodes"), default=100,
+                        help="evaluation rollouts per evaluation (100)")
+    parser.add_argument("--eval-seed", type=int_in(0, None, "eval seed"), default=0,
+                        help="evaluation seeds start at 1000000 + this (0)")
+    parser.add_argument("--workers", type=int_in(1, 64, "workers"), default=None,
+                        help="evaluation worker processes (default: one per core)")
+    parser.add_argument("--checkpoint-every", type=int_in(0, 10_000_000, "checkpoint every"), default=500,
+                        metavar="K", help="write the checkpoint every K epochs (500; also at every evaluation)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="run folder: checkpoint.pt, best.pt, metrics.jsonl (default runs/train-TASK-TIME)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue the run in --out from its checkpoint (same demos, network and training "
+                             "settings; --epochs may extend it)")
+    parser.add_argument("--json", action="store_true", help="print one JSON summary on stdout")
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    from vrimit_tui.errors import ConfigError
+    from vrimit_tui.evaluation.parallel import default_workers
+    from vrimit_tui.learning.run import RunConfig, TrainRun
+    from vrimit_tui.learning.train import deferred_interrupt
+
+    if args.resume and args.out is None:
+        raise ConfigError("--resume needs --out, the folder of the run to continue")
+    out = args.out or Path("runs") / f"train-{args.task}-{time.strftime('%Y%m%d-%H%M%S')}"
+    config = RunConfig(
+        store=args.store, task=args.task, out=out, augmented=args.augmented, demos=args.demos,
+        include_failed=args.include_failed, eval_every=args.eval_every, eval_episodes=args.episodes,
+        eval_seed=args.eval_seed, workers=args.workers or default_workers(),
+        checkpoint_every=args.checkpoint_every, train=training_config(args),
+    )
+    session = TrainRun(config, resume=args.resume, epochs=args.epochs)
+    console = Console(stderr=True)
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("loss {task.fields[loss]}  success {task.fields[success]}"), TimeElapsedColumn())
+    with Progress(*columns, console=console, transient=False) as progress, deferred_interrupt() as stop:
+        bar = progress.add_task(f"train {args.task}", total=session.epochs, completed=session.trainer.epoch,
+                                loss="–", success="–")
+        evaluating = progress.add_task("evaluate", total=args.episodes, visible=False, loss="", success="")
+
+        def on_event(record: dict) -> None:
+            if record["event"] == "train":
+                progress.update(bar, completed=record["epoch"], loss=f"{record['loss']:.5f}")
+            else:
+                progress.update(bar, success=f"{record['success_rate']:.2f} @ {record['epoch']}")
+                progress.update(evaluating, visible=False)
+
+        def on_eval(done: int, total: int) -> None:
+            progress.update(evaluating, completed=done, total=total, visible=True)
+
+        summary = session.run(stop, on_event, on_eval)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        best = summary["best"]
+        best_text = f", best success {best['success_rate']:.2f} at epoch {best['epoch']}" if best else ""
+        state = "stopped" if summary["interrupted"] else "done"
+        print(f"{state}: epoch {summary['epoch']}/{summary['epochs']}, loss {summary['final_loss']}{best_text}; "
+              f"checkpoint {summary['checkpoint']}", file=sys.stdout)
+    return 130 if summary["interrupted"] else 0

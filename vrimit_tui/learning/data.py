@@ -1,0 +1,130 @@
+"""Training pairs from demo stores: the kept demos of a task, and the augmented pairs drawn from them.
+
+Augmented pairs live in a store of their own (``source = augmented``), one episode per demo it was
+drawn from, whose label names that demo (``from ep-00003``); training on demos + augmentation
+takes only the augmented episodes whose source demo is among the demos in use, so a sweep over
+the number of demos never leaks pairs of a demo it left out.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from vrimit_tui.errors import ConfigError
+from vrimit_tui.learning.errors import DataError
+
+AUGMENTED_LABEL_PREFIX = "from "
+"""An augmented episode's label: this prefix and the id of the demo its pairs were drawn from."""
+GRIPPER_NAMES: tuple[str, ...] = ("gripper", "gripper_open")
+"""Fields that are a gripper opening in [0, 1]."""
+
+
+@dataclass(frozen=True)
+class DemoSet:
+    """Pairs of some episodes of one task, and where they came from."""
+
+    store: str
+    """Absolute path of the store."""
+    task: str
+    episode_ids: tuple[str, ...]
+    state_names: tuple[str, ...]
+    action_names: tuple[str, ...]
+    states: np.ndarray
+    """``(N, S)`` float64."""
+    actions: np.ndarray
+    """``(N, A)`` float64."""
+    episode_index: np.ndarray
+    """``(N,)`` position in ``episode_ids`` of each pair's episode."""
+    t_s: np.ndarray
+    """``(N,)`` time of each pair within its episode [s]."""
+
+    @property
+    def n_pairs(self) -> int:
+        return int(self.states.shape[0])
+
+    def sources(self) -> dict:
+        """The provenance a checkpoint records."""
+        return {"store": self.store, "episode_ids": list(self.episode_ids), "pairs": self.n_pairs}
+
+
+def bounds_for(names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Lower and upper bound of each named field: the URDF joint limits for ``qK`` and ``qK_next``,
+    [0, 1] for a gripper opening, unbounded otherwise."""
+    from vrimit_tui.robot.model import arm_joint_limits
+
+    limits = arm_joint_limits()
+    joint_names = [f"q{k + 1}" for k in range(len(limits.names))]
+    lo, hi = np.full(len(names), -np.inf), np.full(len(names), np.inf)
+    for i, name in enumerate(names):
+        base = name.removesuffix("_next")
+        if base in joint_names:
+            j = joint_names.index(base)
+            lo[i], hi[i] = limits.lower_rad[j], limits.upper_rad[j]
+        elif name in GRIPPER_NAMES:
+            lo[i], hi[i] = 0.0, 1.0
+    return lo, hi
+
+
+def _read(store, infos, what: str) -> DemoSet:
+    if not infos:
+        raise DataError(f"{store.path} holds no {what}")
+    schema = store.schema
+    states, actions, index, t_s = [], [], [], []
+    for k, info in enumerate(infos):
+        ep = store.get_episode(info.id, with_traj=False, with_raw=False)
+        states.append(ep.state.astype(np.float64))
+        actions.append(ep.action.astype(np.float64))
+        index.append(np.full(ep.n_pairs, k, dtype=np.int64))
+        t_s.append(ep.t_s.astype(np.float64))
+    return DemoSet(
+        str(Path(store.path).resolve()), infos[0].task, tuple(i.id for i in infos),
+        tuple(schema.state_names), tuple(schema.action_names),
+        np.vstack(states), np.vstack(actions), np.concatenate(index), np.concatenate(t_s),
+    )
+
+
+def load_demos(store_path: str | Path, task: str, *, demos: int | None = None, include_failed: bool = False,
+               ids: tuple[str, ...] | None = None) -> DemoSet:
+    """The kept human or scripted demos of ``task`` (never augmented ones), in store order.
+
+    ``demos`` takes the first that many; demos known to have failed their task are left out unless
+    ``include_failed``; ``ids`` (from a checkpoint) names exactly the episodes to take.
+    """
+    from vrimit_tui.store.store import DemoStore
+
+    if demos is not None and demos < 1:
+        raise ConfigError(f"the number of demos must be >= 1, got {demos}")
+    with DemoStore.open(store_path) as store:
+        if ids is not None:
+            infos = [store.info(i) for i in ids]
+        else:
+            infos = [i for i in store.episodes(task=task, status="kept")
+                     if i.source != "augmented" and (include_failed or i.success is not False)]
+            if demos is not None:
+                if len(infos) < demos:
+                    raise DataError(f"{store_path} holds {len(infos)} usable {task!r} demos, {demos} were asked for")
+                infos = infos[:demos]
+        return _read(store, infos, f"kept {task!r} demos")
+
+
+def load_augmented(store_path: str | Path, task: str, demo_ids: tuple[str, ...]) -> DemoSet:
+    """The kept augmented pairs of ``task`` drawn from the demos ``demo_ids``."""
+    from vrimit_tui.store.store import DemoStore
+
+    wanted = set(demo_ids)
+    with DemoStore.open(store_path) as store:
+        infos = [i for i in store.episodes(task=task, status="kept", source="augmented")
+                 if i.label.removeprefix(AUGMENTED_LABEL_PREFIX) in wanted]
+        return _read(store, infos, f"augmented {task!r} pairs drawn from the {len(wanted)} demos in use")
+
+
+def combine(demos: DemoSet, augmented: DemoSet | None) -> tuple[np.ndarray, np.ndarray]:
+    """States and actions to train on: the demos, then the augmented pairs (layouts must agree)."""
+    if augmented is None:
+        return demos.states, demos.actions
+    if (augmented.state_names, augmented.action_names) != (demos.state_names, demos.action_names):
+        raise DataError("the augmented store's state/action layout differs from the demo store's")
+    return np.vstack([demos.states, augmented.states]), np.vstack([demos.actions, augmented.actions])

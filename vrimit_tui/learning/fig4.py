@@ -1,0 +1,312 @@
+"""The Figure 4 reproduction: pure BC against BC + the paper's augmentation, on the same demos and seeds.
+
+For each number of demos and each seed, three runs of ``vrimit train`` (``run.TrainRun``), all
+evaluated by closed-loop rollouts every K epochs:
+
+- ``bc``: BC on the demos (the paper's pure BC);
+- ``bc_aug``: stage 1 and 2 of ``vrimit augment`` (``augment.AugmentJob``) on the same demos, then
+  BC on demos + augmented pairs with the same seed (the paper's proposed method);
+- ``bc_equal_steps``: pure BC again, run and evaluated at the *gradient steps* of ``bc_aug``'s
+  evaluations. An augmented epoch holds (1 + k)× the pairs, hence (1 + k)× the Adam steps, so
+  "fewer epochs" alone cannot tell a real effect from a bigger epoch; this run can.
+
+Everything lives in the output folder (one sub-folder per run, resumable: a killed bench picks
+up where it stopped), with ``fig4.json`` (curves and summary) and ``fig4.png`` (the plot).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vrimit_tui.errors import ConfigError
+from vrimit_tui.learning.augment import AugmentConfig, AugmentJob, AugmentJobConfig
+from vrimit_tui.learning.data import load_demos
+from vrimit_tui.learning.errors import DataError
+from vrimit_tui.learning.run import CHECKPOINT_NAME, METRICS_NAME, RunConfig, TrainRun
+from vrimit_tui.learning.train import TrainConfig
+
+CONDITIONS: tuple[str, ...] = ("bc", "bc_aug", "bc_equal_steps")
+PAPER_CLAIMS = {
+    "reach": "both pure BC and BC + augmentation reach a task-completing policy; augmentation gets there faster",
+    "pick_place": "pure BC shows no improvement in 2500 epochs; BC + augmentation completes the task by 1750",
+}
+JSON_NAME = "fig4.json"
+PNG_NAME = "fig4.png"
+
+
+@dataclass(frozen=True)
+class Fig4Config:
+    """What the bench compares, on which demos, and how often it looks."""
+
+    task: str
+    out: Path
+    store: Path | None = None
+    """Demo store; None = ``OUT/demos``, filled by the scripted operator (``vrimit collect``) as needed."""
+    demos: tuple[int, ...] = (10,)
+    """Numbers of demos to sweep (the first N kept demos of the store)."""
+    seeds: tuple[int, ...] = (0,)
+    epochs: int = 2500
+    eval_every: int = 250
+    episodes: int = 100
+    per_state: int = 4
+    std_scale: float = 1.0
+    stage1_epochs: int = 10_000
+    """Epochs of BC and IBC in stage 1 (the paper: up to 10^4)."""
+    equal_steps: bool = True
+    threshold: float = 0.9
+    """Success rate whose first crossing is reported as "epochs to reach"."""
+    workers: int = 1
+    train: TrainConfig = field(default_factory=TrainConfig)
+    """Network and optimiser of every BC (and stage-1) run; epochs and seed are set per run."""
+
+    def __post_init__(self) -> None:
+        if not self.demos or any(not isinstance(n, int) or n < 1 for n in self.demos):
+            raise ConfigError(f"numbers of demos must be integers >= 1, got {list(self.demos)}")
+        if not self.seeds or any(not isinstance(s, int) or s < 0 for s in self.seeds):
+            raise ConfigError(f"seeds must be integers >= 0, got {list(self.seeds)}")
+        for name in ("epochs", "eval_every", "episodes", "stage1_epochs"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 1:
+                raise ConfigError(f"fig4 {name} must be an integer >= 1, got {value}")
+        if not 0 < self.threshold <= 1:
+            raise ConfigError(f"threshold must be in (0, 1], got {self.threshold}")
+        if self.train.chunk > 1:
+            raise ConfigError("fig4 compares single-step BC, as the paper's: augmented pairs carry one action, "
+                              "so action chunks (--chunk > 1) cannot be trained on them")
+
+
+def ensure_demos(store: Path, task: str, n: int, seed: int = 0) -> None:
+    """Make ``store`` hold at least ``n`` usable demos of ``task``, recording the missing ones with
+    ``vrimit collect`` (the scripted operator through the full pipeline), in a child process."""
+    have = 0
+    if store.exists():
+        try:
+            have = len(load_demos(store, task).episode_ids)
+        except DataError:
+            have = 0
+    if have >= n:
+        return
+    cmd = [sys.executable, "-m", "vrimit_tui", "collect", "--task", task, "--episodes", str(n - have),
+           "--store", str(store), "--seed", str(seed + have), "--json"]
+    done = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        raise DataError(f"collecting {task} demos failed: {done.stderr.strip().splitlines()[-1:]}")
+    if len(load_demos(store, task).episode_ids) < n:
+        raise DataError(f"{store} still holds fewer than {n} usable {task} demos after collecting "
+                        "(some demos failed their task)")
+
+
+def read_evaluations(run_dir: Path) -> list[dict[str, Any]]:
+    """The evaluation records of a run's ``metrics.jsonl``, one per epoch (the last, if repeated)."""
+    path = run_dir / METRICS_NAME
+    by_epoch: dict[int, dict[str, Any]] = {}
+    if path.exists():
+        for line in path.read_text(encoding="utf-8").splitlines():
+            record = json.loads(line)
+            if record.get("event") == "eval":
+                by_epoch[int(record["epoch"])] = record
+    return [by_epoch[e] for e in sorted(by_epoch)]
+
+
+def _train(run_dir: Path, config: RunConfig) -> tuple[TrainRun, list[dict[str, Any]]]:
+    session = TrainRun(replace(config, out=run_dir), resume=(run_dir / CHECKPOINT_NAME).exists(),
+                       epochs=config.train.epochs)
+    session.run()
+    return session, read_evaluations(run_dir)
+
+
+def first_crossing(curve: list[dict[str, Any]], threshold: float, key: str = "epoch") -> int | None:
+    """The first ``key`` (epoch or steps) at which success reached ``threshold``, else None."""
+    for point in curve:
+        if point["success_rate"] >= threshold:
+            return int(point[key])
+    return None
+
+
+def _curve(evals: list[dict[str, Any]], steps_per_epoch: int) -> list[dict[str, Any]]:
+    return [{"epoch": e["epoch"], "steps": e["epoch"] * steps_per_epoch, "success_rate": e["success_rate"],
+             "wilson_95": e["wilson_95"]} for e in evals]
+
+
+def run_cell(config: Fig4Config, store: Path, n: int, seed: int,
+             log: Callable[[str], None]) -> dict[str, Any]:
+    """The three runs for ``n`` demos and ``seed``; their curves and the augmentation report."""
+    cell = Path(config.out) / f"n{n}-seed{seed}"
+    base = replace(config.train, seed=seed)
+    run = RunConfig(store=store, task=config.task, out=cell, demos=n, eval_every=config.eval_every,
+                    eval_episodes=config.episodes, workers=config.workers, checkpoint_every=config.eval_every,
+                    train=replace(base, epochs=config.epochs))
+    result: dict[str, Any] = {"demos": n, "seed": seed}
+
+    log(f"n={n} seed={seed}: pure BC")
+    bc, evals = _train(cell / "bc", run)
+    spe_bc = bc.trainer.fitter.steps_per_epoch
+    result["bc"] = {"pairs": bc.trainer.fitter.n_pairs, "steps_per_epoch": spe_bc, "curve": _curve(evals, spe_bc)}
+
+    log(f"n={n} seed={seed}: stage 1 + 2 (augmentation)")
+    report_path = cell / "augment_report.json"
+    if not report_path.exists():
+        job = AugmentJob(AugmentJobConfig(
+            store=store, task=config.task, out=cell / "augmented", checkpoint=cell / "stage1.pt", demos=n,
+            train=replace(base, epochs=config.stage1_epochs),
+            augment=AugmentConfig(per_state=config.per_state, std_scale=config.std_scale, seed=seed),
+            checkpoint_every=max(1, config.stage1_epochs // 4), replace=True,
+        ), resume=(cell / "stage1.pt").exists(), epochs=config.stage1_epochs)
+        job.run_stage1()
+        report = job.augment()
+        report.pop("augmented_episode_ids")
+        report_path.write_text(json.dumps(report), encoding="utf-8")
+    result["augmentation"] = json.loads(report_path.read_text(encoding="utf-8"))
+
+    log(f"n={n} seed={seed}: BC on demos + augmented pairs")
+    aug, evals = _train(cell / "bc_aug", replace(run, augmented=cell / "augmented"))
+    spe_aug = aug.trainer.fitter.steps_per_epoch
+    result["bc_aug"] = {"pairs": aug.trainer.fitter.n_pairs, "steps_per_epoch": spe_aug,
+                        "curve": _curve(evals, spe_aug)}
+
+    if config.equal_steps:
+        ratio = spe_aug / spe_bc
+        every = max(1, round(config.eval_every * ratio))
+        log(f"n={n} seed={seed}: pure BC at equal gradient steps ({ratio:.2f}x the epochs)")
+        equal_run = replace(run, eval_every=every, checkpoint_every=every,
+                            train=replace(run.train, epochs=every * (config.epochs // config.eval_every)))
+        _, evals = _train(cell / "bc_equal_steps", equal_run)
+        result["bc_equal_steps"] = {"pairs": bc.trainer.fitter.n_pairs, "steps_per_epoch": spe_bc,
+                                    "epoch_ratio": round(ratio, 4), "curve": _curve(evals, spe_bc)}
+    return result
+
+
+def summarize_cells(cells: list[dict[str, Any]], threshold: float) -> dict[str, Any]:
+    """Per number of demos and condition: mean success per evaluation, and who reached the threshold when."""
+    out: dict[str, Any] = {}
+    for n in sorted({c["demos"] for c in cells}):
+        group = [c for c in cells if c["demos"] == n]
+        per_condition = {}
+        for cond in CONDITIONS:
+            runs = [c[cond] for c in group if cond in c]
+            if not runs:
+                continue
+            length = min(len(r["curve"]) for r in runs)
+            mean = [round(float(np.mean([r["curve"][i]["success_rate"] for r in runs])), 4) for i in range(length)]
+            key = "steps" if cond == "bc_equal_steps" else "epoch"
+            per_condition[cond] = {
+                "epochs": [runs[0]["curve"][i]["epoch"] for i in range(length)],
+                "steps": [runs[0]["curve"][i]["steps"] for i in range(length)],
+                "mean_success": mean,
+                "final_mean_success": mean[-1] if mean else None,
+                "best_mean_success": max(mean) if mean else None,
+                f"epochs_to_{threshold:g}": [first_crossing(r["curve"], threshold) for r in runs],
+                f"steps_to_{threshold:g}": [first_crossing(r["curve"], threshold, "steps") for r in runs],
+                "reached": sum(first_crossing(r["curve"], threshold, key) is not None for r in runs),
+                "runs": len(runs),
+            }
+        out[str(n)] = per_condition
+    return out
+
+
+def _median_or_none(values: list[int | None]) -> float | None:
+    got = [v for v in values if v is not None]
+    return float(np.median(got)) if len(got) == len(values) and got else None
+
+
+def verdict(summary: dict[str, Any], threshold: float) -> dict[str, Any]:
+    """Plain answers per number of demos: who reached the threshold, and was augmentation faster
+    in epochs (the paper's axis) and in gradient steps (the fair one)."""
+    answers = {}
+    key_e, key_s = f"epochs_to_{threshold:g}", f"steps_to_{threshold:g}"
+    for n, conds in summary.items():
+        bc, aug, eq = conds.get("bc"), conds.get("bc_aug"), conds.get("bc_equal_steps")
+        row: dict[str, Any] = {}
+        if bc and aug:
+            e_bc, e_aug = _median_or_none(bc[key_e]), _median_or_none(aug[key_e])
+            row |= {
+                "bc_reached": f"{bc['reached']}/{bc['runs']}", "bc_aug_reached": f"{aug['reached']}/{aug['runs']}",
+                "median_epochs_bc": e_bc, "median_epochs_bc_aug": e_aug,
+                "aug_faster_in_epochs": None if e_aug is None else (e_bc is None or e_aug < e_bc),
+                "final_mean_success_bc": bc["final_mean_success"],
+                "final_mean_success_bc_aug": aug["final_mean_success"],
+            }
+        if aug and eq:
+            s_eq, s_aug = _median_or_none(eq[key_s]), _median_or_none(aug[key_s])
+            row |= {"median_steps_bc_equal_steps": s_eq, "median_steps_bc_aug": s_aug,
+                    "bc_equal_steps_reached": f"{eq['reached']}/{eq['runs']}",
+                    "aug_faster_in_steps": None if s_aug is None else (s_eq is None or s_aug < s_eq),
+                    "final_mean_success_bc_equal_steps": eq["final_mean_success"]}
+        answers[n] = row
+    return answers
+
+
+def plot(result: dict[str, Any], path: Path) -> Path:
+    """Success vs epochs (bc, bc_aug) and vs gradient steps (bc_equal_steps, bc_aug), one column per N."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    summary = result["summary"]
+    ns = list(summary)
+    fig, axes = plt.subplots(2, len(ns), figsize=(5 * len(ns), 7), squeeze=False)
+    colours = {"bc": "tab:blue", "bc_aug": "tab:orange", "bc_equal_steps": "tab:green"}
+    labels = {"bc": "pure BC", "bc_aug": "BC + augmentation", "bc_equal_steps": "pure BC (equal steps)"}
+    for col, n in enumerate(ns):
+        for row, (axis, conds) in enumerate((("epochs", ("bc", "bc_aug")), ("steps", ("bc_equal_steps", "bc_aug")))):
+            ax = axes[row][col]
+            for cond in conds:
+                if cond not in summary[n]:
+                    continue
+                for cell in result["cells"]:
+                    if cell["demos"] == int(n) and cond in cell:
+                        xs = [p[axis if axis == "steps" else "epoch"] for p in cell[cond]["curve"]]
+                        ax.plot(xs, [p["success_rate"] for p in cell[cond]["curve"]], color=colours[cond],
+                                alpha=0.25, linewidth=1)
+                s = summary[n][cond]
+                ax.plot(s[axis], s["mean_success"], color=colours[cond], marker="o", markersize=3,
+                        label=labels[cond])
+            ax.axhline(result["config"]["threshold"], color="grey", linestyle=":", linewidth=1)
+            ax.set_ylim(-0.02, 1.02)
+            ax.set_xlabel("epoch" if axis == "epochs" else "gradient steps")
+            ax.set_ylabel("success rate")
+            ax.set_title(f"{result['config']['task']}, {n} demos" + (" (equal steps)" if row else ""))
+            ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def run_fig4(config: Fig4Config, log: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run (or finish) every cell, then write ``fig4.json`` and ``fig4.png``; returns the result."""
+    say = log or (lambda message: None)
+    out = Path(config.out)
+    out.mkdir(parents=True, exist_ok=True)
+    store = Path(config.store) if config.store is not None else out / "demos"
+    t0 = time.perf_counter()
+    if config.store is None:
+        say(f"collecting up to {max(config.demos)} {config.task} demos into {store}")
+        ensure_demos(store, config.task, max(config.demos))
+    cells = [run_cell(config, store, n, seed, say) for n in config.demos for seed in config.seeds]
+    summary = summarize_cells(cells, config.threshold)
+    settings = asdict(config)
+    settings.update(out=str(out), store=str(store), train=config.train.to_dict())
+    result = {
+        "config": settings, "paper_claim": PAPER_CLAIMS.get(config.task), "summary": summary,
+        "verdict": verdict(summary, config.threshold), "cells": cells,
+        "wall_s": round(time.perf_counter() - t0, 1),
+    }
+    (out / JSON_NAME).write_text(json.dumps(result, indent=1), encoding="utf-8")
+    try:
+        result["plot"] = str(plot(result, out / PNG_NAME))
+    except ImportError:
+        result["plot"] = None
+        say("matplotlib is not installed: fig4.png was not drawn (fig4.json holds the curves)")
+    result["json"] = str(out / JSON_NAME)
+    return result

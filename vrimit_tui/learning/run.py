@@ -1,0 +1,220 @@
+"""A training run (``vrimit train``): BC on demos (+ augmented pairs), checkpoints, evaluation every K epochs.
+
+The run lives in one output folder: ``checkpoint.pt`` (the latest, resumable, rewritten
+atomically), ``best.pt`` (the best evaluated so far) and ``metrics.jsonl`` (one JSON object per
+training chunk and per evaluation). Ctrl-C stops at the next chunk boundary and leaves a valid
+checkpoint; ``resume`` continues from it on the same episodes. Evaluation is the evaluation
+module's closed-loop rollouts of the checkpoint file, the path ``vrimit eval --policy`` takes.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vrimit_tui import __version__
+from vrimit_tui.errors import ConfigError
+from vrimit_tui.learning.checkpoint import load_checkpoint, save_checkpoint
+from vrimit_tui.learning.data import bounds_for, combine, load_augmented, load_demos
+from vrimit_tui.learning.errors import CheckpointError
+from vrimit_tui.learning.train import STOP_CHECK_EPOCHS, ModelTrainer, StopFlag, TrainConfig
+
+CHECKPOINT_NAME = "checkpoint.pt"
+BEST_NAME = "best.pt"
+METRICS_NAME = "metrics.jsonl"
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Where the data comes from, where the run goes, and how often it is evaluated and saved."""
+
+    store: Path
+    task: str
+    out: Path
+    augmented: Path | None = None
+    """A store of augmented pairs (``vrimit augment``); only those drawn from the demos in use are taken."""
+    demos: int | None = None
+    """Use the first this many kept demos (None: all)."""
+    include_failed: bool = False
+    eval_every: int = 500
+    """Evaluate every this many epochs (0: never)."""
+    eval_episodes: int = 100
+    eval_seed: int = 0
+    workers: int = 1
+    checkpoint_every: int = 500
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def __post_init__(self) -> None:
+        for name in ("eval_every", "checkpoint_every"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value < 0:
+                raise ConfigError(f"{name.replace('_', ' ')} must be an integer >= 0, got {value}")
+        if not isinstance(self.eval_episodes, int) or self.eval_episodes < 1:
+            raise ConfigError(f"evaluation episodes must be >= 1, got {self.eval_episodes}")
+        if not isinstance(self.workers, int) or self.workers < 1:
+            raise ConfigError(f"workers must be >= 1, got {self.workers}")
+
+
+def _now_iso() -> str:
+    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+
+
+class TrainRun:
+    """One training run in its output folder; ``run`` trains up to ``train.epochs`` epochs."""
+
+    def __init__(self, config: RunConfig, *, resume: bool = False, epochs: int | None = None) -> None:
+        """Start a run, or ``resume`` the one in ``config.out``: then the network, the training settings and
+        the data come from its checkpoint, and it trains to ``epochs`` (default: the run's own target)."""
+        self.config = config
+        self.out = Path(config.out)
+        self.checkpoint_path = self.out / CHECKPOINT_NAME
+        self.best_path = self.out / BEST_NAME
+        self.metrics_path = self.out / METRICS_NAME
+        if self.checkpoint_path.exists() and not resume:
+            raise ConfigError(f"{self.out} already holds a run; pass --resume to continue it or choose another --out")
+        if resume and not self.checkpoint_path.exists():
+            raise ConfigError(f"nothing to resume: no {CHECKPOINT_NAME} in {self.out}")
+        self.best: dict[str, Any] | None = None
+        self.last_eval_epoch = -1
+        """The epoch of the latest logged evaluation (a run killed mid-evaluation redoes it on resume)."""
+        if resume:
+            self._resume(epochs)
+        else:
+            self._start()
+
+    def _start(self) -> None:
+        c = self.config
+        self.demos = load_demos(c.store, c.task, demos=c.demos, include_failed=c.include_failed)
+        self.augmented = load_augmented(c.augmented, c.task, self.demos.episode_ids) if c.augmented else None
+        states, actions = combine(self.demos, self.augmented)
+        self.trainer = ModelTrainer.create("bc", states, actions, self.demos.state_names, self.demos.action_names,
+                                           c.train, *bounds_for(self.demos.action_names),
+                                           episode_index=self._episode_index())
+        self.epochs = c.train.epochs
+
+    def _resume(self, epochs: int | None) -> None:
+        c = self.config
+        ckpt = load_checkpoint(self.checkpoint_path, kind="train")
+        p = ckpt.payload
+        if p.get("task") != c.task:
+            raise CheckpointError(f"{self.checkpoint_path} is a run on task {p.get('task')!r}, not {c.task!r}")
+        src = p["sources"]
+        self.demos = load_demos(src["demos"]["store"], c.task, ids=tuple(src["demos"]["episode_ids"]))
+        self.augmented = None
+        if src.get("augmented"):
+            aug = src["augmented"]
+            self.augmented = load_augmented(aug["store"], c.task, self.demos.episode_ids)
+            if self.augmented.episode_ids != tuple(aug["episode_ids"]):
+                raise CheckpointError(f"the augmented store {aug['store']} changed since this run began")
+        states, actions = combine(self.demos, self.augmented)
+        self.trainer = ModelTrainer.from_record(ckpt.model("bc"), states, actions, self._episode_index())
+        self.best = p.get("best")
+        self.last_eval_epoch = int(p.get("last_eval_epoch", -1))
+        self.epochs = max(int(p["epochs"]) if epochs is None else epochs, self.trainer.epoch)
+
+    def _episode_index(self) -> np.ndarray | None:
+        """Each training pair's episode (what action chunks are cut from); augmented pairs have none."""
+        return None if self.augmented is not None else self.demos.episode_index
+
+    def payload(self) -> dict[str, Any]:
+        """The checkpoint: everything needed to use the policy or resume the run."""
+        return {
+            "kind": "train", "task": self.config.task, "vrimit_version": __version__, "saved": _now_iso(),
+            "state_names": list(self.demos.state_names), "action_names": list(self.demos.action_names),
+            "sources": {"demos": self.demos.sources(),
+                        "augmented": self.augmented.sources() if self.augmented else None},
+            "epoch": self.trainer.epoch, "epochs": self.epochs,
+            "eval": {"every": self.config.eval_every, "episodes": self.config.eval_episodes,
+                     "seed": self.config.eval_seed},
+            "best": self.best, "last_eval_epoch": self.last_eval_epoch,
+            "models": {"bc": self.trainer.to_record()},
+        }
+
+    def save(self) -> Path:
+        """Write the checkpoint atomically."""
+        return save_checkpoint(self.checkpoint_path, self.payload())
+
+    def _log(self, record: dict[str, Any]) -> None:
+        self.out.mkdir(parents=True, exist_ok=True)
+        with self.metrics_path.open("a", encoding="utf-8") as f:
+            f.write(json.dumps(record) + "\n")
+
+    def evaluate(self, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+        """Closed-loop rollouts of the current checkpoint (saved first); logs and returns the summary."""
+        from vrimit_tui.evaluation.parallel import run_episodes, summarize
+        from vrimit_tui.evaluation.seeds import eval_seeds
+
+        c = self.config
+        self.save()
+        t0 = time.perf_counter()
+        outcomes, _ = run_episodes(c.task, str(self.checkpoint_path), eval_seeds(c.eval_seed, c.eval_episodes),
+                                   workers=min(c.workers, c.eval_episodes), progress=progress)
+        summary = summarize(outcomes)
+        record = {"event": "eval", "epoch": self.trainer.epoch, "success_rate": summary["success_rate"],
+                  "successes": summary["successes"], "episodes": summary["episodes"],
+                  "wilson_95": summary["wilson_95"], "mean_length_s": summary["mean_length_s"],
+                  "wall_s": round(time.perf_counter() - t0, 2)}
+        self._log(record)
+        self.last_eval_epoch = self.trainer.epoch
+        if self.best is None or summary["success_rate"] > self.best["success_rate"]:
+            self.best = {"epoch": self.trainer.epoch, "success_rate": summary["success_rate"]}
+        self.save()
+        if self.best["epoch"] == self.trainer.epoch:
+            shutil.copyfile(self.checkpoint_path, self.best_path)
+        return record
+
+    def _eval_due(self, epoch: int) -> bool:
+        every = self.config.eval_every
+        return bool(every) and epoch > 0 and epoch % every == 0 and epoch != self.last_eval_epoch
+
+    def run(self, stop: StopFlag | None = None, on_event: Callable[[dict[str, Any]], None] | None = None,
+            eval_progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+        """Train to ``epochs``, checkpointing and evaluating on schedule; returns the run's summary."""
+        c = self.config
+        emit = on_event or (lambda record: None)
+        t_start = time.perf_counter()
+        evals: list[dict[str, Any]] = []
+        interrupted = False
+        loss = math.nan
+        if self._eval_due(self.trainer.epoch):
+            evals.append(self.evaluate(eval_progress))
+            emit(evals[-1])
+        while self.trainer.epoch < self.epochs:
+            if stop is not None and stop.requested:
+                interrupted = True
+                break
+            epoch = self.trainer.epoch
+            boundaries = [self.epochs, epoch + STOP_CHECK_EPOCHS]
+            for every in (c.eval_every, c.checkpoint_every):
+                if every:
+                    boundaries.append((epoch // every + 1) * every)
+            t0 = time.perf_counter()
+            loss = float(np.mean(self.trainer.train(min(boundaries) - epoch)))
+            now = self.trainer.epoch
+            record = {"event": "train", "epoch": now, "loss": round(loss, 8),
+                      "wall_s": round(time.perf_counter() - t0, 3)}
+            self._log(record)
+            emit(record)
+            if self._eval_due(now):
+                evals.append(self.evaluate(eval_progress))
+                emit(evals[-1])
+            elif c.checkpoint_every and now % c.checkpoint_every == 0:
+                self.save()
+        self.save()
+        return {
+            "task": c.task, "out": str(self.out), "checkpoint": str(self.checkpoint_path),
+            "best": self.best, "epoch": self.trainer.epoch, "epochs": self.epochs, "interrupted": interrupted,
+            "final_loss": round(loss, 8) if math.isfinite(loss) else None,
+            "demos": len(self.demos.episode_ids), "demo_pairs": self.demos.n_pairs,
+            "augmented_pairs": self.augmented.n_pairs if self.augmented else 0,
+            "evaluations": evals, "wall_s": round(time.perf_counter() - t_start, 2),
+        }
+
