@@ -76,13 +76,11 @@ def run(args: argparse.Namespace) -> dict:
     from vrimit_tui.learning.train import ModelTrainer, TrainConfig, configure_torch
 
     toy = ToyReach()
-    states, actions, n_demos = [], [], 0
-    while sum(len(s) for s in states) < args.pairs:
-        s, a = toy.demo(toy.sample_targets(1, np.random.default_rng(n_demos))[0])
-        states.append(s)
-        actions.append(a)
-        n_demos += 1
-    s_all, a_all = np.vstack(states)[: args.pairs], np.vstack(actions)[: args.pairs]
+    demos = toy.demos(args.pairs // 30 + 1, seed=0)  # a toy demo holds at least 32 pairs
+    ends = np.cumsum([len(s) for s, _ in demos])
+    n_demos = int(np.searchsorted(ends, args.pairs) + 1)
+    s_all = np.vstack([s for s, _ in demos])[: args.pairs]
+    a_all = np.vstack([a for _, a in demos])[: args.pairs]
     config = TrainConfig(epochs=args.epochs, batch_size=args.batch_size, threads=args.threads, members=args.members)
     lo, hi = toy.action_bounds
     fast = ModelTrainer.create("bc", s_all, a_all, toy.state_names, toy.action_names, config, lo, hi)

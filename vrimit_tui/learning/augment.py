@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from vrimit_tui import __version__
 from vrimit_tui.errors import ConfigError
 from vrimit_tui.learning.data import AUGMENTED_LABEL_PREFIX, DemoSet
 from vrimit_tui.learning.errors import DataError
@@ -221,7 +222,7 @@ class AugmentJob:
         from vrimit_tui.learning.checkpoint import save_checkpoint
 
         return save_checkpoint(self.config.checkpoint, {
-            "kind": "augment", "task": self.config.task, "saved": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            "kind": "augment", "task": self.config.task, "vrimit_version": __version__,
             "state_names": list(self.demos.state_names), "action_names": list(self.demos.action_names),
             "sources": {"demos": self.demos.sources()}, "epoch": self.bc.epoch, "epochs": self.epochs,
             "models": {"bc": self.bc.to_record(), "ibc": self.ibc.to_record()},

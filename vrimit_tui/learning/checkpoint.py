@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import pickle
 import tempfile
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -59,11 +60,12 @@ class Checkpoint:
 
 
 def save_checkpoint(path: str | Path, payload: dict) -> Path:
-    """Write ``payload`` (with the format tag added) to ``path`` atomically; returns the path."""
+    """Write ``payload`` (with the format tag and the UTC time added) to ``path`` atomically; returns the path."""
     target = Path(path)
     if payload.get("kind") not in KINDS:
         raise CheckpointError(f"checkpoint kind must be one of {', '.join(KINDS)}, got {payload.get('kind')!r}")
-    data = {"format": FORMAT, "version": VERSION, **payload}
+    data = {"format": FORMAT, "version": VERSION, "saved": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+            **payload}
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")

@@ -251,6 +251,7 @@ def plot(result: dict[str, Any], path: Path) -> Path:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.ticker import FuncFormatter
 
     summary = result["summary"]
     ns = list(summary)
@@ -274,6 +275,8 @@ def plot(result: dict[str, Any], path: Path) -> Path:
             ax.axhline(result["config"]["threshold"], color="grey", linestyle=":", linewidth=1)
             ax.set_ylim(-0.02, 1.02)
             ax.set_xlabel("epoch" if axis == "epochs" else "gradient steps")
+            if axis == "steps":
+                ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _: f"{v / 1000:g}k"))
             ax.set_ylabel("success rate")
             ax.set_title(f"{result['config']['task']}, {n} demos" + (" (equal steps)" if row else ""))
             ax.legend(loc="lower right", fontsize=8)

@@ -63,10 +63,6 @@ class RunConfig:
             raise ConfigError(f"workers must be >= 1, got {self.workers}")
 
 
-def _now_iso() -> str:
-    return time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
-
-
 class TrainRun:
     """One training run in its output folder; ``run`` trains up to ``train.epochs`` epochs."""
 
@@ -127,7 +123,7 @@ class TrainRun:
     def payload(self) -> dict[str, Any]:
         """The checkpoint: everything needed to use the policy or resume the run."""
         return {
-            "kind": "train", "task": self.config.task, "vrimit_version": __version__, "saved": _now_iso(),
+            "kind": "train", "task": self.config.task, "vrimit_version": __version__,
             "state_names": list(self.demos.state_names), "action_names": list(self.demos.action_names),
             "sources": {"demos": self.demos.sources(),
                         "augmented": self.augmented.sources() if self.augmented else None},
