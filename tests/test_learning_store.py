@@ -121,6 +121,13 @@ def test_train_evaluates_logs_and_resumes(store: Path, tmp_path: Path, capsys) -
     code, summary, _ = _run(resumed, capsys)
     assert code == 0 and summary["epoch"] == 60
 
+    code, listed, _ = _run(["results", "--runs", str(tmp_path), "--json"], capsys)
+    assert code == 0 and listed["problems"] == []
+    (result,) = listed["results"]
+    assert result["kind"] == "train" and result["task"] == "reach" and result["facts"]["demos"] == 4
+    (curve,) = result["curves"]
+    assert curve["x"] == [20, 40] and curve["success"] == [r["success_rate"] for r in evals]
+
 
 def test_train_on_demos_and_augmented_pairs_takes_only_those_of_the_demos_in_use(
         store: Path, tmp_path: Path, capsys) -> None:
@@ -162,6 +169,7 @@ def test_ctrl_c_stops_training_with_a_valid_resumable_checkpoint(store: Path, tm
 
 def test_fig4_runs_all_three_conditions_and_writes_curves_and_plot(store: Path, tmp_path: Path) -> None:
     from vrimit_tui.learning.fig4 import CONDITIONS, Fig4Config, run_fig4
+    from vrimit_tui.learning.results import scan
     from vrimit_tui.learning.train import TrainConfig
 
     config = Fig4Config(task="reach", out=tmp_path / "fig4", store=store, demos=(2,), seeds=(0,), epochs=4,
@@ -179,6 +187,14 @@ def test_fig4_runs_all_three_conditions_and_writes_curves_and_plot(store: Path, 
     assert (tmp_path / "fig4" / "fig4.png").stat().st_size > 1000
     again = run_fig4(config)  # finished runs are picked up, not trained again
     assert again["cells"][0]["bc"]["curve"] == cell["bc"]["curve"]
+
+    (shown,), problems = scan([tmp_path])  # what the evaluation screen and `vrimit results` read
+    assert problems == [] and shown.kind == "fig4" and shown.task == "reach" and shown.plot is not None
+    by_label = {(c.label, c.x_name): c for c in shown.curves}
+    bc = by_label[("pure BC, 2 demos", "epoch")]
+    assert bc.x == (2, 4) and list(bc.success) == [p["success_rate"] for p in cell["bc"]["curve"]]
+    equal = by_label[("pure BC, equal steps, 2 demos", "gradient steps")]
+    assert equal.x == tuple(p["steps"] for p in cell["bc_aug"]["curve"])
 
 
 def test_fig4_summary_reports_when_each_condition_crossed_the_threshold() -> None:

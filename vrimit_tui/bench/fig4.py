@@ -50,7 +50,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="success rate to report the epochs to (0.9)")
     parser.add_argument("--workers", type=int_in(1, 64, "workers"), default=None,
                         help="evaluation worker processes (default: one per core)")
-    parser.add_argument("--out", type=Path, default=None, help="output folder (default runs/fig4-TASK)")
+    parser.add_argument("--out", type=Path, default=None,
+                        help="output folder (default $VRIMIT_RUNS or runs/, then fig4-TASK)")
     parser.add_argument("--json", action="store_true", help="accepted for symmetry: a bench always prints JSON")
     add_training_arguments(parser, epochs_default=2500)
 
@@ -58,9 +59,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> dict:
     from vrimit_tui.evaluation.parallel import default_workers
     from vrimit_tui.learning.fig4 import Fig4Config, run_fig4
+    from vrimit_tui.learning.results import runs_root
 
     config = Fig4Config(
-        task=args.task, out=args.out or Path("runs") / f"fig4-{args.task}", store=args.store, demos=args.demos,
+        task=args.task, out=args.out or runs_root() / f"fig4-{args.task}", store=args.store, demos=args.demos,
         seeds=args.seeds, epochs=args.epochs, eval_every=args.eval_every, episodes=args.episodes,
         per_state=args.per_state, std_scale=args.std_scale, stage1_epochs=args.stage1_epochs,
         equal_steps=not args.no_equal_steps, threshold=args.threshold,

@@ -11,7 +11,8 @@ evaluated by closed-loop rollouts every K epochs:
   "fewer epochs" alone cannot tell a real effect from a bigger epoch; this run can.
 
 Everything lives in the output folder (one sub-folder per run, resumable: a killed bench picks
-up where it stopped), with ``fig4.json`` (curves and summary) and ``fig4.png`` (the plot).
+up where it stopped), with ``fig4.json`` (curves and summary, rewritten after every cell with
+``complete`` false until the last) and ``fig4.png`` (the plot, drawn at the end).
 """
 
 from __future__ import annotations
@@ -296,16 +297,23 @@ def run_fig4(config: Fig4Config, log: Callable[[str], None] | None = None) -> di
     if config.store is None:
         say(f"collecting up to {max(config.demos)} {config.task} demos into {store}")
         ensure_demos(store, config.task, max(config.demos))
-    cells = [run_cell(config, store, n, seed, say) for n in config.demos for seed in config.seeds]
-    summary = summarize_cells(cells, config.threshold)
     settings = asdict(config)
     settings.update(out=str(out), store=str(store), train=config.train.to_dict())
-    result = {
-        "config": settings, "paper_claim": PAPER_CLAIMS.get(config.task), "summary": summary,
-        "verdict": verdict(summary, config.threshold), "cells": cells,
-        "wall_s": round(time.perf_counter() - t0, 1),
-    }
-    (out / JSON_NAME).write_text(json.dumps(result, indent=1), encoding="utf-8")
+    plan = [(n, seed) for n in config.demos for seed in config.seeds]
+    cells: list[dict[str, Any]] = []
+    for n, seed in plan:
+        cells.append(run_cell(config, store, n, seed, say))
+        summary = summarize_cells(cells, config.threshold)
+        result = {
+            "config": settings, "paper_claim": PAPER_CLAIMS.get(config.task), "complete": len(cells) == len(plan),
+            "cells_done": len(cells), "cells_planned": len(plan), "summary": summary,
+            "verdict": verdict(summary, config.threshold), "cells": cells,
+            "wall_s": round(time.perf_counter() - t0, 1),
+        }
+        # Rewritten after every cell, so a reader (the evaluation screen, `vrimit results`) sees a long bench grow.
+        tmp = out / f".{JSON_NAME}.tmp"
+        tmp.write_text(json.dumps(result, indent=1), encoding="utf-8")
+        tmp.replace(out / JSON_NAME)
     try:
         result["plot"] = str(plot(result, out / PNG_NAME))
     except ImportError:

@@ -1,8 +1,9 @@
 """A training run (``vrimit train``): BC on demos (+ augmented pairs), checkpoints, evaluation every K epochs.
 
 The run lives in one output folder: ``checkpoint.pt`` (the latest, resumable, rewritten
-atomically), ``best.pt`` (the best evaluated so far) and ``metrics.jsonl`` (one JSON object per
-training chunk and per evaluation). Ctrl-C stops at the next chunk boundary and leaves a valid
+atomically), ``best.pt`` (the best evaluated so far), ``metrics.jsonl`` (one JSON object per
+training chunk and per evaluation) and ``run.json`` (what the run trains on, for the readers of
+``learning.results``). Ctrl-C stops at the next chunk boundary and leaves a valid
 checkpoint; ``resume`` continues from it on the same episodes. Evaluation is the evaluation
 module's closed-loop rollouts of the checkpoint file, the path ``vrimit eval --policy`` takes.
 """
@@ -30,6 +31,7 @@ from vrimit_tui.learning.train import STOP_CHECK_EPOCHS, ModelTrainer, StopFlag,
 CHECKPOINT_NAME = "checkpoint.pt"
 BEST_NAME = "best.pt"
 METRICS_NAME = "metrics.jsonl"
+RUN_NAME = "run.json"
 
 
 @dataclass(frozen=True)
@@ -95,6 +97,21 @@ class TrainRun:
                                            c.train, *bounds_for(self.demos.action_names),
                                            episode_index=self._episode_index())
         self.epochs = c.train.epochs
+        self._describe()
+
+    def _describe(self) -> None:
+        """Write ``run.json``: the task, the data and the settings, readable without torch."""
+        c = self.config
+        record = {"task": c.task, "vrimit_version": __version__, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
+                  "store": str(c.store), "demos": len(self.demos.episode_ids), "demo_pairs": self.demos.n_pairs,
+                  "augmented": str(c.augmented) if c.augmented else None,
+                  "augmented_pairs": self.augmented.n_pairs if self.augmented else 0,
+                  "epochs": c.train.epochs, "eval_every": c.eval_every, "episodes": c.eval_episodes,
+                  "train": c.train.to_dict()}
+        self.out.mkdir(parents=True, exist_ok=True)
+        tmp = self.out / f".{RUN_NAME}.tmp"
+        tmp.write_text(json.dumps(record, indent=1), encoding="utf-8")
+        tmp.replace(self.out / RUN_NAME)
 
     def _resume(self, epochs: int | None) -> None:
         c = self.config

@@ -93,7 +93,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--checkpoint-every", type=int_in(0, 10_000_000, "checkpoint every"), default=500,
                         metavar="K", help="write the checkpoint every K epochs (500; also at every evaluation)")
     parser.add_argument("--out", type=Path, default=None,
-                        help="run folder: checkpoint.pt, best.pt, metrics.jsonl (default runs/train-TASK-TIME)")
+                        help="run folder: checkpoint.pt, best.pt, metrics.jsonl, run.json "
+                             "(default $VRIMIT_RUNS or runs/, then train-TASK-TIME)")
     parser.add_argument("--resume", action="store_true",
                         help="continue the run in --out from its checkpoint (same demos, network and training "
                              "settings; --epochs may extend it)")
@@ -108,12 +109,13 @@ def run(args: argparse.Namespace) -> int:
 
     from vrimit_tui.errors import ConfigError
     from vrimit_tui.evaluation.parallel import default_workers
+    from vrimit_tui.learning.results import runs_root
     from vrimit_tui.learning.run import RunConfig, TrainRun
     from vrimit_tui.learning.train import deferred_interrupt
 
     if args.resume and args.out is None:
         raise ConfigError("--resume needs --out, the folder of the run to continue")
-    out = args.out or Path("runs") / f"train-{args.task}-{time.strftime('%Y%m%d-%H%M%S')}"
+    out = args.out or runs_root() / f"train-{args.task}-{time.strftime('%Y%m%d-%H%M%S')}"
     config = RunConfig(
         store=args.store, task=args.task, out=out, augmented=args.augmented, demos=args.demos,
         include_failed=args.include_failed, eval_every=args.eval_every, eval_episodes=args.episodes,

@@ -1,0 +1,198 @@
+"""Finished and running learning results on disk, read back as plain success-vs-training curves.
+
+This is the contract the TUI's evaluation screen reads and ``vrimit results`` prints. Results
+live in folders under a runs root (``$VRIMIT_RUNS``, else ``./runs``): ``vrimit bench fig4``
+writes ``fig4.json`` and ``fig4.png`` into its folder, ``vrimit train`` writes ``run.json`` and
+``metrics.jsonl`` into its own. A folder that is half written or malformed is reported as a
+``Problem`` with its reason; reading never raises for what is on disk.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+RUNS_ENV = "VRIMIT_RUNS"
+FIG4_JSON = "fig4.json"
+FIG4_PNG = "fig4.png"
+RUN_JSON = "run.json"
+METRICS_JSONL = "metrics.jsonl"
+FIG4_LABELS = {"bc": "pure BC", "bc_aug": "BC + augmentation", "bc_equal_steps": "pure BC, equal steps"}
+
+
+def runs_root(environ: Mapping[str, str] | None = None) -> Path:
+    """Where training runs and benches write by default and where the evaluation screen looks."""
+    env = os.environ if environ is None else environ
+    return Path(env.get(RUNS_ENV) or "runs")
+
+
+@dataclass(frozen=True)
+class Curve:
+    """Success rate against training progress; ``low``/``high`` are the 95 % Wilson bounds of a single run
+    (empty for a mean over seeds)."""
+
+    label: str
+    x_name: str
+    """``epoch`` or ``gradient steps``."""
+    x: tuple[int, ...]
+    success: tuple[float, ...]
+    low: tuple[float, ...] = ()
+    high: tuple[float, ...] = ()
+
+    @property
+    def final(self) -> float | None:
+        return self.success[-1] if self.success else None
+
+    @property
+    def best(self) -> tuple[int, float] | None:
+        """(x, success) of the best point, the earliest on a tie."""
+        if not self.success:
+            return None
+        i = max(range(len(self.success)), key=lambda k: (self.success[k], -k))
+        return self.x[i], self.success[i]
+
+    def first_reaching(self, threshold: float) -> int | None:
+        """The first x at which success reached ``threshold``, else None."""
+        return next((x for x, s in zip(self.x, self.success, strict=True) if s >= threshold), None)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"label": self.label, "x_name": self.x_name, "x": list(self.x), "success": list(self.success),
+                "low": list(self.low), "high": list(self.high), "final": self.final,
+                "best": list(self.best) if self.best else None}
+
+
+@dataclass(frozen=True)
+class Result:
+    """One result folder: a Figure 4 bench or a training run."""
+
+    kind: str
+    """``fig4`` or ``train``."""
+    name: str
+    path: Path
+    task: str | None
+    title: str
+    curves: tuple[Curve, ...]
+    plot: Path | None = None
+    threshold: float = 0.9
+    facts: dict[str, Any] = field(default_factory=dict)
+    """A few settings worth showing beside the curves (demos, seeds, episodes per evaluation, …)."""
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"kind": self.kind, "name": self.name, "path": str(self.path), "task": self.task, "title": self.title,
+                "plot": str(self.plot) if self.plot else None, "threshold": self.threshold, "facts": self.facts,
+                "curves": [c.to_dict() for c in self.curves]}
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A result folder that could not be read, and why."""
+
+    path: Path
+    reason: str
+
+
+class _Unreadable(Exception):
+    """Raised inside this module for a malformed result; turned into a ``Problem``."""
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise _Unreadable(f"{path.name}: {exc}") from None
+
+
+def load_fig4(folder: Path) -> Result:
+    """The mean curves of every condition and number of demos of a ``vrimit bench fig4`` folder."""
+    data = _read_json(folder / FIG4_JSON)
+    try:
+        config, summary = data["config"], data["summary"]
+        curves = []
+        for n, conditions in summary.items():
+            for cond, s in conditions.items():
+                label = f"{FIG4_LABELS.get(cond, cond)}, {n} demos"
+                success = tuple(float(v) for v in s["mean_success"])
+                if cond == "bc_equal_steps":
+                    curves.append(Curve(label, "gradient steps", tuple(int(v) for v in s["steps"]), success))
+                else:
+                    curves.append(Curve(label, "epoch", tuple(int(v) for v in s["epochs"]), success))
+                if cond == "bc_aug" and "bc_equal_steps" in conditions:
+                    curves.append(Curve(label, "gradient steps", tuple(int(v) for v in s["steps"]), success))
+        facts = {"demos": list(config["demos"]), "seeds": list(config["seeds"]), "epochs": config["epochs"],
+                 "episodes": config["episodes"], "per_state": config["per_state"]}
+        if data.get("complete") is False:
+            facts["cells_done"] = f"{data['cells_done']}/{data['cells_planned']}"
+        threshold = float(config.get("threshold", 0.9))
+        task = str(config["task"])
+    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        raise _Unreadable(f"{FIG4_JSON} lacks or garbles {exc}") from None
+    png = folder / FIG4_PNG
+    return Result("fig4", folder.name, folder, task, f"Figure 4 on {task}", tuple(curves),
+                  png if png.exists() else None, threshold, facts)
+
+
+def load_train(folder: Path) -> Result:
+    """The evaluation curve of a ``vrimit train`` folder (one run, with Wilson bounds)."""
+    meta = _read_json(folder / RUN_JSON) if (folder / RUN_JSON).exists() else {}
+    by_epoch: dict[int, dict[str, Any]] = {}
+    try:
+        lines = (folder / METRICS_JSONL).read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise _Unreadable(f"{METRICS_JSONL}: {exc}") from None
+    for number, line in enumerate(lines, 1):
+        try:
+            record = json.loads(line)
+            if record.get("event") == "eval":
+                by_epoch[int(record["epoch"])] = record
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError):
+            if number != len(lines):
+                raise _Unreadable(f"{METRICS_JSONL} line {number} is not a metrics record") from None
+            # the last line of a run killed mid-write: what came before still stands
+    epochs = sorted(by_epoch)
+    try:
+        curve = Curve("success", "epoch", tuple(epochs), tuple(float(by_epoch[e]["success_rate"]) for e in epochs),
+                      tuple(float(by_epoch[e]["wilson_95"][0]) for e in epochs),
+                      tuple(float(by_epoch[e]["wilson_95"][1]) for e in epochs))
+    except (KeyError, TypeError, ValueError, IndexError) as exc:
+        raise _Unreadable(f"{METRICS_JSONL} holds an evaluation without {exc}") from None
+    task = meta.get("task") if isinstance(meta, dict) else None
+    facts = {k: meta[k] for k in ("demos", "demo_pairs", "augmented_pairs", "episodes") if k in meta}
+    return Result("train", folder.name, folder, task, f"vrimit train on {task or 'an unknown task'}", (curve,),
+                  facts=facts)
+
+
+def load(folder: Path) -> Result | None:
+    """The result in ``folder``, None if it holds none; raises ``ValueError`` with the reason if malformed."""
+    try:
+        if (folder / FIG4_JSON).is_file():
+            return load_fig4(folder)
+        if (folder / METRICS_JSONL).is_file():
+            return load_train(folder)
+    except _Unreadable as exc:
+        raise ValueError(str(exc)) from None
+    return None
+
+
+def scan(roots: Iterable[Path]) -> tuple[list[Result], list[Problem]]:
+    """Every result folder directly under each root, newest first, and the ones that could not be read."""
+    found: list[tuple[float, Result]] = []
+    problems: list[Problem] = []
+    for root in roots:
+        try:
+            folders = [p for p in Path(root).iterdir() if p.is_dir()]
+        except OSError:
+            continue
+        for folder in folders:
+            try:
+                result = load(folder)
+            except ValueError as exc:
+                problems.append(Problem(folder, str(exc)))
+                continue
+            if result is not None:
+                found.append((folder.stat().st_mtime, result))
+    found.sort(key=lambda item: (-item[0], item[1].name))
+    return [r for _, r in found], problems
