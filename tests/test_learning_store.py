@@ -213,3 +213,16 @@ def test_fig4_summary_reports_when_each_condition_crossed_the_threshold() -> Non
     assert answer["aug_faster_in_epochs"] is True
     assert answer["median_steps_bc_aug"] == 2000 and answer["median_steps_bc_equal_steps"] == 400
     assert answer["aug_faster_in_steps"] is False
+
+
+def test_fig4_takes_the_strong_options_that_single_step_bc_allows(store: Path, tmp_path: Path, capsys) -> None:
+    base = ["bench", "fig4", "--task", "reach", "--store", str(store), "--demos", "2", "--epochs", "2",
+            "--eval-every", "2", "--episodes", "1", "--stage1-epochs", "2", "--per-state", "2", "--workers", "1",
+            "--preset", "strong", "--members", "1", "--out", str(tmp_path / "fig4")]
+    assert main(base) == 2
+    assert "--chunk 1" in capsys.readouterr().err
+    assert main([*base, "--chunk", "1"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    trained = result["config"]["train"]
+    assert (trained["chunk"], trained["chunk_exec"], trained["features"], trained["gripper"]) == (1, 1, "tcp", "sample")
+    assert result["cells"][0]["bc_aug"]["pairs"] == 3 * result["cells"][0]["bc"]["pairs"]

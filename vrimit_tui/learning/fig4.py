@@ -82,7 +82,7 @@ class Fig4Config:
             raise ConfigError(f"threshold must be in (0, 1], got {self.threshold}")
         if self.train.chunk > 1:
             raise ConfigError("fig4 compares single-step BC, as the paper's: augmented pairs carry one action, "
-                              "so action chunks (--chunk > 1) cannot be trained on them")
+                              "so action chunks cannot be trained on them (with --preset strong, add --chunk 1)")
 
 
 def ensure_demos(store: Path, task: str, n: int, seed: int = 0) -> None:

@@ -65,10 +65,13 @@ _OVERRIDES = {"batch_size": "batch_size", "lr": "lr", "hidden": "hidden", "membe
 
 
 def training_config(args: argparse.Namespace):
-    """The ``TrainConfig`` the shared options describe: the preset, then every option given."""
-    from vrimit_tui.learning.train import preset_config
+    """The ``TrainConfig`` the shared options describe: the preset, then every option given. A ``--chunk``
+    shorter than the preset's executed steps executes the whole chunk (``--preset strong --chunk 1``)."""
+    from vrimit_tui.learning.train import PRESETS, preset_config
 
     given = {field: getattr(args, arg) for arg, field in _OVERRIDES.items() if getattr(args, arg) is not None}
+    if "chunk" in given and "chunk_exec" not in given:
+        given["chunk_exec"] = min(PRESETS.get(args.preset, {}).get("chunk_exec", 0), given["chunk"])
     epochs = args._epochs_default if args.epochs is None else args.epochs
     return preset_config(args.preset, epochs=epochs, seed=args.seed, threads=args.threads, **given)
 
