@@ -12,7 +12,7 @@ from vrimit_tui.errors import ConfigError
 from vrimit_tui.evaluation.parallel import run_episodes, summarize
 from vrimit_tui.evaluation.policies import ExpertPolicy, Policy, RandomPolicy, load_policy
 from vrimit_tui.evaluation.rollout import RolloutConfig, RolloutWorld
-from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE, demo_seeds, eval_seeds
+from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE, HOLDOUT_SEED_BASE, demo_seeds, eval_seeds, holdout_seeds
 from vrimit_tui.evaluation.stats import wilson_interval
 
 
@@ -46,6 +46,13 @@ def test_demo_and_eval_seeds_never_overlap() -> None:
     assert max(demo_seeds(EVAL_SEED_BASE - 5, 5)) < min(eval_seeds(0, 1))
     with pytest.raises(ConfigError, match="evaluation range"):
         demo_seeds(EVAL_SEED_BASE - 2, 5)
+
+
+def test_held_out_test_seeds_follow_every_evaluation_seed() -> None:
+    span = HOLDOUT_SEED_BASE - EVAL_SEED_BASE
+    assert max(eval_seeds(span - 5, 5)) < min(holdout_seeds(0, 1)) == HOLDOUT_SEED_BASE
+    with pytest.raises(ConfigError, match="held-out test range"):
+        eval_seeds(span - 2, 5)
 
 
 def test_expert_scores_high_and_random_near_zero_on_reach(reach_world: RolloutWorld) -> None:

@@ -117,9 +117,11 @@ def test_train_evaluates_logs_and_resumes(store: Path, tmp_path: Path, capsys) -
 
     code, _, err = _run(argv, capsys)
     assert code == 2 and "--resume" in err
-    resumed = [*argv[:-1], "--epochs", "60", "--eval-every", "0", "--resume", "--json"]
+    resumed = [*argv[:-1], "--epochs", "60", "--eval-every", "0", "--test-episodes", "2", "--resume", "--json"]
     code, summary, _ = _run(resumed, capsys)
     assert code == 0 and summary["epoch"] == 60
+    # best.pt, picked by its evaluation score, is scored again on held-out seeds
+    assert summary["test"]["epoch"] == summary["best"]["epoch"] and summary["test"]["episodes"] == 2
 
     code, listed, _ = _run(["results", "--runs", str(tmp_path), "--json"], capsys)
     assert code == 0 and listed["problems"] == []
@@ -127,6 +129,7 @@ def test_train_evaluates_logs_and_resumes(store: Path, tmp_path: Path, capsys) -
     assert result["kind"] == "train" and result["task"] == "reach" and result["facts"]["demos"] == 4
     (curve,) = result["curves"]
     assert curve["x"] == [20, 40] and curve["success"] == [r["success_rate"] for r in evals]
+    assert result["facts"]["held_out_test"]["success_rate"] == summary["test"]["success_rate"]
 
 
 def test_train_on_demos_and_augmented_pairs_takes_only_those_of_the_demos_in_use(

@@ -139,6 +139,7 @@ def load_train(folder: Path) -> Result:
     """The evaluation curve of a ``vrimit train`` folder (one run, with Wilson bounds)."""
     meta = _read_json(folder / RUN_JSON) if (folder / RUN_JSON).exists() else {}
     by_epoch: dict[int, dict[str, Any]] = {}
+    test: dict[str, Any] | None = None
     try:
         lines = (folder / METRICS_JSONL).read_text(encoding="utf-8").splitlines()
     except (OSError, UnicodeDecodeError) as exc:
@@ -148,6 +149,9 @@ def load_train(folder: Path) -> Result:
             record = json.loads(line)
             if record.get("event") == "eval":
                 by_epoch[int(record["epoch"])] = record
+            elif record.get("event") == "test":
+                test = {"epoch": int(record["epoch"]), "success_rate": float(record["success_rate"]),
+                        "episodes": int(record["episodes"]), "wilson_95": list(record["wilson_95"])}
         except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError):
             if number != len(lines):
                 raise _Unreadable(f"{METRICS_JSONL} line {number} is not a metrics record") from None
@@ -161,6 +165,8 @@ def load_train(folder: Path) -> Result:
         raise _Unreadable(f"{METRICS_JSONL} holds an evaluation without {exc}") from None
     task = meta.get("task") if isinstance(meta, dict) else None
     facts = {k: meta[k] for k in ("demos", "demo_pairs", "augmented_pairs", "episodes") if k in meta}
+    if test is not None:
+        facts["held_out_test"] = test
     return Result("train", folder.name, folder, task, f"vrimit train on {task or 'an unknown task'}", (curve,),
                   facts=facts)
 

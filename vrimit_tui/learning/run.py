@@ -50,6 +50,9 @@ class RunConfig:
     """Evaluate every this many epochs (0: never)."""
     eval_episodes: int = 100
     eval_seed: int = 0
+    test_episodes: int = 0
+    """After the last epoch, roll out ``best.pt`` this many times on held-out seeds that no evaluation uses
+    (0: no test): the best checkpoint is chosen by its evaluation score, so that score flatters it."""
     workers: int = 1
     checkpoint_every: int = 500
     train: TrainConfig = field(default_factory=TrainConfig)
@@ -59,6 +62,8 @@ class RunConfig:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 0:
                 raise ConfigError(f"{name.replace('_', ' ')} must be an integer >= 0, got {value}")
+        if not isinstance(self.test_episodes, int) or self.test_episodes < 0:
+            raise ConfigError(f"test episodes must be >= 0, got {self.test_episodes}")
         if not isinstance(self.eval_episodes, int) or self.eval_episodes < 1:
             raise ConfigError(f"evaluation episodes must be >= 1, got {self.eval_episodes}")
         if not isinstance(self.workers, int) or self.workers < 1:
@@ -107,6 +112,7 @@ class TrainRun:
                   "augmented": str(c.augmented) if c.augmented else None,
                   "augmented_pairs": self.augmented.n_pairs if self.augmented else 0,
                   "epochs": c.train.epochs, "eval_every": c.eval_every, "episodes": c.eval_episodes,
+                  "test_episodes": c.test_episodes,
                   "train": c.train.to_dict()}
         self.out.mkdir(parents=True, exist_ok=True)
         tmp = self.out / f".{RUN_NAME}.tmp"
@@ -160,25 +166,41 @@ class TrainRun:
         with self.metrics_path.open("a", encoding="utf-8") as f:
             f.write(json.dumps(record) + "\n")
 
-    def evaluate(self, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-        """Closed-loop rollouts of the current checkpoint (saved first); logs and returns the summary."""
+    def _rollouts(self, event: str, epoch: int, path: Path, seeds: list[int],
+                  progress: Callable[[int, int], None] | None) -> dict[str, Any]:
+        """Closed-loop rollouts of the checkpoint file ``path`` on ``seeds``, logged as one ``event`` record."""
         from vrimit_tui.evaluation.parallel import run_episodes, summarize
-        from vrimit_tui.evaluation.seeds import eval_seeds
 
-        c = self.config
-        self.save()
         t0 = time.perf_counter()
-        outcomes, _ = run_episodes(c.task, str(self.checkpoint_path), eval_seeds(c.eval_seed, c.eval_episodes),
-                                   workers=min(c.workers, c.eval_episodes), progress=progress)
+        outcomes, _ = run_episodes(self.config.task, str(path), seeds, workers=min(self.config.workers, len(seeds)),
+                                   progress=progress)
         summary = summarize(outcomes)
-        record = {"event": "eval", "epoch": self.trainer.epoch, "success_rate": summary["success_rate"],
+        record = {"event": event, "epoch": epoch, "success_rate": summary["success_rate"],
                   "successes": summary["successes"], "episodes": summary["episodes"],
                   "wilson_95": summary["wilson_95"], "mean_length_s": summary["mean_length_s"],
                   "wall_s": round(time.perf_counter() - t0, 2)}
         self._log(record)
+        return record
+
+    def test(self, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+        """Roll out ``best.pt`` (the latest checkpoint if nothing was evaluated) on the held-out seeds."""
+        from vrimit_tui.evaluation.seeds import holdout_seeds
+
+        c = self.config
+        path, epoch = (self.best_path, self.best["epoch"]) if self.best else (self.checkpoint_path, self.trainer.epoch)
+        return self._rollouts("test", epoch, path, holdout_seeds(c.eval_seed, c.test_episodes), progress)
+
+    def evaluate(self, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+        """Closed-loop rollouts of the current checkpoint (saved first); logs and returns the summary."""
+        from vrimit_tui.evaluation.seeds import eval_seeds
+
+        c = self.config
+        self.save()
+        record = self._rollouts("eval", self.trainer.epoch, self.checkpoint_path,
+                                eval_seeds(c.eval_seed, c.eval_episodes), progress)
         self.last_eval_epoch = self.trainer.epoch
-        if self.best is None or summary["success_rate"] > self.best["success_rate"]:
-            self.best = {"epoch": self.trainer.epoch, "success_rate": summary["success_rate"]}
+        if self.best is None or record["success_rate"] > self.best["success_rate"]:
+            self.best = {"epoch": self.trainer.epoch, "success_rate": record["success_rate"]}
         self.save()
         if self.best["epoch"] == self.trainer.epoch:
             shutil.copyfile(self.checkpoint_path, self.best_path)
@@ -222,9 +244,13 @@ class TrainRun:
             elif c.checkpoint_every and now % c.checkpoint_every == 0:
                 self.save()
         self.save()
+        test = self.test(eval_progress) if c.test_episodes and not interrupted else None
+        if test is not None:
+            emit(test)
         return {
             "task": c.task, "out": str(self.out), "checkpoint": str(self.checkpoint_path),
-            "best": self.best, "epoch": self.trainer.epoch, "epochs": self.epochs, "interrupted": interrupted,
+            "best": self.best, "test": test, "epoch": self.trainer.epoch, "epochs": self.epochs,
+            "interrupted": interrupted,
             "final_loss": round(loss, 8) if math.isfinite(loss) else None,
             "demos": len(self.demos.episode_ids), "demo_pairs": self.demos.n_pairs,
             "augmented_pairs": self.augmented.n_pairs if self.augmented else 0,

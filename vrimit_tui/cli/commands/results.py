@@ -21,6 +21,14 @@ def _fmt(value: float | None) -> str:
     return "-" if value is None else f"{value:.2f}"
 
 
+def _fact(key: str, value: object) -> str:
+    if key == "held_out_test" and isinstance(value, dict):
+        lo, hi = value["wilson_95"]
+        return (f"held-out test {value['success_rate']:.2f} [{lo:.2f}–{hi:.2f}] on {value['episodes']} episodes "
+                f"of epoch {value['epoch']}")
+    return f"{key} {value}"
+
+
 def run(args: argparse.Namespace) -> int:
     from vrimit_tui.errors import ConfigError
     from vrimit_tui.learning.results import runs_root, scan
@@ -36,7 +44,7 @@ def run(args: argparse.Namespace) -> int:
                           "problems": [{"path": str(p.path), "reason": p.reason} for p in problems]}))
         return 0
     for r in results:
-        facts = ", ".join(f"{k} {v}" for k, v in r.facts.items())
+        facts = ", ".join(_fact(k, v) for k, v in r.facts.items())
         print(f"{r.name}  [{r.kind}] {r.title}" + (f"  ({facts})" if facts else ""))
         for c in r.curves:
             best = c.best

@@ -90,7 +90,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int_in(1, 100_000, "episodes"), default=100,
                         help="evaluation rollouts per evaluation (100)")
     parser.add_argument("--eval-seed", type=int_in(0, None, "eval seed"), default=0,
-                        help="evaluation seeds start at 1000000 + this (0)")
+                        help="evaluation seeds start at 1000000 + this, held-out test seeds at 2000000 + this (0)")
+    parser.add_argument("--test-episodes", type=int_in(0, 100_000, "test episodes"), default=0, metavar="N",
+                        help="after the last epoch, roll out best.pt N times on held-out seeds no evaluation used: "
+                             "its evaluation score picked it, so that score flatters it (0 = no test)")
     parser.add_argument("--workers", type=int_in(1, 64, "workers"), default=None,
                         help="evaluation worker processes (default: one per core)")
     parser.add_argument("--checkpoint-every", type=int_in(0, 10_000_000, "checkpoint every"), default=500,
@@ -122,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     config = RunConfig(
         store=args.store, task=args.task, out=out, augmented=args.augmented, demos=args.demos,
         include_failed=args.include_failed, eval_every=args.eval_every, eval_episodes=args.episodes,
-        eval_seed=args.eval_seed, workers=args.workers or default_workers(),
+        eval_seed=args.eval_seed, test_episodes=args.test_episodes, workers=args.workers or default_workers(),
         checkpoint_every=args.checkpoint_every, train=training_config(args),
     )
     session = TrainRun(config, resume=args.resume, epochs=args.epochs)
@@ -137,6 +140,9 @@ def run(args: argparse.Namespace) -> int:
         def on_event(record: dict) -> None:
             if record["event"] == "train":
                 progress.update(bar, completed=record["epoch"], loss=f"{record['loss']:.5f}")
+            elif record["event"] == "test":
+                progress.update(bar, success=f"held-out test {record['success_rate']:.2f} @ {record['epoch']}")
+                progress.update(evaluating, visible=False)
             else:
                 progress.update(bar, success=f"{record['success_rate']:.2f} @ {record['epoch']}")
                 progress.update(evaluating, visible=False)
@@ -150,6 +156,10 @@ def run(args: argparse.Namespace) -> int:
     else:
         best = summary["best"]
         best_text = f", best success {best['success_rate']:.2f} at epoch {best['epoch']}" if best else ""
+        if summary["test"]:
+            t = summary["test"]
+            best_text += (f" (held-out test: {t['success_rate']:.2f}, 95% Wilson {t['wilson_95'][0]:.2f}–"
+                          f"{t['wilson_95'][1]:.2f})")
         state = "stopped" if summary["interrupted"] else "done"
         print(f"{state}: epoch {summary['epoch']}/{summary['epochs']}, loss {summary['final_loss']}{best_text}; "
               f"checkpoint {summary['checkpoint']}", file=sys.stdout)
