@@ -16,7 +16,9 @@ def _eval(epoch: int, rate: float) -> str:
 
 def _train_run(folder: Path, lines: list[str]) -> Path:
     folder.mkdir(parents=True)
-    (folder / "run.json").write_text(json.dumps({"task": "pick_place", "demos": 49, "episodes": 100}))
+    train = {"hidden": [256, 256], "members": 5, "parametrisation": "delta", "features": "tcp",
+             "state_noise_rad": 0.02, "chunk": 5, "chunk_exec": 3, "gripper": "sample"}
+    (folder / "run.json").write_text(json.dumps({"task": "pick_place", "demos": 49, "episodes": 100, "train": train}))
     (folder / "metrics.jsonl").write_text("\n".join(lines) + "\n")
     return folder
 
@@ -26,6 +28,8 @@ def test_a_train_run_killed_mid_write_keeps_its_evaluations(tmp_path: Path) -> N
     folder = _train_run(tmp_path / "run", [*lines, '{"event": "ev'])
     result = load(folder)
     assert result is not None and result.task == "pick_place" and result.facts["demos"] == 49
+    assert result.facts["model"] == ("MLP 256-256, ensemble of 5, delta, features tcp, noise 0.02 rad, chunk 5/3, "
+                                     "gripper sample")
     (curve,) = result.curves
     assert curve.x == (500, 1000) and curve.success == (0.73, 0.89) and curve.best == (1000, 0.89)
     assert curve.low == (0.63, 0.79) and curve.first_reaching(0.8) == 1000 and curve.first_reaching(0.9) is None

@@ -165,10 +165,28 @@ def load_train(folder: Path) -> Result:
         raise _Unreadable(f"{METRICS_JSONL} holds an evaluation without {exc}") from None
     task = meta.get("task") if isinstance(meta, dict) else None
     facts = {k: meta[k] for k in ("demos", "demo_pairs", "augmented_pairs", "episodes") if k in meta}
+    train = meta.get("train") if isinstance(meta, dict) else None
+    if isinstance(train, dict):
+        facts["model"] = _describe_training(train)
     if test is not None:
         facts["held_out_test"] = test
     return Result("train", folder.name, folder, task, f"vrimit train on {task or 'an unknown task'}", (curve,),
                   facts=facts)
+
+
+def _describe_training(train: dict[str, Any]) -> str:
+    """One line of the settings that tell runs apart, e.g. ``MLP 256-256, ensemble of 5, delta, chunk 5/3``."""
+    parts = ["MLP " + "-".join(str(w) for w in train.get("hidden", ())),
+             f"ensemble of {train['members']}" if train.get("members", 1) > 1 else "", train.get("parametrisation", "")]
+    if train.get("features", "none") != "none":
+        parts.append(f"features {train['features']}")
+    if train.get("state_noise_rad"):
+        parts.append(f"noise {train['state_noise_rad']:g} rad")
+    if train.get("chunk", 1) > 1:
+        parts.append(f"chunk {train['chunk']}/{train.get('chunk_exec') or train['chunk']}")
+    if train.get("gripper", "mean") != "mean":
+        parts.append(f"gripper {train['gripper']}")
+    return ", ".join(p for p in parts if p)
 
 
 def load(folder: Path) -> Result | None:

@@ -161,6 +161,7 @@ def run(args: argparse.Namespace) -> int:
             best_text += (f" (held-out test: {t['success_rate']:.2f}, 95% Wilson {t['wilson_95'][0]:.2f}–"
                           f"{t['wilson_95'][1]:.2f})")
         state = "stopped" if summary["interrupted"] else "done"
-        print(f"{state}: epoch {summary['epoch']}/{summary['epochs']}, loss {summary['final_loss']}{best_text}; "
+        loss = "-" if summary["final_loss"] is None else summary["final_loss"]
+        print(f"{state}: epoch {summary['epoch']}/{summary['epochs']}, loss {loss}{best_text}; "
               f"checkpoint {summary['checkpoint']}", file=sys.stdout)
     return 130 if summary["interrupted"] else 0
