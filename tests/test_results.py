@@ -63,3 +63,13 @@ def test_results_command_lists_curves_and_says_where_nothing_is(tmp_path: Path, 
     assert "run-a  [train]" in out and "final 0.91" in out and "≥0.9 at 1000" in out
     assert main(["results", "--runs", str(tmp_path / "nowhere")]) == 2
     assert "no results folder" in capsys.readouterr().err
+
+
+def test_the_published_results_read_cleanly() -> None:
+    published = Path(__file__).resolve().parents[1] / "docs" / "results"
+    results, problems = scan([published])
+    assert problems == [] and results
+    for r in results:
+        assert r.task in ("reach", "pick_place") and r.curves and all(c.x and len(c.x) == len(c.success)
+                                                                       for c in r.curves)
+        assert r.kind == "train" or (r.plot is not None and r.plot.stat().st_size > 1000)
