@@ -217,6 +217,11 @@ def test_fig4_summary_reports_when_each_condition_crossed_the_threshold() -> Non
     assert answer["median_steps_bc_aug"] == 2000 and answer["median_steps_bc_equal_steps"] == 400
     assert answer["aug_faster_in_steps"] is False
 
+    never = [{**c, "bc_aug": curve([0.3, 0.5, 0.6], 10)} for c in cells]  # pure BC got there, augmentation never
+    assert verdict(summarize_cells(never, 0.9), 0.9)["10"]["aug_faster_in_epochs"] is False
+    neither = [{**c, "bc": curve([0.3, 0.5, 0.6], 2)} for c in never]
+    assert verdict(summarize_cells(neither, 0.9), 0.9)["10"]["aug_faster_in_epochs"] is None
+
 
 def test_fig4_takes_the_strong_options_that_single_step_bc_allows(store: Path, tmp_path: Path, capsys) -> None:
     base = ["bench", "fig4", "--task", "reach", "--store", str(store), "--demos", "2", "--epochs", "2",

@@ -219,6 +219,14 @@ def _median_or_none(values: list[int | None]) -> float | None:
     return float(np.median(got)) if len(got) == len(values) and got else None
 
 
+def _faster(first: float | None, other: float | None) -> bool | None:
+    """Did the run that took ``first`` get there before the one that took ``other`` (None: never)?
+    Undecided (None) only when neither got there."""
+    if first is None:
+        return None if other is None else False
+    return other is None or first < other
+
+
 def verdict(summary: dict[str, Any], threshold: float) -> dict[str, Any]:
     """Plain answers per number of demos: who reached the threshold, and was augmentation faster
     in epochs (the paper's axis) and in gradient steps (the fair one)."""
@@ -232,7 +240,7 @@ def verdict(summary: dict[str, Any], threshold: float) -> dict[str, Any]:
             row |= {
                 "bc_reached": f"{bc['reached']}/{bc['runs']}", "bc_aug_reached": f"{aug['reached']}/{aug['runs']}",
                 "median_epochs_bc": e_bc, "median_epochs_bc_aug": e_aug,
-                "aug_faster_in_epochs": None if e_aug is None else (e_bc is None or e_aug < e_bc),
+                "aug_faster_in_epochs": _faster(e_aug, e_bc),
                 "final_mean_success_bc": bc["final_mean_success"],
                 "final_mean_success_bc_aug": aug["final_mean_success"],
             }
@@ -240,7 +248,7 @@ def verdict(summary: dict[str, Any], threshold: float) -> dict[str, Any]:
             s_eq, s_aug = _median_or_none(eq[key_s]), _median_or_none(aug[key_s])
             row |= {"median_steps_bc_equal_steps": s_eq, "median_steps_bc_aug": s_aug,
                     "bc_equal_steps_reached": f"{eq['reached']}/{eq['runs']}",
-                    "aug_faster_in_steps": None if s_aug is None else (s_eq is None or s_aug < s_eq),
+                    "aug_faster_in_steps": _faster(s_aug, s_eq),
                     "final_mean_success_bc_equal_steps": eq["final_mean_success"]}
         answers[n] = row
     return answers
