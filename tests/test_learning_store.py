@@ -221,6 +221,17 @@ def test_fig4_summary_reports_when_each_condition_crossed_the_threshold() -> Non
     assert verdict(summarize_cells(never, 0.9), 0.9)["10"]["aug_faster_in_epochs"] is False
     neither = [{**c, "bc": curve([0.3, 0.5, 0.6], 2)} for c in never]
     assert verdict(summarize_cells(neither, 0.9), 0.9)["10"]["aug_faster_in_epochs"] is None
+    # two of three seeds of augmentation got there at epoch 100; the median seed did, before pure BC's 300
+    mixed = [*cells, {**cells[0], "seed": 2, "bc_aug": curve([0.3, 0.5, 0.6], 10)}]
+    mixed[0] = {**mixed[0], "bc_aug": curve([0.95, 0.5, 0.6], 10)}
+    mixed[1] = {**mixed[1], "bc_aug": curve([0.95, 0.5, 0.6], 10)}
+    answer = verdict(summarize_cells(mixed, 0.9), 0.9)["10"]
+    assert answer["median_epochs_bc_aug"] == 100 and answer["aug_faster_in_epochs"] is True
+    assert answer["bc_aug_reached"] == "2/3"
+    # equal-steps evaluations land at whole epochs, a few steps off the augmented run's: the same point, a tie
+    tie = [{**c, "bc_equal_steps": {"curve": [{**p, "steps": p["steps"] + 5}
+                                               for p in c["bc_aug"]["curve"]]}} for c in cells]
+    assert verdict(summarize_cells(tie, 0.9), 0.9)["10"]["aug_faster_in_steps"] is False
 
 
 def test_fig4_takes_the_strong_options_that_single_step_bc_allows(store: Path, tmp_path: Path, capsys) -> None:

@@ -18,6 +18,7 @@ up where it stopped), with ``fig4.json`` (curves and summary, rewritten after ev
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 import time
@@ -215,16 +216,25 @@ def summarize_cells(cells: list[dict[str, Any]], threshold: float) -> dict[str, 
 
 
 def _median_or_none(values: list[int | None]) -> float | None:
-    got = [v for v in values if v is not None]
-    return float(np.median(got)) if len(got) == len(values) and got else None
+    """Median over seeds of the epochs (or steps) to the threshold, a seed that never got there counting
+    as later than any; None when the median seed never got there."""
+    if not values:
+        return None
+    median = float(np.median([math.inf if v is None else v for v in values]))
+    return None if math.isinf(median) else median
+
+
+SAME_POINT = 0.01
+"""Relative gap below which two step counts are the same evaluation point (equal-steps evaluations sit at
+whole epochs, so they land a few steps off the augmented run's)."""
 
 
 def _faster(first: float | None, other: float | None) -> bool | None:
-    """Did the run that took ``first`` get there before the one that took ``other`` (None: never)?
+    """Did the run that took ``first`` get there clearly before the one that took ``other`` (None: never)?
     Undecided (None) only when neither got there."""
     if first is None:
         return None if other is None else False
-    return other is None or first < other
+    return other is None or first < other * (1 - SAME_POINT)
 
 
 def verdict(summary: dict[str, Any], threshold: float) -> dict[str, Any]:
