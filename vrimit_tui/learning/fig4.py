@@ -33,16 +33,16 @@ from vrimit_tui.errors import ConfigError
 from vrimit_tui.learning.augment import AugmentConfig, AugmentJob, AugmentJobConfig
 from vrimit_tui.learning.data import load_demos
 from vrimit_tui.learning.errors import DataError
-from vrimit_tui.learning.run import CHECKPOINT_NAME, METRICS_NAME, RunConfig, TrainRun
+from vrimit_tui.learning.results import FIG4_JSON, FIG4_LABELS, FIG4_PNG, read_metrics
+from vrimit_tui.learning.run import CHECKPOINT_NAME, RunConfig, TrainRun
 from vrimit_tui.learning.train import TrainConfig
+from vrimit_tui.store.fsio import atomic_write_bytes
 
 CONDITIONS: tuple[str, ...] = ("bc", "bc_aug", "bc_equal_steps")
 PAPER_CLAIMS = {
     "reach": "both pure BC and BC + augmentation reach a task-completing policy; augmentation gets there faster",
     "pick_place": "pure BC shows no improvement in 2500 epochs; BC + augmentation completes the task by 1750",
 }
-JSON_NAME = "fig4.json"
-PNG_NAME = "fig4.png"
 
 
 @dataclass(frozen=True)
@@ -107,23 +107,11 @@ def ensure_demos(store: Path, task: str, n: int, seed: int = 0) -> None:
                         "(some demos failed their task)")
 
 
-def read_evaluations(run_dir: Path) -> list[dict[str, Any]]:
-    """The evaluation records of a run's ``metrics.jsonl``, one per epoch (the last, if repeated)."""
-    path = run_dir / METRICS_NAME
-    by_epoch: dict[int, dict[str, Any]] = {}
-    if path.exists():
-        for line in path.read_text(encoding="utf-8").splitlines():
-            record = json.loads(line)
-            if record.get("event") == "eval":
-                by_epoch[int(record["epoch"])] = record
-    return [by_epoch[e] for e in sorted(by_epoch)]
-
-
 def _train(run_dir: Path, config: RunConfig) -> tuple[TrainRun, list[dict[str, Any]]]:
     session = TrainRun(replace(config, out=run_dir), resume=(run_dir / CHECKPOINT_NAME).exists(),
                        epochs=config.train.epochs)
     session.run()
-    return session, read_evaluations(run_dir)
+    return session, read_metrics(run_dir)[0]
 
 
 def first_crossing(curve: list[dict[str, Any]], threshold: float, key: str = "epoch") -> int | None:
@@ -166,7 +154,7 @@ def run_cell(config: Fig4Config, store: Path, n: int, seed: int,
         job.run_stage1()
         report = job.augment()
         report.pop("augmented_episode_ids")
-        report_path.write_text(json.dumps(report), encoding="utf-8")
+        atomic_write_bytes(report_path, json.dumps(report).encode(), durable=False)
     result["augmentation"] = json.loads(report_path.read_text(encoding="utf-8"))
 
     log(f"n={n} seed={seed}: BC on demos + augmented pairs")
@@ -276,7 +264,6 @@ def plot(result: dict[str, Any], path: Path) -> Path:
     ns = list(summary)
     fig, axes = plt.subplots(2, len(ns), figsize=(5 * len(ns), 7), squeeze=False)
     colours = {"bc": "tab:blue", "bc_aug": "tab:orange", "bc_equal_steps": "tab:green"}
-    labels = {"bc": "pure BC", "bc_aug": "BC + augmentation", "bc_equal_steps": "pure BC (equal steps)"}
     for col, n in enumerate(ns):
         for row, (axis, conds) in enumerate((("epochs", ("bc", "bc_aug")), ("steps", ("bc_equal_steps", "bc_aug")))):
             ax = axes[row][col]
@@ -290,7 +277,7 @@ def plot(result: dict[str, Any], path: Path) -> Path:
                                 alpha=0.25, linewidth=1)
                 s = summary[n][cond]
                 ax.plot(s[axis], s["mean_success"], color=colours[cond], marker="o", markersize=3,
-                        label=labels[cond])
+                        label=FIG4_LABELS[cond])
             ax.axhline(result["config"]["threshold"], color="grey", linestyle=":", linewidth=1)
             ax.set_ylim(-0.02, 1.02)
             ax.set_xlabel("epoch" if axis == "epochs" else "gradient steps")
@@ -329,13 +316,11 @@ def run_fig4(config: Fig4Config, log: Callable[[str], None] | None = None) -> di
             "wall_s": round(time.perf_counter() - t0, 1),
         }
         # Rewritten after every cell, so a reader (the evaluation screen, `vrimit results`) sees a long bench grow.
-        tmp = out / f".{JSON_NAME}.tmp"
-        tmp.write_text(json.dumps(result, indent=1), encoding="utf-8")
-        tmp.replace(out / JSON_NAME)
+        atomic_write_bytes(out / FIG4_JSON, json.dumps(result, indent=1).encode(), durable=False)
     try:
-        result["plot"] = str(plot(result, out / PNG_NAME))
+        result["plot"] = str(plot(result, out / FIG4_PNG))
     except ImportError:
         result["plot"] = None
         say("matplotlib is not installed: fig4.png was not drawn (fig4.json holds the curves)")
-    result["json"] = str(out / JSON_NAME)
+    result["json"] = str(out / FIG4_JSON)
     return result

@@ -21,6 +21,7 @@ FIG4_JSON = "fig4.json"
 FIG4_PNG = "fig4.png"
 RUN_JSON = "run.json"
 METRICS_JSONL = "metrics.jsonl"
+"""The files of a result folder; the writers (``learning.run``, ``learning.fig4``) take the names from here."""
 FIG4_LABELS = {"bc": "pure BC", "bc_aug": "BC + augmentation", "bc_equal_steps": "pure BC, equal steps"}
 
 
@@ -95,15 +96,41 @@ class Problem:
     reason: str
 
 
-class _Unreadable(Exception):
-    """Raised inside this module for a malformed result; turned into a ``Problem``."""
+class ResultError(ValueError):
+    """A result file is malformed; ``scan`` turns it into a ``Problem``."""
 
 
 def _read_json(path: Path) -> Any:
     try:
         return json.loads(path.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise _Unreadable(f"{path.name}: {exc}") from None
+        raise ResultError(f"{path.name}: {exc}") from None
+
+
+def read_metrics(folder: Path) -> tuple[list[dict[str, Any]], dict[str, Any] | None]:
+    """A run's evaluation records (one per epoch, the last if repeated, in epoch order) and its held-out
+    test record, from ``metrics.jsonl`` (none yet: no records). A torn last line, left by a run killed
+    mid-write, is skipped; anything else malformed is a ``ResultError``."""
+    path = folder / METRICS_JSONL
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except FileNotFoundError:
+        return [], None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ResultError(f"{METRICS_JSONL}: {exc}") from None
+    by_epoch: dict[int, dict[str, Any]] = {}
+    test: dict[str, Any] | None = None
+    for number, line in enumerate(lines, 1):
+        try:
+            record = json.loads(line)
+            if record.get("event") == "eval":
+                by_epoch[int(record["epoch"])] = record
+            elif record.get("event") == "test":
+                test = record
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError):
+            if number != len(lines):
+                raise ResultError(f"{METRICS_JSONL} line {number} is not a metrics record") from None
+    return [by_epoch[e] for e in sorted(by_epoch)], test
 
 
 def load_fig4(folder: Path) -> Result:
@@ -129,7 +156,7 @@ def load_fig4(folder: Path) -> Result:
         threshold = float(config.get("threshold", 0.9))
         task = str(config["task"])
     except (KeyError, TypeError, ValueError, AttributeError) as exc:
-        raise _Unreadable(f"{FIG4_JSON} lacks or garbles {exc}") from None
+        raise ResultError(f"{FIG4_JSON} lacks or garbles {exc}") from None
     png = folder / FIG4_PNG
     return Result("fig4", folder.name, folder, task, f"Figure 4 on {task}", tuple(curves),
                   png if png.exists() else None, threshold, facts)
@@ -138,38 +165,23 @@ def load_fig4(folder: Path) -> Result:
 def load_train(folder: Path) -> Result:
     """The evaluation curve of a ``vrimit train`` folder (one run, with Wilson bounds)."""
     meta = _read_json(folder / RUN_JSON) if (folder / RUN_JSON).exists() else {}
-    by_epoch: dict[int, dict[str, Any]] = {}
-    test: dict[str, Any] | None = None
+    evals, test = read_metrics(folder)
     try:
-        lines = (folder / METRICS_JSONL).read_text(encoding="utf-8").splitlines()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise _Unreadable(f"{METRICS_JSONL}: {exc}") from None
-    for number, line in enumerate(lines, 1):
-        try:
-            record = json.loads(line)
-            if record.get("event") == "eval":
-                by_epoch[int(record["epoch"])] = record
-            elif record.get("event") == "test":
-                test = {"epoch": int(record["epoch"]), "success_rate": float(record["success_rate"]),
-                        "episodes": int(record["episodes"]), "wilson_95": list(record["wilson_95"])}
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError):
-            if number != len(lines):
-                raise _Unreadable(f"{METRICS_JSONL} line {number} is not a metrics record") from None
-            # the last line of a run killed mid-write: what came before still stands
-    epochs = sorted(by_epoch)
-    try:
-        curve = Curve("success", "epoch", tuple(epochs), tuple(float(by_epoch[e]["success_rate"]) for e in epochs),
-                      tuple(float(by_epoch[e]["wilson_95"][0]) for e in epochs),
-                      tuple(float(by_epoch[e]["wilson_95"][1]) for e in epochs))
+        curve = Curve("success", "epoch", tuple(int(e["epoch"]) for e in evals),
+                      tuple(float(e["success_rate"]) for e in evals),
+                      tuple(float(e["wilson_95"][0]) for e in evals), tuple(float(e["wilson_95"][1]) for e in evals))
+        held_out = None if test is None else {
+            "epoch": int(test["epoch"]), "success_rate": float(test["success_rate"]),
+            "episodes": int(test["episodes"]), "wilson_95": list(test["wilson_95"])}
     except (KeyError, TypeError, ValueError, IndexError) as exc:
-        raise _Unreadable(f"{METRICS_JSONL} holds an evaluation without {exc}") from None
+        raise ResultError(f"{METRICS_JSONL} holds an evaluation without {exc}") from None
     task = meta.get("task") if isinstance(meta, dict) else None
     facts = {k: meta[k] for k in ("demos", "demo_pairs", "augmented_pairs", "episodes") if k in meta}
     train = meta.get("train") if isinstance(meta, dict) else None
     if isinstance(train, dict):
         facts["model"] = _describe_training(train)
-    if test is not None:
-        facts["held_out_test"] = test
+    if held_out is not None:
+        facts["held_out_test"] = held_out
     return Result("train", folder.name, folder, task, f"vrimit train on {task or 'an unknown task'}", (curve,),
                   facts=facts)
 
@@ -190,14 +202,11 @@ def _describe_training(train: dict[str, Any]) -> str:
 
 
 def load(folder: Path) -> Result | None:
-    """The result in ``folder``, None if it holds none; raises ``ValueError`` with the reason if malformed."""
-    try:
-        if (folder / FIG4_JSON).is_file():
-            return load_fig4(folder)
-        if (folder / METRICS_JSONL).is_file():
-            return load_train(folder)
-    except _Unreadable as exc:
-        raise ValueError(str(exc)) from None
+    """The result in ``folder``, None if it holds none; ``ResultError`` with the reason if malformed."""
+    if (folder / FIG4_JSON).is_file():
+        return load_fig4(folder)
+    if (folder / METRICS_JSONL).is_file():
+        return load_train(folder)
     return None
 
 
@@ -213,7 +222,7 @@ def scan(roots: Iterable[Path]) -> tuple[list[Result], list[Problem]]:
         for folder in folders:
             try:
                 result = load(folder)
-            except ValueError as exc:
+            except ResultError as exc:
                 problems.append(Problem(folder, str(exc)))
                 continue
             if result is not None:

@@ -26,12 +26,12 @@ from vrimit_tui.errors import ConfigError
 from vrimit_tui.learning.checkpoint import load_checkpoint, save_checkpoint
 from vrimit_tui.learning.data import bounds_for, combine, load_augmented, load_demos
 from vrimit_tui.learning.errors import CheckpointError
+from vrimit_tui.learning.results import METRICS_JSONL, RUN_JSON
 from vrimit_tui.learning.train import STOP_CHECK_EPOCHS, ModelTrainer, StopFlag, TrainConfig
+from vrimit_tui.store.fsio import atomic_write_bytes
 
 CHECKPOINT_NAME = "checkpoint.pt"
 BEST_NAME = "best.pt"
-METRICS_NAME = "metrics.jsonl"
-RUN_NAME = "run.json"
 
 
 @dataclass(frozen=True)
@@ -80,7 +80,7 @@ class TrainRun:
         self.out = Path(config.out)
         self.checkpoint_path = self.out / CHECKPOINT_NAME
         self.best_path = self.out / BEST_NAME
-        self.metrics_path = self.out / METRICS_NAME
+        self.metrics_path = self.out / METRICS_JSONL
         if self.checkpoint_path.exists() and not resume:
             raise ConfigError(f"{self.out} already holds a run; pass --resume to continue it or choose another --out")
         if resume and not self.checkpoint_path.exists():
@@ -115,9 +115,7 @@ class TrainRun:
                   "test_episodes": c.test_episodes,
                   "train": c.train.to_dict()}
         self.out.mkdir(parents=True, exist_ok=True)
-        tmp = self.out / f".{RUN_NAME}.tmp"
-        tmp.write_text(json.dumps(record, indent=1), encoding="utf-8")
-        tmp.replace(self.out / RUN_NAME)
+        atomic_write_bytes(self.out / RUN_JSON, json.dumps(record, indent=1).encode(), durable=False)
 
     def _resume(self, epochs: int | None) -> None:
         c = self.config
