@@ -11,31 +11,21 @@ import argparse
 import sys
 from pathlib import Path
 
-from vrimit_tui.cli.args import float_in, int_in
+from vrimit_tui.cli.args import float_in, int_in, int_list_in
 from vrimit_tui.cli.commands.train import add_training_arguments, training_config
 
 NAME = "fig4"
 HELP = "Figure 4: success vs epochs of pure BC and BC + augmentation (+ equal gradient steps, seeds, demo sweep)"
 
 
-def int_list(text: str) -> tuple[int, ...]:
-    """argparse type: comma-separated non-negative integers, e.g. ``10,25,50``."""
-    try:
-        values = tuple(int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected integers separated by commas, got {text!r}") from None
-    if not values or any(v < 0 for v in values):
-        raise argparse.ArgumentTypeError(f"expected non-negative integers, got {text!r}")
-    return values
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", required=True, choices=("reach", "pick_place"))
     parser.add_argument("--store", type=Path, default=None,
                         help="demo store (default: OUT/demos, collected by the scripted operator as needed)")
-    parser.add_argument("--demos", type=int_list, default=(10,), metavar="N[,N…]",
+    parser.add_argument("--demos", type=int_list_in(1, None, "numbers of demos"), default=(10,), metavar="N[,N…]",
                         help="numbers of demos to compare on, e.g. 10,25,50 (10)")
-    parser.add_argument("--seeds", type=int_list, default=(0,), metavar="S[,S…]", help="training seeds (0)")
+    parser.add_argument("--seeds", type=int_list_in(0, None, "seeds"), default=(0,), metavar="S[,S…]",
+                        help="training seeds (0)")
     parser.add_argument("--eval-every", type=int_in(1, 10_000_000, "eval every"), default=250, metavar="K",
                         help="evaluate every K epochs (250)")
     parser.add_argument("--episodes", type=int_in(1, 100_000, "episodes"), default=100,

@@ -53,6 +53,22 @@ def int_in(lo: int | None, hi: int | None, what: str = "value"):
     return _bounded(int, lo, hi, what)
 
 
+def int_list_in(lo: int | None, hi: int | None, what: str = "values"):
+    """argparse type: one or more comma-separated ints, each in [lo, hi] (None = unbounded), e.g. ``10,25,50``."""
+    def parse(text: str) -> tuple[int, ...]:
+        try:
+            values = tuple(int(v) for v in text.split(","))
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be integers separated by commas, got {text!r}") from None
+        if any((lo is not None and v < lo) or (hi is not None and v > hi) for v in values):
+            span = f"[{lo if lo is not None else '-inf'}, {hi if hi is not None else 'inf'}]"
+            raise argparse.ArgumentTypeError(f"{what} must each be in {span}, got {text!r}")
+        return values
+
+    parse.__name__ = what
+    return parse
+
+
 def add_listen_argument(parser: argparse.ArgumentParser) -> None:
     """``--listen HOST:PORT`` with the contract's default, 127.0.0.1:9000."""
     parser.add_argument(

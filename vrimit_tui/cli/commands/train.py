@@ -7,21 +7,10 @@ import json
 import sys
 from pathlib import Path
 
-from vrimit_tui.cli.args import float_in, int_in
+from vrimit_tui.cli.args import float_in, int_in, int_list_in
 
 NAME = "train"
 HELP = "train a BC policy on the demos of a task (optionally + augmented pairs), evaluating every K epochs"
-
-
-def hidden_sizes(text: str) -> tuple[int, ...]:
-    """argparse type: comma-separated hidden layer widths, e.g. ``256,256``."""
-    try:
-        sizes = tuple(int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"hidden sizes must be integers separated by commas, got {text!r}") from None
-    if not sizes or any(not 1 <= v <= 8192 for v in sizes):
-        raise argparse.ArgumentTypeError(f"hidden sizes must lie in 1..8192, got {text!r}")
-    return sizes
 
 
 def add_training_arguments(parser: argparse.ArgumentParser, epochs_default: int, epochs_help: str = "") -> None:
@@ -37,7 +26,7 @@ def add_training_arguments(parser: argparse.ArgumentParser, epochs_default: int,
     parser.set_defaults(_epochs_default=epochs_default)
     parser.add_argument("--batch-size", type=int_in(1, 1_000_000, "batch size"), default=None, help="minibatch (64)")
     parser.add_argument("--lr", type=float_in(1e-7, 1.0, "learning rate"), default=None, help="Adam lr (1e-3)")
-    parser.add_argument("--hidden", type=hidden_sizes, default=None, metavar="W,W",
+    parser.add_argument("--hidden", type=int_list_in(1, 8192, "hidden layer widths"), default=None, metavar="W,W",
                         help="hidden layer widths (256,256)")
     parser.add_argument("--members", type=int_in(1, 64, "members"), default=None,
                         help="ensemble members; the policy acts on their mean (paper 1, strong 5)")
