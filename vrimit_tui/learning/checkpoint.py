@@ -105,7 +105,6 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> Checkpoint:
     return checkpoint
 
 
-
 def load_policy(path: str | Path, task: object | None = None):
     """What ``vrimit_tui.evaluation.policies.load_policy`` calls for a checkpoint file
     (its ``CHECKPOINT_LOADER`` contract): ``policy.load_checkpoint_policy``."""

@@ -77,11 +77,6 @@ class StackedMLP(torch.nn.Module):
             offset += n
         return views
 
-    @property
-    def n_parameters(self) -> int:
-        """Trainable numbers over all members."""
-        return self.flat.numel()
-
     def reset_parameters(self, generator: torch.Generator | None = None) -> None:
         """PyTorch's ``nn.Linear`` initialisation: weights and biases uniform in ±1/√fan_in."""
         with torch.no_grad():
@@ -100,12 +95,7 @@ class StackedMLP(torch.nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Outputs of every member, ``(members, B, out_dim)``; no gradient is recorded."""
-        h = self._expand(x)
-        p = self._params
-        last = len(p) // 2 - 1
-        for layer in range(last):
-            h = torch.baddbmm(p[2 * layer + 1], h, p[2 * layer]).relu_()
-        return torch.baddbmm(p[2 * last + 1], h, p[2 * last])
+        return self.forward_train(x)[0]
 
     def forward_train(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor]]:
         """Outputs and the layer inputs ``backward`` needs (``x`` first, then each hidden activation)."""

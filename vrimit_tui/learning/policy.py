@@ -189,6 +189,16 @@ def _network_record(net: StackedMLP, mapping: Mapping) -> dict:
     }
 
 
+def load_params(net: StackedMLP, params: object) -> None:
+    """Copy a checkpoint's weights into ``net``; CheckpointError when they do not fit its shape."""
+    from vrimit_tui.learning.errors import CheckpointError
+
+    if not isinstance(params, torch.Tensor) or params.shape != net.flat.shape:
+        raise CheckpointError("network parameters do not fit the network shape the checkpoint states")
+    with torch.no_grad():
+        net.flat.copy_(params)
+
+
 def _network_from_record(record: dict) -> tuple[StackedMLP, Mapping]:
     from vrimit_tui.learning.errors import CheckpointError
 
@@ -199,10 +209,7 @@ def _network_from_record(record: dict) -> tuple[StackedMLP, Mapping]:
         params = record["params"]
     except (KeyError, TypeError, ValueError, ConfigError) as exc:
         raise CheckpointError(f"the network record is incomplete or damaged ({type(exc).__name__}: {exc})") from None
-    if not isinstance(params, torch.Tensor) or params.shape != net.flat.shape:
-        raise CheckpointError("network parameters do not fit the network shape the checkpoint states")
-    with torch.no_grad():
-        net.flat.copy_(params)
+    load_params(net, params)
     return net, mapping
 
 

@@ -31,6 +31,7 @@ from vrimit_tui.learning.policy import (
     Mapping,
     base_names,
     chunk_names,
+    load_params,
 )
 
 MODEL_KINDS: tuple[str, ...] = ("bc", "ibc")
@@ -386,11 +387,7 @@ class ModelTrainer:
             trainer = cls.create(record["kind"], inputs, outputs, mapping.in_names, base, config,
                                  mapping.out_lo[: len(base)], mapping.out_hi[: len(base)], mapping=mapping,
                                  episode_index=episode_index)
-            params = record["params"]
-            if not isinstance(params, torch.Tensor) or params.shape != trainer.net.flat.shape:
-                raise CheckpointError("checkpoint weights do not fit the network its config describes")
-            with torch.no_grad():
-                trainer.net.flat.copy_(params)
+            load_params(trainer.net, record["params"])
             trainer.fitter.load_state_dict(record["trainer"])
         except (KeyError, TypeError, ValueError) as exc:
             raise CheckpointError(
