@@ -129,11 +129,9 @@ def run(args: argparse.Namespace) -> int:
         def on_event(record: dict) -> None:
             if record["event"] == "train":
                 progress.update(bar, completed=record["epoch"], loss=f"{record['loss']:.5f}")
-            elif record["event"] == "test":
-                progress.update(bar, success=f"held-out test {record['success_rate']:.2f} @ {record['epoch']}")
-                progress.update(evaluating, visible=False)
             else:
-                progress.update(bar, success=f"{record['success_rate']:.2f} @ {record['epoch']}")
+                label = "held-out test " if record["event"] == "test" else ""
+                progress.update(bar, success=f"{label}{record['success_rate']:.2f} @ {record['epoch']}")
                 progress.update(evaluating, visible=False)
 
         def on_eval(done: int, total: int) -> None:
