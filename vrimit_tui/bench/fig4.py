@@ -42,7 +42,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="evaluation worker processes (default: one per core)")
     parser.add_argument("--out", type=Path, default=None,
                         help="output folder (default $VRIMIT_RUNS or runs/, then fig4-TASK)")
-    parser.add_argument("--json", action="store_true", help="accepted for symmetry: a bench always prints JSON")
     add_training_arguments(parser, epochs_default=2500)
 
 

@@ -21,6 +21,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         module = importlib.import_module(f"{bench.__name__}.{info.name}")
         cmd = sub.add_parser(module.NAME, help=module.HELP, description=module.HELP)
         module.add_arguments(cmd)
+        cmd.add_argument("--json", action="store_true",
+                         help="accepted as by every command that reports figures: a bench always prints JSON")
         cmd.set_defaults(_bench_run=module.run)
 
 
