@@ -7,6 +7,7 @@ telemetry. The engine is single-threaded and never blocks; a UI talks to it thro
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -16,8 +17,9 @@ import numpy as np
 
 from vrimit_tui.engine.rate import RateSchedule, Tick
 from vrimit_tui.engine.runlog import RunLog
-from vrimit_tui.engine.telemetry import STAGES, TelemetryBuffer
+from vrimit_tui.engine.telemetry import STAGES, WIRE_FORMATS, TelemetryBuffer
 from vrimit_tui.errors import ConfigError
+from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE
 from vrimit_tui.hand.protocol import DROP_REASONS
 from vrimit_tui.hand.receiver import ReceiverConfig, UdpReceiver
 from vrimit_tui.robot.ik import IKConfig, IKSolver
@@ -33,6 +35,7 @@ if TYPE_CHECKING:
     from vrimit_tui.store.store import DemoStore
     from vrimit_tui.tasks.base import Task
 
+_NAN3 = np.full(3, np.nan)
 FREE_STATE_NAMES: tuple[str, ...] = (*JOINT_STATE_NAMES, "tcp_x", "tcp_y", "tcp_z")
 """State recorded without a task: 6 joint angles and the TCP position (no target exists)."""
 
@@ -101,6 +104,13 @@ class Engine:
         self._schedule: RateSchedule | None = None
         self._hand = HandState(tracked=False)
         self.engage_events: list[tuple[int, np.ndarray]] = []
+        self.episode_seed: int | None = None
+        """Seed of the task scene now in the simulator (None until the first ``reset_episode``)."""
+        self.late_ticks = 0
+        """Ticks since start that began ≥ 0.5 ms late (never reset: it pairs with the schedule's slot counts)."""
+        self._pinch_m = float("nan")
+        self._wire = 0
+        self._sender: tuple[tuple[str, int] | None, str] = (None, "")
         self.reset_arm()
 
     # -- operator commands ---------------------------------------------------------------------
@@ -129,12 +139,33 @@ class Engine:
             raise ConfigError("a demo is being recorded: save or discard it before resetting the episode")
         if self.task is not None:
             self.task.reset(self.sim, seed)
+        self.episode_seed = int(seed)
         self.smoother.reset()
         self.reset_arm()
 
+    def home(self) -> None:
+        """Release the clutch and drive the arm back to HOME; the servo's acceleration and speed limits
+        make the move smooth, and the next engage anchors the hand there."""
+        if self.recorder.is_recording:
+            raise ConfigError("a demo is being recorded: stop it before homing the arm")
+        self.release()
+        self.q_cmd_rad = np.array(HOME_Q_RAD, dtype=np.float64)
+        self.ik.reset(self.q_cmd_rad)
+        self._hold_here()
+        self._target_pos_m, self._target_quat = self.ik.fk(self.q_cmd_rad)
+
     # -- recording -----------------------------------------------------------------------------
     def start_recording(self, operator: str = "", source: str = "operator", seed: int | None = None) -> None:
-        """Begin sampling state-action pairs (and keeping the raw stream) from the live loop."""
+        """Begin sampling state-action pairs (and keeping the raw stream) from the live loop.
+
+        The episode records its scene's seed (default: the seed of the last ``reset_episode``); a seed
+        from the evaluation or held-out ranges is refused, so no demo ever shows a test scene.
+        """
+        if seed is None:
+            seed = self.episode_seed
+        if seed is not None and not 0 <= seed < EVAL_SEED_BASE:
+            raise ConfigError(f"episode seed {seed} is outside the demo range [0, {EVAL_SEED_BASE}): evaluation "
+                              "and held-out scenes are never demonstrated; reset the episode with a demo seed")
         names = self.task.state_names if self.task is not None else FREE_STATE_NAMES
         task_name = self.task.name if self.task is not None else "free"
         self.recorder.start(task_name, names, ACTION_NAMES, operator=operator, source=source, seed=seed)
@@ -199,6 +230,8 @@ class Engine:
 
         hand = self.smoother.step(time.time_ns(), frame)
         self._hand = hand
+        if frame is not None:
+            self._wire = WIRE_FORMATS.index(frame.wire) if frame.wire in WIRE_FORMATS else 0
         t2 = perf()
 
         if self.retargeter.engaged and not hand.tracked:
@@ -255,6 +288,8 @@ class Engine:
         self._prev_start_ns = start_ns
         if total_ns > 1e9 / c.rate_hz:
             self.overruns += 1
+        if late_ns >= 500_000:
+            self.late_ticks += 1
         self.telemetry.push_tick(stage_ns, total_ns, period_ns, late_ns)
         if self.log is not None:
             self.log.add_tick(
@@ -272,6 +307,21 @@ class Engine:
         stats = self.receiver.stats
         schedule = self._schedule
         tcp_pos, tcp_quat = self.sim.tcp_pose()
+        hand = self._hand
+        if hand.tracked:
+            d = hand.thumb_tip_m - hand.index_tip_m
+            self._pinch_m = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        if stats.last_source != self._sender[0]:
+            src = stats.last_source
+            self._sender = (src, "" if src is None else (f"[{src[0]}]:{src[1]}" if ":" in src[0] else
+                                                          f"{src[0]}:{src[1]}"))
+        task = self.task
+        if task is not None:
+            goal = task.goal_pos_m(self.sim)
+            obj = task.object_pos_m(self.sim)
+            success = float(task.success(self.sim))
+        else:
+            goal, obj, success = _NAN3, None, math.nan
         self.telemetry.publish(
             tick=self.tick_count, rate_hz=self.config.rate_hz, running=1.0,
             engaged=float(self.retargeter.engaged), tracked=float(self._hand.tracked),
@@ -282,7 +332,12 @@ class Engine:
             packet_rate_hz=stats.packet_rate_hz, received=stats.received, accepted=stats.accepted,
             overruns=self.overruns, ik_faults=self.ik_faults,
             slots_total=schedule.slots_total if schedule else self.tick_count,
-            slots_skipped=schedule.slots_skipped if schedule else 0,
+            slots_skipped=schedule.slots_skipped if schedule else 0, late_ticks=self.late_ticks,
+            episode_seed=math.nan if self.episode_seed is None else self.episode_seed,
+            has_episode=float(self.recorder.has_episode), recording_s=self.recorder.duration_s,
+            success_now=success, pinch_m=self._pinch_m, last_sample_ns=hand.t_last_sample_ns,
+            wire=self._wire, sender=self._sender[1], arm_points_m=self.sim.arm_points_m().reshape(-1),
+            goal_pos_m=goal, object_pos_m=_NAN3 if obj is None else obj,
         )
         self._publishes += 1
         if self._publishes % 25 == 0:  # drop counters change rarely: ~10 Hz is plenty

@@ -2,7 +2,9 @@
 
 A UI (or any client) never shares a GIL with the control loop, so a UI hiccup never stalls
 control, and a UI crash never takes the robot or an in-progress demo with it. The child ignores
-SIGINT (the client decides when to stop) and exits by itself when the client goes away.
+SIGINT and SIGHUP (the client decides when to stop: a dropped SSH link hangs up the whole process
+group), stops on SIGTERM, and exits by itself when the client goes away. However it stops, an
+episode still in memory is saved first into the store the client named, labelled ``interrupted``.
 """
 
 from __future__ import annotations
@@ -10,6 +12,8 @@ from __future__ import annotations
 import contextlib
 import multiprocessing as mp
 import signal
+import sys
+import time
 from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
 from typing import Any
@@ -22,6 +26,10 @@ from vrimit_tui.tasks.registry import make_task
 
 POLL_EVERY_TICKS = 10
 """Commands are picked up every N ticks (10 ms at 1 kHz): a pipe poll is a syscall."""
+INTERRUPTED_LABEL = "interrupted"
+"""Label of an episode the engine saved by itself because its client vanished or it was told to stop."""
+RESCUE_WAIT_S = 5.0
+"""How long the rescue save waits for a store another tool holds locked [s]."""
 
 _ERRORS: dict[str, type[VrimitError]] = {"ConfigError": ConfigError, "RobotError": RobotError, "StoreError": StoreError}
 
@@ -69,9 +77,10 @@ class EngineProcess:
         return self._telemetry.snapshot()
 
     def command(self, name: str, timeout_s: float = 5.0, **kwargs: Any) -> Any:
-        """Send one command and return its reply: ``engage``, ``release``, ``reset``, ``reset_episode(seed)``,
-        ``record_start(operator, source)``, ``record_stop``, ``save(store, success, label)`` → episode id,
-        ``discard``, ``summary``."""
+        """Send one command and return its reply: ``engage``, ``release``, ``reset``, ``home``,
+        ``reset_episode(seed)``, ``record_start(operator, source, store)`` (``store``: where the episode
+        goes if the engine must save it by itself), ``record_stop``, ``save(store, success, label)`` →
+        episode id, ``discard``, ``summary``."""
         if self._conn is None or self._proc is None or not self._proc.is_alive():
             raise RobotError("the engine is not running")
         self._conn.send((name, kwargs))
@@ -114,6 +123,7 @@ class EngineProcess:
 
 def _child_main(config: EngineConfig, task_name: str | None, shm_name: str, conn: Connection) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
     # With "spawn" the child shares the client's resource tracker, so attaching adds no second owner.
     shm = SharedMemory(name=shm_name)
     try:
@@ -123,9 +133,12 @@ def _child_main(config: EngineConfig, task_name: str | None, shm_name: str, conn
         conn.send(("error", type(exc).__name__, exc.message))
         return
     conn.send(("ready", engine.receiver.address))
+    commands = _Commands(engine, conn)
+    signal.signal(signal.SIGTERM, commands.on_sigterm)
     try:
-        engine.run(between_ticks=_Commands(engine, conn).poll)
+        engine.run(between_ticks=commands.poll)
     finally:
+        commands.rescue()
         engine.close()
 
 
@@ -136,9 +149,17 @@ class _Commands:
         self.engine = engine
         self.conn = conn
         self._k = 0
+        self.store: str | None = None
+        """Where an episode in memory goes if the engine has to save it by itself."""
+        self._terminate = False
+
+    def on_sigterm(self, _signum: int, _frame: object) -> None:
+        self._terminate = True
 
     def poll(self) -> bool:
         self._k += 1
+        if self._terminate:
+            return True
         if self._k % POLL_EVERY_TICKS:
             return False
         try:
@@ -161,6 +182,28 @@ class _Commands:
         with DemoStore.open(kwargs["store"], writable=True, create=True) as store:
             return self.engine.save_recording(store, success=kwargs.get("success"), label=str(kwargs.get("label", "")))
 
+    def rescue(self) -> None:
+        """Save the episode in memory (labelled ``interrupted``) before the engine exits, so a dead client
+        never loses a demo; waits a little for a store another tool holds. Failures go to stderr."""
+        from vrimit_tui.store.errors import StoreLockedError
+
+        if not self.engine.recorder.has_episode or self.store is None:
+            return
+        deadline = time.monotonic() + RESCUE_WAIT_S
+        while True:
+            try:
+                episode_id = self._save({"store": self.store, "label": INTERRUPTED_LABEL})
+                break
+            except StoreLockedError as exc:
+                if time.monotonic() >= deadline:
+                    _warn(f"could not save the episode in progress into {self.store}: {exc.message}")
+                    return
+                time.sleep(0.1)
+            except VrimitError as exc:
+                _warn(f"could not save the episode in progress into {self.store}: {exc.message}")
+                return
+        _warn(f"saved the episode in progress as {episode_id} ({INTERRUPTED_LABEL}) into {self.store}")
+
     def _handle(self, name: str, kwargs: dict[str, Any]) -> tuple[str, Any]:
         e = self.engine
         try:
@@ -173,6 +216,9 @@ class _Commands:
             if name == "reset":
                 e.reset_arm()
                 return "ok", None
+            if name == "home":
+                e.home()
+                return "ok", None
             if name == "summary":
                 return "ok", e.summary()
             if name == "reset_episode":
@@ -182,6 +228,8 @@ class _Commands:
                 e.start_recording(
                     operator=str(kwargs.get("operator", "")), source=str(kwargs.get("source", "operator")),
                 )
+                if kwargs.get("store") is not None:
+                    self.store = str(kwargs["store"])
                 return "ok", None
             if name == "record_stop":
                 e.stop_recording()
@@ -190,7 +238,12 @@ class _Commands:
                 e.discard_recording()
                 return "ok", None
             if name == "save":
+                self.store = str(kwargs["store"])
                 return "ok", self._save(kwargs)
             return "error", ("ConfigError", f"unknown engine command {name!r}")
         except VrimitError as exc:
             return "error", (type(exc).__name__, exc.message)
+
+
+def _warn(text: str) -> None:
+    print(f"vrimit engine: {text}", file=sys.stderr, flush=True)

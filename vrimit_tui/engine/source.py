@@ -2,13 +2,29 @@
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import signal
 import subprocess
 import sys
 from collections.abc import Sequence
 
+_PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    """In the child before exec: the kernel sends SIGTERM when the thread that started it dies, so a
+    killed client never leaves a sender streaming into the port (Linux; a no-op elsewhere)."""
+    with contextlib.suppress(OSError, AttributeError):
+        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+
 
 class SyntheticSource:
-    """Runs ``vrimit send`` towards ``target``; a stand-in for a headset on the same machine."""
+    """Runs ``vrimit send`` towards ``target``; a stand-in for a headset on the same machine.
+
+    Start it from a thread that lives as long as the source should (the main thread): on Linux the
+    sender is tied to that thread and ends with it.
+    """
 
     def __init__(self, target: tuple[str, int], extra_args: Sequence[str] = ()) -> None:
         self.target = target
@@ -18,7 +34,9 @@ class SyntheticSource:
     def start(self) -> None:
         host, port = self.target
         cmd = [sys.executable, "-m", "vrimit_tui", "send", "--to", f"{host}:{port}", *self.extra_args]
-        self._proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+        preexec = _die_with_parent if sys.platform.startswith("linux") else None
+        self._proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                      stdin=subprocess.DEVNULL, preexec_fn=preexec)
 
     def check(self) -> str | None:
         """None while the sender runs (or ended cleanly); its error text if it failed."""

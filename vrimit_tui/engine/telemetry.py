@@ -8,14 +8,22 @@ UI in another process reads the engine's state for free.
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+
+from vrimit_tui.robot.sim import ARM_POINTS
 
 STAGES: tuple[str, ...] = ("receive", "smooth", "retarget", "ik", "sim", "record", "publish")
 RING = 4096
 """Ticks kept for the rolling statistics (≈ 4 s at 1 kHz)."""
+WIRE_FORMATS: tuple[str, ...] = ("", "json", "binary", "hts")
+"""Wire format of the newest accepted sample, by the code the buffer stores ("" = none yet)."""
+TEXT_BYTES = 64
+"""Room for the sender's address: printable ASCII only, so its bytes never form a NaN pattern."""
 
 _SCALARS: tuple[tuple[str, int], ...] = (
     ("seq", 1), ("t_ns", 1), ("tick", 1), ("rate_hz", 1), ("running", 1),
@@ -24,8 +32,14 @@ _SCALARS: tuple[tuple[str, int], ...] = (
     ("tcp_pos_m", 3), ("tcp_quat_xyzw", 4), ("target_pos_m", 3), ("target_quat_xyzw", 4),
     ("packet_rate_hz", 1), ("received", 1), ("accepted", 1),
     ("slots_total", 1), ("slots_skipped", 1), ("overruns", 1), ("ik_faults", 1),
-    ("ring_count", 1), ("latency_count", 1),
+    ("ring_count", 1), ("latency_count", 1), ("late_ticks", 1),
+    ("episode_seed", 1), ("has_episode", 1), ("recording_s", 1), ("success_now", 1),
+    ("pinch_m", 1), ("last_sample_ns", 1), ("wire", 1), ("sender", TEXT_BYTES // 8),
+    ("arm_points_m", 3 * len(ARM_POINTS)), ("goal_pos_m", 3), ("object_pos_m", 3),
 )
+
+_UNSET_NAN: tuple[str, ...] = ("episode_seed", "success_now", "pinch_m", "goal_pos_m", "object_pos_m")
+"""Fields that read as "none" (NaN) until the engine first writes them."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -64,6 +78,30 @@ class Telemetry:
     late_us: np.ndarray
     latency_us: np.ndarray
     """Receive→command latency of the last ≤ RING new samples [µs]."""
+    late_ticks: int = 0
+    """Ticks since start that began ≥ 0.5 ms late (with ``slots_*``: the whole run's on-time fraction)."""
+    episode_seed: int | None = None
+    """Seed of the task scene in the engine now (None before the first ``reset_episode``)."""
+    has_episode: bool = False
+    """A recorded episode is in memory (recording, or stopped and not yet saved or discarded)."""
+    recording_s: float = 0.0
+    """Length of the episode in memory [s]."""
+    success_now: bool | None = None
+    """Whether the task counts as a success right now (None without a task)."""
+    pinch_m: float | None = None
+    """Smoothed thumb–index tip distance [m] (None before the first sample)."""
+    last_sample_ns: int = 0
+    """Receive time of the newest fused hand sample (0 = none yet), ``time.time_ns`` clock."""
+    wire: str = ""
+    """Wire format of the newest accepted sample: json, binary, hts, or "" before any."""
+    sender: str = ""
+    """``host:port`` the newest accepted sample came from ("" before any)."""
+    arm_points_m: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros((len(ARM_POINTS), 3)))
+    """``ARM_POINTS`` (base … fingers, TCP) in the base frame [m]: the arm as a stick figure."""
+    goal_pos_m: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, np.nan))
+    """The task's goal (reach target, place position) [m]; NaN without a task."""
+    object_pos_m: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, np.nan))
+    """The task's object (the cube) [m]; NaN when the task has none."""
 
     def stage_percentiles(self, q: float) -> dict[str, float]:
         """Percentile ``q`` of each stage's compute time [µs] (NaN when no tick ran yet)."""
@@ -74,9 +112,59 @@ class Telemetry:
         """Fraction of the recent ticks that started < 0.5 ms late (skipped slots excluded)."""
         return float(np.mean(self.late_us < 500.0)) if self.late_us.size else float("nan")
 
+    @property
+    def run_on_time_fraction(self) -> float:
+        """Fraction of every slot since start whose tick ran < 0.5 ms late (a skipped slot is not on time)."""
+        return 1.0 - (self.late_ticks + self.slots_skipped) / self.slots_total if self.slots_total else float("nan")
+
+    @property
+    def hand_age_s(self) -> float | None:
+        """Seconds between the newest hand sample and this snapshot (None before any sample)."""
+        return (self.t_ns - self.last_sample_ns) * 1e-9 if self.last_sample_ns else None
+
+    def to_json(self) -> dict[str, Any]:
+        """Every field as JSON values, so a snapshot can be recorded and replayed (UI snapshot tests)."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, np.ndarray):
+                value = value.tolist()
+            elif isinstance(value, dict):
+                value = {k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in value.items()}
+            out[f.name] = value
+        return out
+
+    @classmethod
+    def from_json(cls, data: dict[str, Any]) -> Telemetry:
+        """The snapshot ``to_json`` wrote (arrays back as float64 numpy arrays)."""
+        values: dict[str, Any] = {}
+        for f in dataclasses.fields(cls):
+            if f.name not in data:
+                continue
+            value = data[f.name]
+            if f.name == "stage_us":
+                value = {k: np.asarray(v, dtype=np.float64) for k, v in value.items()}
+            elif isinstance(value, list):
+                value = np.asarray(value, dtype=np.float64)
+            values[f.name] = value
+        return cls(**values)
+
 
 def _pct(values: np.ndarray, q: float) -> float:
     return float(np.percentile(values, q)) if values.size else float("nan")
+
+
+def _text_to_floats(text: str) -> np.ndarray:
+    data = "".join(c if " " <= c <= "~" else "?" for c in text).encode("ascii")[:TEXT_BYTES]
+    return np.frombuffer(data.ljust(TEXT_BYTES, b"\0"), dtype=np.float64)
+
+
+def _floats_to_text(values: np.ndarray) -> str:
+    return values.tobytes().rstrip(b"\0").decode("ascii", errors="replace")
+
+
+def _optional(value: float) -> float | None:
+    return None if value != value else value
 
 
 class TelemetryBuffer:
@@ -98,6 +186,8 @@ class TelemetryBuffer:
         self.array = np.ndarray((pos,), dtype=np.float64, buffer=buffer) if buffer is not None else np.zeros(pos)
         if buffer is not None:
             self.array[:] = 0.0
+        for name in _UNSET_NAN:
+            self.array[offsets[name]] = np.nan
         self._i = {name: s.start for name, s in offsets.items()}
         self._ring_start = {name: s.start for name, s in self._rings.items()}
         self._ring_n = 0
@@ -127,13 +217,15 @@ class TelemetryBuffer:
         self._lat_n += 1
 
     def publish(self, **values: float | np.ndarray) -> None:
-        """Write scalar fields (and the ring counters) as one consistent update."""
+        """Write scalar fields (and the ring counters) as one consistent update; ``sender`` takes a str."""
         a, i = self.array, self._i
         seq = a[i["seq"]] + 1.0
         a[i["seq"]] = seq  # odd: an update is in progress
         for name, value in values.items():
             s = self._slot[name]
-            if s.stop - s.start == 1:
+            if isinstance(value, str):
+                a[s] = _text_to_floats(value)
+            elif s.stop - s.start == 1:
                 a[s.start] = value
             else:
                 a[s] = value
@@ -195,4 +287,13 @@ class TelemetryBuffer:
             stage_us={name: self._ring(a, name, n) for name in STAGES},
             total_us=self._ring(a, "total", n), period_us=self._ring(a, "period", n),
             late_us=self._ring(a, "late", n), latency_us=self._ring(a, "latency", n_lat),
+            late_ticks=int(one("late_ticks")),
+            episode_seed=None if one("episode_seed") != one("episode_seed") else int(one("episode_seed")),
+            has_episode=bool(one("has_episode")), recording_s=one("recording_s"),
+            success_now=None if one("success_now") != one("success_now") else bool(one("success_now")),
+            pinch_m=_optional(one("pinch_m")), last_sample_ns=int(one("last_sample_ns")),
+            wire=WIRE_FORMATS[int(one("wire"))] if 0 <= one("wire") < len(WIRE_FORMATS) else "",
+            sender=_floats_to_text(a[self._slot["sender"]]),
+            arm_points_m=vec("arm_points_m").reshape(len(ARM_POINTS), 3),
+            goal_pos_m=vec("goal_pos_m"), object_pos_m=vec("object_pos_m"),
         )

@@ -110,6 +110,8 @@ class ReceiverStats:
     """Accepted datagrams in the last second."""
     last_t_recv_ns: int | None
     """Receive time of the newest accepted datagram."""
+    last_source: tuple[str, int] | None = None
+    """(host, port) the newest accepted datagram came from: the headset or sender in use."""
 
     @property
     def dropped_total(self) -> int:
@@ -174,6 +176,7 @@ class UdpReceiver:
         self._dropped = dict.fromkeys(DROP_REASONS, 0)
         self._accept_times: deque[int] = deque(maxlen=_RATE_MAX_PER_S)
         self._last_ns: int | None = None
+        self._last_source: tuple[str, int] | None = None
 
     @property
     def address(self) -> tuple[str, int]:
@@ -239,6 +242,7 @@ class UdpReceiver:
             self._accepted += 1
             self._accept_times.append(t_ns)
             self._last_ns = t_ns
+            self._last_source = addr[:2]
             latest[frame.hand] = frame
             if self.keep_raw:
                 raw.append((t_ns, data))
@@ -280,6 +284,7 @@ class UdpReceiver:
         return ReceiverStats(
             received=self._received, accepted=self._accepted, dropped=dict(self._dropped),
             packet_rate_hz=len(times) * 1e9 / RATE_WINDOW_NS, last_t_recv_ns=self._last_ns,
+            last_source=self._last_source,
         )
 
     def close(self) -> None:

@@ -107,7 +107,18 @@ def load_demos(store_path: str | Path, task: str, *, demos: int | None = None, i
                 if len(infos) < demos:
                     raise DataError(f"{store_path} holds {len(infos)} usable {task!r} demos, {demos} were asked for")
                 infos = infos[:demos]
+        _check_demo_seeds(store_path, infos)
         return _read(store, infos, f"kept {task!r} demos")
+
+
+def _check_demo_seeds(store_path: str | Path, infos: list) -> None:
+    """DataError if a demo shows an evaluation or held-out scene: training on it would inflate every score."""
+    from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE
+
+    bad = [f"{i.id} (seed {i.seed})" for i in infos if i.seed is not None and not 0 <= i.seed < EVAL_SEED_BASE]
+    if bad:
+        raise DataError(f"{store_path}: {', '.join(bad[:5])}{' …' if len(bad) > 5 else ''} recorded a scene from the "
+                        f"evaluation or held-out seed range (>= {EVAL_SEED_BASE}); discard those demos before training")
 
 
 def load_augmented(store_path: str | Path, task: str, demo_ids: tuple[str, ...]) -> DemoSet:

@@ -29,6 +29,17 @@ from vrimit_tui.robot.model import (
 
 TABLE_TOP_Z_M = 0.0
 """Height of the table surface the robot stands on [m] (base frame)."""
+ARM_POINTS: tuple[str, ...] = (
+    "base", "shoulder", "elbow", "wrist", "flange", "gripper", "finger_left", "finger_right", "tcp",
+)
+"""The points ``Sim.arm_points_m`` returns, in order: the arm's chain base → flange → gripper, the two
+fingers (their centres of mass, which open and close with the gripper) and the TCP; enough to draw
+the arm as a stick figure."""
+_ARM_POINT_LINKS: tuple[tuple[str, bool], ...] = (
+    ("link_base", False), ("link1", False), ("link3", False), ("link4", False), ("link6", False),
+    ("xarm_gripper_base_link", False), ("left_finger", True), ("right_finger", True), (TCP_LINK, False),
+)
+"""(link, use its centre of mass instead of its frame origin) for each of ``ARM_POINTS``."""
 _MIMIC_MAX_FORCE_NM = 100.0
 _MIMIC_ERP = 0.8
 
@@ -145,6 +156,11 @@ class Sim:
         except KeyError as exc:
             raise RobotError(f"robot model {path} lacks joint or link {exc}") from exc
         self.finger_link_ids: list[int] = [index["link:left_finger"], index["link:right_finger"]]
+        try:
+            self._point_links = [index["link:" + name] for name, _com in _ARM_POINT_LINKS]
+        except KeyError as exc:
+            raise RobotError(f"robot model {path} lacks link {exc}") from exc
+        self._point_com = [com for _name, com in _ARM_POINT_LINKS]
         for link in self.finger_link_ids:
             pb.changeDynamics(self.robot_id, link, lateralFriction=cfg.finger_friction, physicsClientId=cid)
 
@@ -336,6 +352,14 @@ class Sim:
             self.robot_id, self.tcp_link_id, computeForwardKinematics=True, physicsClientId=self.client_id,
         )
         return np.array(state[4]), np.array(state[5])
+
+    def arm_points_m(self) -> np.ndarray:
+        """Positions of ``ARM_POINTS`` (9, 3) in the base frame [m] (one PyBullet call, ~6 µs)."""
+        self._check_open()
+        states = self._pb.getLinkStates(
+            self.robot_id, self._point_links, computeForwardKinematics=True, physicsClientId=self.client_id,
+        )
+        return np.array([s[0] if com else s[4] for s, com in zip(states, self._point_com, strict=True)])
 
     def close(self) -> None:
         """Disconnect the physics client; further calls raise RobotError. Idempotent."""

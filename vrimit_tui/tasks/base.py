@@ -63,6 +63,14 @@ class Task(Protocol):
         """Per-episode figures for reports (distances, flags), JSON-ready."""
         ...
 
+    def goal_pos_m(self, sim: Sim) -> np.ndarray:
+        """Where the task wants the TCP or the object to go (3,), base frame [m]: what a view draws."""
+        ...
+
+    def object_pos_m(self, sim: Sim) -> np.ndarray | None:
+        """The manipulated object's centre now (3,), base frame [m]; None when the task has none."""
+        ...
+
 
 def sim_config_for(task: Task, base: SimConfig | None = None) -> SimConfig:
     """``base`` (default ``SimConfig()``) with the task's ``sim_overrides`` applied.

@@ -169,6 +169,14 @@ class PickPlaceTask:
         """The cube's centre now, base frame [m]."""
         return np.array(pb.getBasePositionAndOrientation(self.cube_id, physicsClientId=sim.client_id)[0])
 
+    def goal_pos_m(self, sim: Sim) -> np.ndarray:
+        """Where the cube's centre rests when placed [m]."""
+        return self.place_pos_m
+
+    def object_pos_m(self, sim: Sim) -> np.ndarray:
+        """The cube's centre now [m]."""
+        return self.cube_pos_m(sim)
+
     def state(self, sim: Sim, q_rad: np.ndarray, gripper_open: float) -> np.ndarray:
         """q1..q6 [rad], place xyz [m], gripper opening [0, 1], cube xyz [m]."""
         return np.concatenate([

@@ -132,6 +132,14 @@ class ReachTask:
             self.on_tick(sim)
         return self._reached
 
+    def goal_pos_m(self, sim: Sim) -> np.ndarray:
+        """The target sphere's centre [m]."""
+        return self.target_pos_m
+
+    def object_pos_m(self, sim: Sim) -> None:
+        """Reach moves no object."""
+        return None
+
     def info(self, sim: Sim) -> dict[str, float | bool]:
         tcp, _ = sim.tcp_pose()
         return {
