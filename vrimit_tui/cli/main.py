@@ -27,6 +27,8 @@ def build_parser() -> argparse.ArgumentParser:
     """The full ``vrimit`` parser, one sub-command per module in ``cli/commands``."""
     parser = argparse.ArgumentParser(
         prog="vrimit", description="VR hand-tracking teleoperation, demo collection and imitation learning.",
+        epilog="Without a COMMAND, vrimit opens the operator app (`vrimit --synthetic` feeds it the built-in "
+               "hand); `vrimit app --help` lists its options.",
     )
     parser.add_argument("--version", action="version", version=f"vrimit {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
@@ -37,12 +39,25 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+DEFAULT_COMMAND = "app"
+"""What bare ``vrimit`` runs: the operator app. Its options work without naming it (``vrimit --synthetic``)."""
+
+
+def _with_default_command(parser: argparse.ArgumentParser, argv: list[str]) -> list[str]:
+    """``argv`` with the default command put in front unless it names a command or asks for top-level help."""
+    commands = set()
+    for action in parser._subparsers._group_actions if parser._subparsers else ():
+        commands.update(getattr(action, "choices", None) or ())
+    if argv and (argv[0] in commands or argv[0] in ("-h", "--help", "--version")):
+        return argv
+    return [DEFAULT_COMMAND, *argv]
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run one command; user errors go to stderr with a non-zero status, never a traceback."""
     parser = build_parser()
-    args = parser.parse_args(argv)
-    if args.command is None:
-        args = parser.parse_args(["engine", *(argv or sys.argv[1:])])
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = parser.parse_args(_with_default_command(parser, argv))
     try:
         return int(args._run(args) or 0)
     except VrimitError as exc:

@@ -6,9 +6,9 @@ import argparse
 import json
 import sys
 import time
-from pathlib import Path
 
-from vrimit_tui.cli.args import add_listen_argument, float_in, int_in
+from vrimit_tui.cli.args import float_in
+from vrimit_tui.cli.engine_options import add_engine_options, engine_config_from
 
 NAME = "engine"
 HELP = "run the teleop engine (UDP hand stream → IK → simulated arm); headless with --headless"
@@ -17,9 +17,7 @@ PATHS = ("line", "circle", "reach", "pick", "still")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    add_listen_argument(parser)
-    parser.add_argument("--rate", type=float_in(10, 2000, "rate"), default=500.0, help="control rate [Hz] (500)")
-    parser.add_argument("--hand", choices=("right", "left"), default="right", help="hand that drives the arm")
+    add_engine_options(parser)
     parser.add_argument("--headless", action="store_true", help="no live display; print a summary at the end")
     parser.add_argument("--duration", type=float_in(0.1, None, "duration"), help="stop after S seconds")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
@@ -27,35 +25,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--synthetic-format", choices=("json", "binary", "hts"), default="binary")
     parser.add_argument("--synthetic-rate", type=float_in(30, 120, "synthetic rate"), default=90.0)
     parser.add_argument("--noise-mm", type=float_in(0, 50, "noise"), default=2.0, help="synthetic tracking noise")
-    parser.add_argument("--scale", type=float_in(0.05, 10, "scale"), default=1.0, help="robot m per hand m")
-    parser.add_argument("--orientation", choices=("top_down", "follow_wrist"), default="top_down")
-    parser.add_argument("--manual-clutch", action="store_true", help="engage only on command, not when tracked")
-    parser.add_argument("--lost-timeout-ms", type=int_in(10, 10_000, "lost timeout"), default=200)
-    parser.add_argument("--allow", action="append", default=[], metavar="ADDR",
-                        help="accept datagrams only from this source address (repeatable)")
-    parser.add_argument("--key-file", type=Path, help="shared key: require HMAC-SHA256 signed binary packets")
-
-
-def build_config(args: argparse.Namespace):
-    """The EngineConfig the arguments describe (raises ConfigError for bad combinations)."""
-    from dataclasses import replace
-
-    from vrimit_tui.engine.engine import EngineConfig
-    from vrimit_tui.hand.protocol import read_key_file
-    from vrimit_tui.hand.receiver import ReceiverConfig
-    from vrimit_tui.smooth.kalman import SmootherConfig
-
-    key = read_key_file(args.key_file) if args.key_file is not None else None
-    base = EngineConfig()
-    host, port = args.listen
-    return EngineConfig(
-        rate_hz=args.rate,
-        hand=args.hand,
-        auto_engage=not args.manual_clutch,
-        receiver=ReceiverConfig(host=host, port=port, allow_sources=tuple(args.allow), key=key),
-        smoother=replace(SmootherConfig(), lost_timeout_s=args.lost_timeout_ms / 1000.0),
-        retarget=replace(base.retarget, scale=args.scale, orientation=args.orientation),
-    )
 
 
 def _sender_args(args: argparse.Namespace, duration_s: float | None) -> list[str]:
@@ -67,7 +36,7 @@ def _sender_args(args: argparse.Namespace, duration_s: float | None) -> list[str
 
 
 def run(args: argparse.Namespace) -> int:
-    config = build_config(args)
+    config = engine_config_from(args)
     if args.headless or args.json:
         return _run_headless(args, config)
     return _run_live(args, config)

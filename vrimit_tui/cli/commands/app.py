@@ -1,0 +1,74 @@
+"""``vrimit`` (``vrimit app``): the operator's terminal app; teleoperate, watch the arm, record demos."""
+
+from __future__ import annotations
+
+import argparse
+import getpass
+import sys
+from pathlib import Path
+
+from vrimit_tui.cli.args import float_in, int_in
+from vrimit_tui.cli.engine_options import add_engine_options, engine_config_from
+
+NAME = "app"
+HELP = "the operator app (the default command): teleoperate the arm, watch it, record demos"
+
+PATHS = ("line", "circle", "reach", "pick", "still")
+TASKS = ("reach", "pick_place")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    add_engine_options(parser)
+    parser.add_argument("--task", choices=TASKS, default="reach", help="task whose scene the arm works in (reach)")
+    parser.add_argument("--store", type=Path, metavar="DIR",
+                        help="demo store (created on the first save; default $VRIMIT_RUNS or runs/, then "
+                             "demos-TASK.zarr, one store per task)")
+    parser.add_argument("--operator", default=None, help="who records (kept with every demo; default: your login)")
+    parser.add_argument("--seed", type=int_in(0, 999_999, "seed"), default=None,
+                        help="scene seed of the first episode (default: one past the store's highest)")
+    parser.add_argument("--synthetic", nargs="?", const="circle", choices=PATHS, default=None, metavar="PATH",
+                        help=f"feed the built-in synthetic hand ({', '.join(PATHS)}; default circle)")
+    parser.add_argument("--synthetic-format", choices=("json", "binary", "hts"), default="binary",
+                        help="wire format of the synthetic hand (binary)")
+    parser.add_argument("--synthetic-rate", type=float_in(30, 120, "synthetic rate"), default=90.0)
+    parser.add_argument("--noise-mm", type=float_in(0, 50, "noise"), default=2.0, help="synthetic tracking noise")
+    parser.add_argument("--refresh-hz", type=float_in(1, 30, "refresh rate"), default=10.0,
+                        help="screen updates per second (10; lower it over a slow link)")
+
+
+def build_app_config(args: argparse.Namespace):
+    """The AppConfig the arguments describe (ConfigError for bad combinations)."""
+    from vrimit_tui.session.config import SessionConfig, SyntheticConfig
+    from vrimit_tui.ui.config import AppConfig
+
+    synthetic = None
+    if args.synthetic is not None:
+        synthetic = SyntheticConfig(path=args.synthetic, fmt=args.synthetic_format, rate_hz=args.synthetic_rate,
+                                    noise_mm=args.noise_mm)
+    operator = args.operator if args.operator is not None else _login()
+    session = SessionConfig(engine=engine_config_from(args), task=args.task, store=args.store, operator=operator,
+                            synthetic=synthetic, first_seed=args.seed)
+    return AppConfig(session=session, refresh_hz=args.refresh_hz)
+
+
+def _login() -> str:
+    try:
+        return getpass.getuser()[:200]
+    except (KeyError, OSError):
+        return ""
+
+
+def run(args: argparse.Namespace) -> int:
+    config = build_app_config(args)
+    if not sys.stdout.isatty() or not sys.stdin.isatty():
+        print("vrimit: error: the operator app needs a terminal (for a headless run: vrimit engine --headless)",
+              file=sys.stderr)
+        return 2
+    from vrimit_tui.ui import make_app
+
+    print("vrimit: starting the engine (PyBullet, placo)…", file=sys.stderr, flush=True)
+    app = make_app(config)
+    app.run()
+    if app.start_error is not None:
+        raise app.start_error
+    return app.return_code or 0

@@ -1,0 +1,47 @@
+"""The engine options every command that runs the live engine shares (``vrimit`` the app, ``vrimit engine``)."""
+
+from __future__ import annotations
+
+import argparse
+from dataclasses import replace
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from vrimit_tui.cli.args import add_listen_argument, float_in, int_in
+
+if TYPE_CHECKING:
+    from vrimit_tui.engine.engine import EngineConfig
+
+
+def add_engine_options(parser: argparse.ArgumentParser) -> None:
+    """Listen address and access, control rate, hand, clutch, scale, orientation, lost timeout."""
+    add_listen_argument(parser)
+    parser.add_argument("--allow", action="append", default=[], metavar="ADDR",
+                        help="accept datagrams only from this source address (repeatable)")
+    parser.add_argument("--key-file", type=Path, help="shared key: require HMAC-SHA256 signed binary packets")
+    parser.add_argument("--rate", type=float_in(10, 2000, "rate"), default=500.0, help="control rate [Hz] (500)")
+    parser.add_argument("--hand", choices=("right", "left"), default="right", help="hand that drives the arm")
+    parser.add_argument("--scale", type=float_in(0.05, 10, "scale"), default=1.0, help="robot m per hand m")
+    parser.add_argument("--orientation", choices=("top_down", "follow_wrist"), default="top_down")
+    parser.add_argument("--manual-clutch", action="store_true", help="engage only on command, not when tracked")
+    parser.add_argument("--lost-timeout-ms", type=int_in(10, 10_000, "lost timeout"), default=200)
+
+
+def engine_config_from(args: argparse.Namespace) -> EngineConfig:
+    """The EngineConfig the options describe (raises ConfigError for bad combinations)."""
+    from vrimit_tui.engine.engine import EngineConfig
+    from vrimit_tui.hand.protocol import read_key_file
+    from vrimit_tui.hand.receiver import ReceiverConfig
+    from vrimit_tui.smooth.kalman import SmootherConfig
+
+    key = read_key_file(args.key_file) if args.key_file is not None else None
+    base = EngineConfig()
+    host, port = args.listen
+    return EngineConfig(
+        rate_hz=args.rate,
+        hand=args.hand,
+        auto_engage=not args.manual_clutch,
+        receiver=ReceiverConfig(host=host, port=port, allow_sources=tuple(args.allow), key=key),
+        smoother=replace(SmootherConfig(), lost_timeout_s=args.lost_timeout_ms / 1000.0),
+        retarget=replace(base.retarget, scale=args.scale, orientation=args.orientation),
+    )

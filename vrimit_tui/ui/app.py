@@ -1,0 +1,276 @@
+"""The operator app: a Textual client of the engine process, built by one factory for the CLI and the tests.
+
+The app polls the engine's telemetry at ``refresh_hz`` (never a message per packet) and hands
+each snapshot to the screen on top; every session command runs on one worker thread, in order,
+so a save or a task switch never blocks drawing and two keys never race in the engine's pipe.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import concurrent.futures
+from collections.abc import Callable, Iterable
+from dataclasses import replace
+from multiprocessing import resource_tracker
+from pathlib import Path
+from typing import Any, ClassVar
+
+from textual.app import App, ComposeResult, SystemCommand
+from textual.binding import Binding, BindingType
+from textual.screen import Screen
+from textual.widgets import Footer, Header, Static
+
+from vrimit_tui.engine.telemetry import Telemetry
+from vrimit_tui.errors import VrimitError
+from vrimit_tui.session.session import EngineLike, StoreSummary, TeleopSession
+from vrimit_tui.tasks.registry import TASK_NAMES
+from vrimit_tui.ui.config import AppConfig
+from vrimit_tui.ui.format import duration
+from vrimit_tui.ui.modals import ChoiceDialog, HelpDialog, SaveDialog, TaskDialog
+from vrimit_tui.ui.screens.teleop import TeleopScreen
+from vrimit_tui.ui.widgets.arm_view import Box
+
+STORE_POLL_S = 2.0
+"""How often the store's episode counts are re-read [s] (other tools may write between saves)."""
+
+_ACTIONS: tuple[tuple[str, str, str], ...] = (
+    ("e", "clutch", "engage / release the clutch (the arm follows the hand only when engaged)"),
+    ("r", "record", "start / stop recording a demo"),
+    ("s", "save", "save the demo in memory, with a label; then the next scene"),
+    ("x", "discard", "discard the demo in memory; the same scene again"),
+    ("n", "next_scene", "next scene (new task seed; the arm goes home)"),
+    ("h", "home", "release the clutch and move the arm home"),
+    ("t", "task", "switch task (reach, pick-and-place)"),
+    ("l", "cycle_panel", "cycle the side panel: hand / latency / connection (small terminals)"),
+    ("?", "help", "this help"),
+    ("q", "quit", "quit (asks first when a demo is in memory); ctrl+q too"),
+)
+
+
+class VrimitApp(App[None]):
+    """See the module docstring. Build it with ``make_app``."""
+
+    CSS_PATH = "vrimit.tcss"
+    TITLE = "vrimit"
+    BINDINGS: ClassVar[list[BindingType]] = [
+        Binding("q", "quit", "Quit"),
+        Binding("question_mark", "help", "Help", key_display="?"),
+    ]
+
+    def __init__(self, config: AppConfig, session: TeleopSession) -> None:
+        super().__init__()
+        self.config = config
+        self.session = session
+        self.telemetry: Telemetry | None = None
+        """The newest snapshot (None until the engine runs)."""
+        self.store_summary: StoreSummary | None = None
+        self.start_error: VrimitError | None = None
+        """Why the session could not start (the app then exits with its status; the caller reports it)."""
+        self._worker = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrimit-session")
+        self._stopping = False
+        self._engine_lost = False
+
+    # -- start-up and shutdown -----------------------------------------------------------------
+    def compose(self) -> ComposeResult:
+        """What shows while the engine starts (a few seconds), before the teleop screen is pushed."""
+        yield Header()
+        yield Static(f"Starting the engine for {self.session.task} (PyBullet, placo)…\n\n"
+                     f"Demos go to {self.session.store_path}.", id="starting")
+        yield Footer(compact=True)
+
+    def on_mount(self) -> None:
+        self.sub_title = f"{self.session.task} · starting the engine…"
+        self.call_session("starting the engine", self._start_session, done=self._started)
+
+    def _start_session(self) -> None:
+        # On the session thread: the synthetic sender is tied to the thread that starts it.
+        self.session.start()
+
+    def _started(self, _result: object) -> None:
+        engine = self.session.engine
+        scheduling = getattr(engine, "scheduling", None)
+        screen = TeleopScreen(
+            self.session.task, _workspace(self.session), self.session.listen,
+            scheduling=str(getattr(scheduling, "message", scheduling or "")),
+        )
+        self.push_screen(screen)
+        self._set_subtitle()
+        self.set_interval(1.0 / self.config.refresh_hz, self.poll)
+        self.set_interval(STORE_POLL_S, self.poll_store)
+        self.poll_store()
+
+    def _set_subtitle(self) -> None:
+        host, port = self.session.listen
+        self.sub_title = f"{self.session.task} · UDP {host}:{port}"
+
+    def call_session(self, what: str, fn: Callable[..., Any], *args: Any,
+                     done: Callable[[Any], None] | None = None) -> None:
+        """Run ``fn(*args)`` on the session thread; ``done(result)`` then runs on the app's loop.
+        A VrimitError becomes an error notification; a failed start ends the app with ``start_error``."""
+        if self._stopping and fn is not self.session.stop:
+            return
+        future = self._worker.submit(fn, *args)
+        self.run_worker(self._settle(what, future, done), group="session")
+
+    async def _settle(self, what: str, future: concurrent.futures.Future, done: Callable[[Any], None] | None) -> None:
+        try:
+            result = await asyncio.wrap_future(future)
+        except VrimitError as exc:
+            if what == "starting the engine":
+                self.start_error = exc
+                self.exit(return_code=exc.exit_status)
+            else:
+                self.notify(exc.message, title=f"{exc.title} ({what})", severity="error", timeout=8)
+            return
+        if done is not None:
+            done(result)
+
+    def _stop_and_exit(self) -> None:
+        self.call_session("stopping", self.session.stop, done=lambda _r: self.exit())
+        self._stopping = True
+
+    def on_unmount(self) -> None:
+        """However the app ends, the engine and the sender end with it (an episode in memory is saved
+        by the engine itself, labelled interrupted)."""
+        self._stopping = True
+        self._worker.submit(self.session.stop).result(timeout=30)
+        self._worker.shutdown(wait=True)
+
+    # -- polling -------------------------------------------------------------------------------
+    def poll(self) -> None:
+        """Take a snapshot and hand it to the screen on top (10–20 times a second)."""
+        try:
+            t = self.session.snapshot()
+        except VrimitError:
+            return  # between engines while the task switches
+        self.telemetry = t
+        if not self.session.engine.alive and not self._stopping and not self._engine_lost:
+            self._engine_lost = True
+            self.sub_title = "ENGINE STOPPED"
+            self.notify("the engine process stopped; quit (q) and start vrimit again", severity="error",
+                        timeout=30)
+        screen = self.screen
+        show = getattr(screen, "show", None)
+        if show is not None:
+            show(t)
+
+    def poll_store(self) -> None:
+        self.call_session("reading the store", self.session.store_summary, done=self._got_store)
+
+    def _got_store(self, summary: StoreSummary) -> None:
+        self.store_summary = summary
+        for screen in self.screen_stack:
+            if isinstance(screen, TeleopScreen):
+                screen.show_store(summary, self.telemetry)
+
+    def _teleop(self) -> TeleopScreen | None:
+        return next((s for s in self.screen_stack if isinstance(s, TeleopScreen)), None)
+
+    # -- operator actions ------------------------------------------------------------------------
+    def action_clutch(self) -> None:
+        self.call_session("clutch", self.session.toggle_clutch)
+
+    def action_record(self) -> None:
+        self.call_session("recording", self.session.toggle_recording)
+
+    def action_save(self) -> None:
+        t = self.telemetry
+        if t is None or not t.has_episode:
+            self.notify("nothing recorded to save: r starts a recording", severity="warning")
+            return
+        if t.recording:
+            self.call_session("stopping the recording", self.session.toggle_recording)
+        summary = f"{t.pair_count} pairs, {duration(t.recording_s)}, seed {t.episode_seed}"
+        self.push_screen(SaveDialog(summary), self._save_with_label)
+
+    def _save_with_label(self, label: str | None) -> None:
+        if label is None:
+            return
+        self.call_session("saving", self.session.save, label, done=lambda ep: self._saved(ep, label))
+
+    def _saved(self, episode_id: str, label: str) -> None:
+        text = f"{episode_id}" + (f" “{label}”" if label else "")
+        teleop = self._teleop()
+        if teleop is not None:
+            teleop.set_last_saved(text)
+        self.notify(f"saved {text} into {self.session.store_path}", timeout=4)
+        self.poll_store()
+
+    def action_discard(self) -> None:
+        t = self.telemetry
+        if t is None or not t.has_episode:
+            self.notify("nothing recorded to discard", severity="warning")
+            return
+        question = f"Discard the demo in memory ({t.pair_count} pairs, {duration(t.recording_s)})?"
+        self.push_screen(ChoiceDialog(question, {"y": ("yes", "discard it (the same scene comes back)")}),
+                         self._discard_answer)
+
+    def _discard_answer(self, answer: str | None) -> None:
+        if answer == "yes":
+            self.call_session("discarding", self.session.discard, done=lambda _r: self.notify("discarded"))
+
+    def action_next_scene(self) -> None:
+        self.call_session("next scene", self.session.new_episode)
+
+    def action_home(self) -> None:
+        self.call_session("homing", self.session.home)
+
+    def action_task(self) -> None:
+        self.push_screen(TaskDialog(TASK_NAMES, self.session.task), self._switch_task)
+
+    def _switch_task(self, task: str | None) -> None:
+        if task is None or task == self.session.task:
+            return
+        self.notify(f"switching to {task}: the engine restarts…", timeout=4)
+        self.call_session("switching task", self.session.switch_task, task, done=lambda _r: self._task_switched())
+
+    def _task_switched(self) -> None:
+        teleop = self._teleop()
+        if teleop is not None:
+            teleop.set_task(self.session.task)
+        self._set_subtitle()
+        self.poll_store()
+        self.notify(f"task {self.session.task}, store {self.session.store_path}")
+
+    def action_help(self) -> None:
+        self.push_screen(HelpDialog([(key, text) for key, _action, text in _ACTIONS]))
+
+    async def action_quit(self) -> None:
+        t = self.telemetry
+        if t is not None and t.has_episode and not self._stopping:
+            what = "being recorded" if t.recording else "in memory, not saved"
+            self.push_screen(ChoiceDialog(
+                f"A demo is {what} ({t.pair_count} pairs, {duration(t.recording_s)}).",
+                {"s": ("save", "save it, then quit"), "d": ("discard", "discard it, then quit")},
+            ), self._quit_answer)
+            return
+        self._stop_and_exit()
+
+    def _quit_answer(self, answer: str | None) -> None:
+        if answer == "save":
+            self.call_session("saving", self.session.save, "", done=lambda _ep: self._stop_and_exit())
+        elif answer == "discard":
+            self.call_session("discarding", self.session.discard, done=lambda _r: self._stop_and_exit())
+
+    def get_system_commands(self, screen: Screen) -> Iterable[SystemCommand]:
+        """The command palette lists every operator action beside Textual's own."""
+        yield from super().get_system_commands(screen)
+        for key, action, text in _ACTIONS:
+            target = screen if action == "cycle_panel" else self
+            yield SystemCommand(f"{text.split(' (')[0].capitalize()} [{key}]", text,
+                                getattr(target, f"action_{action}", self.bell))
+
+
+def _workspace(session: TeleopSession) -> Box:
+    r = session.config.engine.retarget
+    return Box(tuple(r.workspace_min_m), tuple(r.workspace_max_m))
+
+
+def make_app(config: AppConfig, engine: EngineLike | None = None, store: Path | None = None) -> VrimitApp:
+    """The one app factory: the CLI passes only ``config``; tests pass a started engine (or a replay of
+    recorded telemetry) and a store of their own."""
+    # The shared-memory tracker is a process multiprocessing starts on first use, handing it stderr:
+    # start it now, while stderr is still the terminal's and not Textual's capture.
+    resource_tracker.ensure_running()
+    session_config = config.session if store is None else replace(config.session, store=Path(store))
+    return VrimitApp(replace(config, session=session_config), TeleopSession(session_config, engine=engine))

@@ -1,0 +1,35 @@
+"""Connection panel: where the engine listens, who sends in which format, packet rate, and drops by reason."""
+
+from __future__ import annotations
+
+from rich.text import Text
+
+from vrimit_tui.engine.telemetry import Telemetry
+from vrimit_tui.ui.widgets.hand import no_hand_hint
+from vrimit_tui.ui.widgets.panel import Panel
+
+
+class ConnectionPanel(Panel):
+    """``listen`` is the engine's bound (host, port); only the drop reasons that occurred are listed."""
+
+    def __init__(self, listen: tuple[str, int], *, id: str | None = None) -> None:
+        super().__init__("Connection", id=id)
+        self.listen = listen
+
+    def compose_text(self, t: Telemetry) -> Text:
+        host, port = self.listen
+        out = Text(f"listen UDP {host}:{port}")
+        if t.received == 0:
+            out.append("\n")
+            out.append_text(no_hand_hint(self.listen))
+            return out
+        sender = t.sender or "–"
+        out.append(f"\nsender {sender} {t.wire or '?'}  {t.packet_rate_hz:.0f}/s")
+        out.append(f"\nreceived {t.received}  accepted {t.accepted}")
+        drops = [(reason, n) for reason, n in t.drops.items() if n]
+        if drops:
+            out.append("\ndropped ", style="yellow")
+            out.append("  ".join(f"{reason} {n}" for reason, n in drops), style="yellow")
+        else:
+            out.append("\ndropped none", style="dim")
+        return out
