@@ -21,9 +21,14 @@ def test_core_imports_without_textual() -> None:
     """Importing every core module must not pull in Textual: the engine runs headless."""
     code = (
         "import importlib, pkgutil, sys, vrimit_tui\n"
-        "for m in pkgutil.walk_packages(vrimit_tui.__path__, 'vrimit_tui.'):\n"
-        "    if not m.name.startswith('vrimit_tui.ui') and not m.name.endswith('__main__'):\n"
-        "        importlib.import_module(m.name)\n"
+        "def walk(pkg):\n"  # not pkgutil.walk_packages: it imports every package it descends into, ui too
+        "    for m in pkgutil.iter_modules(pkg.__path__, pkg.__name__ + '.'):\n"
+        "        if m.name == 'vrimit_tui.ui' or m.name.endswith('__main__'):\n"
+        "            continue\n"
+        "        module = importlib.import_module(m.name)\n"
+        "        if m.ispkg:\n"
+        "            walk(module)\n"
+        "walk(vrimit_tui)\n"
         "bad = sorted(n for n in sys.modules if n == 'textual' or n.startswith('textual.'))\n"
         "print(bad)\n"
         "sys.exit(1 if bad else 0)\n"

@@ -32,10 +32,6 @@ def episodes(path: Path) -> list:
         return store.episodes()
 
 
-def text_of(widget) -> str:
-    return str(widget.content) if hasattr(widget, "content") else widget.render().plain
-
-
 async def test_the_arm_view_and_the_joints_follow_the_moving_hand(tmp_path: Path) -> None:
     app = make_app(app_config(tmp_path / "s.zarr"))
     async with app.run_test(size=(80, 24)) as pilot:
@@ -43,11 +39,11 @@ async def test_the_arm_view_and_the_joints_follow_the_moving_hand(tmp_path: Path
         screen = app.screen
         assert isinstance(screen, TeleopScreen)
         q0 = app.telemetry.q_rad.copy()
-        arm0, joints0 = screen.query_one(ArmView).render().plain, text_of(screen.query_one(JointsPanel))
+        arm0, joints0 = screen.query_one(ArmView).text, screen.query_one(JointsPanel).text
         await wait_until(pilot, lambda: np.abs(app.telemetry.q_rad - q0).max() > 0.05, 20, "the joints to move")
         await pilot.pause(0.3)
-        assert screen.query_one(ArmView).render().plain != arm0
-        assert text_of(screen.query_one(JointsPanel)) != joints0
+        assert screen.query_one(ArmView).text != arm0
+        assert screen.query_one(JointsPanel).text != joints0
 
 
 async def test_record_then_save_puts_the_episode_with_its_label_in_the_store(tmp_path: Path) -> None:
@@ -65,7 +61,7 @@ async def test_record_then_save_puts_the_episode_with_its_label_in_the_store(tmp
         await wait_until(pilot, lambda: episodes(store), 20, "the saved episode")
         await wait_until(pilot, lambda: app.telemetry.episode_seed == 41, 10, "the next scene")
         panel = app.screen.query_one(RecordingPanel)
-        await wait_until(pilot, lambda: "ep-00001" in text_of(panel), 10, "the recording panel to name the save")
+        await wait_until(pilot, lambda: "ep-00001" in panel.text, 10, "the recording panel to name the save")
     [info] = episodes(store)
     assert (info.label, info.seed, info.source, info.operator, info.task) == (
         "good reach", 40, "synthetic", "tester", "reach")

@@ -106,8 +106,12 @@ class Engine:
         self.engage_events: list[tuple[int, np.ndarray]] = []
         self.episode_seed: int | None = None
         """Seed of the task scene now in the simulator (None until the first ``reset_episode``)."""
+        self.tick_count = 0
+        self.overruns = 0
+        self.ik_faults = 0
         self.late_ticks = 0
-        """Ticks since start that began ≥ 0.5 ms late (never reset: it pairs with the schedule's slot counts)."""
+        """Ticks since start that began ≥ 0.5 ms late. These counters are never reset (an episode reset
+        included), so two snapshots of them give any window of the run."""
         self._pinch_m = float("nan")
         self._wire = 0
         self._sender: tuple[tuple[str, int] | None, str] = (None, "")
@@ -126,9 +130,6 @@ class Engine:
         self._hold_here()
         self._engage_requested = False
         self._operator_released = False
-        self.tick_count = 0
-        self.overruns = 0
-        self.ik_faults = 0
         self._prev_start_ns = 0
         self._last_publish_ns = 0
         self._target_pos_m, self._target_quat = self.ik.fk(self.q_cmd_rad)

@@ -122,6 +122,12 @@ class Telemetry:
         """Seconds between the newest hand sample and this snapshot (None before any sample)."""
         return (self.t_ns - self.last_sample_ns) * 1e-9 if self.last_sample_ns else None
 
+    def counters(self) -> dict[str, Any]:
+        """The run's cumulative counters (slots, late ticks, overruns, packets): two of them give a window."""
+        return {"t_ns": self.t_ns, "slots_total": self.slots_total, "slots_skipped": self.slots_skipped,
+                "late_ticks": self.late_ticks, "overruns": self.overruns, "received": self.received,
+                "accepted": self.accepted, "drops": dict(self.drops)}
+
     def to_json(self) -> dict[str, Any]:
         """Every field as JSON values, so a snapshot can be recorded and replayed (UI snapshot tests)."""
         out: dict[str, Any] = {}
@@ -165,6 +171,15 @@ def _floats_to_text(values: np.ndarray) -> str:
 
 def _optional(value: float) -> float | None:
     return None if value != value else value
+
+
+def window_on_time(first: dict[str, Any], last: dict[str, Any]) -> dict[str, float | int]:
+    """On-time and overrun fractions between two ``Telemetry.counters()`` (a skipped slot is not on time)."""
+    slots = last["slots_total"] - first["slots_total"]
+    late = last["late_ticks"] - first["late_ticks"] + last["slots_skipped"] - first["slots_skipped"]
+    overruns = last["overruns"] - first["overruns"]
+    return {"slots": slots, "on_time_fraction": round(1.0 - late / slots, 5) if slots else float("nan"),
+            "overrun_fraction": round(overruns / slots, 6) if slots else float("nan")}
 
 
 class TelemetryBuffer:

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import json
 from collections.abc import Callable, Iterable
 from dataclasses import replace
 from multiprocessing import resource_tracker
@@ -23,6 +24,7 @@ from textual.widgets import Footer, Header, Static
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.errors import VrimitError
 from vrimit_tui.session.session import EngineLike, StoreSummary, TeleopSession
+from vrimit_tui.store.fsio import atomic_write_bytes
 from vrimit_tui.tasks.registry import TASK_NAMES
 from vrimit_tui.ui.config import AppConfig
 from vrimit_tui.ui.format import duration
@@ -34,14 +36,14 @@ STORE_POLL_S = 2.0
 """How often the store's episode counts are re-read [s] (other tools may write between saves)."""
 
 _ACTIONS: tuple[tuple[str, str, str], ...] = (
-    ("e", "clutch", "engage / release the clutch (the arm follows the hand only when engaged)"),
+    ("e", "clutch", "clutch: engage / release (the arm follows only when engaged)"),
     ("r", "record", "start / stop recording a demo"),
-    ("s", "save", "save the demo in memory, with a label; then the next scene"),
+    ("s", "save", "save the demo in memory with a label, then the next scene"),
     ("x", "discard", "discard the demo in memory; the same scene again"),
-    ("n", "next_scene", "next scene (new task seed; the arm goes home)"),
+    ("n", "next_scene", "next scene (a new seed; the arm goes home)"),
     ("h", "home", "release the clutch and move the arm home"),
     ("t", "task", "switch task (reach, pick-and-place)"),
-    ("l", "cycle_panel", "cycle the side panel: hand / latency / connection (small terminals)"),
+    ("l", "cycle_panel", "side panel: hand / latency / connection (small screens)"),
     ("?", "help", "this help"),
     ("q", "quit", "quit (asks first when a demo is in memory); ctrl+q too"),
 )
@@ -58,7 +60,7 @@ class VrimitApp(App[None]):
     ]
 
     def __init__(self, config: AppConfig, session: TeleopSession) -> None:
-        super().__init__()
+        super().__init__(ansi_color=True)
         self.config = config
         self.session = session
         self.telemetry: Telemetry | None = None
@@ -69,6 +71,7 @@ class VrimitApp(App[None]):
         self._worker = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrimit-session")
         self._stopping = False
         self._engine_lost = False
+        self._stats_failed = False
 
     # -- start-up and shutdown -----------------------------------------------------------------
     def compose(self) -> ComposeResult:
@@ -98,6 +101,18 @@ class VrimitApp(App[None]):
         self.set_interval(1.0 / self.config.refresh_hz, self.poll)
         self.set_interval(STORE_POLL_S, self.poll_store)
         self.poll_store()
+        if self.config.stats_file is not None:
+            self.set_interval(1.0, self._write_stats)
+
+    def _write_stats(self) -> None:
+        path = self.config.stats_file
+        if self.telemetry is None or path is None or self._stats_failed:
+            return
+        try:
+            atomic_write_bytes(path, json.dumps(self.telemetry.counters()).encode(), durable=False)
+        except OSError as exc:
+            self._stats_failed = True
+            self.notify(f"cannot write the stats file {path}: {exc.strerror or exc}", severity="warning")
 
     def _set_subtitle(self) -> None:
         host, port = self.session.listen

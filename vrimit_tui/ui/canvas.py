@@ -77,7 +77,11 @@ class BrailleCanvas:
                 self._text[row * self.cols + c] = (ch, layer)
 
     def render(self, styles: dict[int, Style | str]) -> list[Text]:
-        """One Rich ``Text`` per cell row; ``styles`` maps a layer to its style (missing: no style)."""
+        """One Rich ``Text`` per cell row; ``styles`` maps a layer to its style (missing: no style).
+
+        Blank cells take the style of the run they sit in, so a row costs one style change per
+        change of layer, not per gap: that is most of the bytes a terminal link carries.
+        """
         lines = []
         for row in range(self.rows):
             line = Text(no_wrap=True, overflow="crop")
@@ -88,7 +92,10 @@ class BrailleCanvas:
                     ch, layer = self._text[cell]
                 else:
                     bits = self._bits[cell]
-                    ch, layer = (chr(_BRAILLE_BASE + bits), self._layer[cell]) if bits else (" ", -1)
+                    if not bits:  # a blank looks the same in any style: it joins the run it is in
+                        run.append(" ")
+                        continue
+                    ch, layer = chr(_BRAILLE_BASE + bits), self._layer[cell]
                 if layer != run_layer and run:
                     line.append("".join(run), styles.get(run_layer, "") if run_layer is not None else "")
                     run = []

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from pathlib import Path
 
 from vrimit_tui.errors import ConfigError
 from vrimit_tui.session.config import SessionConfig
@@ -17,6 +18,9 @@ class AppConfig:
     """Engine, task, store and hand source of the session the app drives."""
     refresh_hz: float = 10.0
     """Telemetry polls (and at most redraws) per second; lower it over a slow SSH link."""
+    stats_file: Path | None = None
+    """Keep this file updated every second with the engine's cumulative counters (JSON), for
+    monitoring and for ``vrimit bench tui``; None writes nothing."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.refresh_hz) and 1.0 <= self.refresh_hz <= 30.0):

@@ -34,6 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--noise-mm", type=float_in(0, 50, "noise"), default=2.0, help="synthetic tracking noise")
     parser.add_argument("--refresh-hz", type=float_in(1, 30, "refresh rate"), default=10.0,
                         help="screen updates per second (10; lower it over a slow link)")
+    parser.add_argument("--stats-file", type=Path, metavar="FILE",
+                        help="keep FILE updated every second with the engine's counters (JSON), for monitoring")
 
 
 def build_app_config(args: argparse.Namespace):
@@ -48,7 +50,7 @@ def build_app_config(args: argparse.Namespace):
     operator = args.operator if args.operator is not None else _login()
     session = SessionConfig(engine=engine_config_from(args), task=args.task, store=args.store, operator=operator,
                             synthetic=synthetic, first_seed=args.seed)
-    return AppConfig(session=session, refresh_hz=args.refresh_hz)
+    return AppConfig(session=session, refresh_hz=args.refresh_hz, stats_file=args.stats_file)
 
 
 def _login() -> str:

@@ -51,6 +51,7 @@ class TeleopScreen(Screen[None]):
         self.listen = listen
         self.scheduling = scheduling
         self._mounted = False
+        self._store: StoreSummary | None = None
 
     def on_mount(self) -> None:
         q = self.query_one
@@ -60,6 +61,7 @@ class TeleopScreen(Screen[None]):
                              q("#connection-wide", ConnectionPanel))
         self._switcher = q("#side", ContentSwitcher)
         self._side = {name: q(f"#{name}") for name in _CYCLE}
+        self._recording.store = self._store
         self._mounted = True
 
     def compose(self) -> ComposeResult:
@@ -109,11 +111,13 @@ class TeleopScreen(Screen[None]):
             self._side[self._switcher.current or "hand"].show(t)
 
     def show_store(self, summary: StoreSummary, t: Telemetry | None) -> None:
+        """Take the store's summary (kept for the recording panel until the screen is mounted)."""
+        self._store = summary
         if not self._mounted:
             return
         self._recording.store = summary
         if t is not None:
-            self._recording.show(t)
+            self._recording.show(t, force=True)
 
     def set_task(self, task: str) -> None:
         self.task_name = task

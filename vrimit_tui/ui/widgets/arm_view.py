@@ -13,11 +13,11 @@ from dataclasses import dataclass
 
 import numpy as np
 from rich.text import Text
-from textual.widget import Widget
 
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.robot.sim import ARM_POINTS
 from vrimit_tui.ui.canvas import BrailleCanvas
+from vrimit_tui.ui.widgets.panel import Panel
 
 _P = {name: i for i, name in enumerate(ARM_POINTS)}
 _CHAIN = ("base", "shoulder", "elbow", "wrist", "flange", "gripper")
@@ -38,53 +38,45 @@ class Box:
     hi: tuple[float, float, float]
 
 
-class ArmView(Widget):
-    """Draws the latest telemetry's arm; ``show(t)`` hands it a snapshot (it redraws only on change)."""
-
-    DEFAULT_CSS = """
-    ArmView { height: 1fr; }
-    """
+class ArmView(Panel):
+    """Draws a snapshot's arm; ``show(t)`` repaints only when the picture changed at dot resolution."""
 
     def __init__(self, workspace: Box, *, id: str | None = None) -> None:
-        super().__init__(id=id)
-        self.border_title = "Arm"
+        super().__init__("Arm", id=id)
         self.workspace = workspace
         self._t: Telemetry | None = None
-        self._key: bytes = b""
 
-    def show(self, t: Telemetry) -> None:
-        """Take a snapshot; refresh only when what is drawn moved by a visible amount."""
-        state = (t.engaged, t.tracked)
-        key = np.round(np.concatenate([t.arm_points_m.ravel(), t.goal_pos_m, t.object_pos_m]), 3).tobytes()
-        key += bytes(state)
-        if key != self._key:
-            self._key = key
-            self._t = t
-            self.refresh()
-
-    def render(self) -> Text:
-        width, height = self.content_size.width, self.content_size.height
-        if width < 20 or height < 4:
-            return Text("(too small for the arm view)", style="dim")
-        t = self._t
-        if t is None:
-            return Text("waiting for the engine…", style="dim")
-        view_cols = (width - 1) // 2
-        rows = height - 2
+    def _layout(self) -> tuple[int, int, float]:
+        """(columns per view, canvas rows, metres per dot) for the current size: one scale for both views."""
+        width, height = self.body.content_size.width, self.body.content_size.height
+        view_cols, rows = max(1, (width - 1) // 2), max(1, height - 2)
         scale = max((X_RANGE_M[1] - X_RANGE_M[0]) / (2 * view_cols),
                     (Y_RANGE_M[1] - Y_RANGE_M[0]) / (4 * rows), (Z_RANGE_M[1] - Z_RANGE_M[0]) / (4 * rows))
+        return view_cols, rows, scale
+
+    def on_resize(self) -> None:
+        self.border_title = f"Arm · 1 dot ≈ {100 * self._layout()[2]:.1f} cm"
+        if self._t is not None:
+            self.show(self._t, force=True)
+
+    def show(self, t: Telemetry, force: bool = False) -> None:
+        self._t = t
+        super().show(t, force)
+
+    def compose_text(self, t: Telemetry) -> Text:
+        width, height = self.body.content_size.width, self.body.content_size.height
+        if width < 20 or height < 4:
+            return Text("(too small for the arm view)", style="dim")
+        view_cols, rows, scale = self._layout()
         arm_style = "bold cyan" if t.engaged else "yellow"
         styles = {WORKSPACE: "grey50", TABLE: "grey62", ARM: arm_style, FINGERS: arm_style, TCP: "bold white",
                   GOAL: "bold green", OBJECT: "bold red"}
         top = self._draw(t, view_cols, rows, scale, vertical=1)
         side = self._draw(t, view_cols, rows, scale, vertical=2)
         gap = " " * (width - 2 * view_cols)
-        unit = f"  1 dot = {100 * scale:.1f} cm"
         title = Text("top", style="bold").append(" x→ y↑", style="dim")
         title.append(" " * max(1, view_cols - len(title.plain) + len(gap)))
         title.append("side", style="bold").append(" x→ z↑", style="dim")
-        if len(title.plain) + len(unit) <= width:
-            title.append(unit, style="dim")
         lines = [title]
         for a, b in zip(top.render(styles), side.render(styles), strict=True):
             lines.append(Text.assemble(a, gap, b))
@@ -129,15 +121,15 @@ class ArmView(Widget):
 
 
 def _ruler(cols: int, scale: float) -> str:
-    """A row of x labels in cm under a view, every 20 cm (10 cm when the view is wide)."""
+    """A row of x labels in cm under a view, each centred on its tick, every 20 cm (10 cm when wide)."""
     step_cm = 10 if cols * 2 * scale < 0.5 else 20
     cells = [" "] * cols
     first = math.ceil(X_RANGE_M[0] * 100 / step_cm) * step_cm
     v = first
     while v <= X_RANGE_M[1] * 100:
-        col = round((v / 100 - X_RANGE_M[0]) / scale / 2)
         label = f"{v:d}"
-        if col >= 0 and col + len(label) <= cols and all(c == " " for c in cells[max(0, col - 1): col + len(label)]):
+        col = min(max(0, round((v / 100 - X_RANGE_M[0]) / scale / 2) - len(label) // 2), cols - len(label))
+        if col >= 0 and all(c == " " for c in cells[max(0, col - 1): col + len(label) + 1]):
             cells[col: col + len(label)] = label
         v += step_cm
     return "".join(cells)

@@ -12,6 +12,8 @@ from vrimit_tui.ui.widgets.panel import Panel
 class ConnectionPanel(Panel):
     """``listen`` is the engine's bound (host, port); only the drop reasons that occurred are listed."""
 
+    min_interval_s = 0.5
+
     def __init__(self, listen: tuple[str, int], *, id: str | None = None) -> None:
         super().__init__("Connection", id=id)
         self.listen = listen
@@ -23,8 +25,8 @@ class ConnectionPanel(Panel):
             out.append("\n")
             out.append_text(no_hand_hint(self.listen))
             return out
-        sender = t.sender or "–"
-        out.append(f"\nsender {sender} {t.wire or '?'}  {t.packet_rate_hz:.0f}/s")
+        out.append(f"\nsender {t.sender or '–'}")
+        out.append(f"\nformat {t.wire or '?'}  {t.packet_rate_hz:.0f} pkt/s")
         out.append(f"\nreceived {t.received}  accepted {t.accepted}")
         drops = [(reason, n) for reason, n in t.drops.items() if n]
         if drops:

@@ -34,6 +34,8 @@ def no_hand_hint(listen: tuple[str, int]) -> Text:
 class HandPanel(Panel):
     """Reads the clutch and tracking state of a snapshot; ``listen`` is the engine's bound address."""
 
+    min_interval_s = 0.2
+
     def __init__(self, listen: tuple[str, int], *, id: str | None = None) -> None:
         super().__init__("Hand", id=id)
         self.listen = listen

@@ -17,6 +17,8 @@ class JointsPanel(Panel):
     """Degrees for the arm, percent open for the gripper (``gr``); an arm joint's bar turns yellow, then
     red, near a limit; ``●`` is the measured angle and ``│`` the command."""
 
+    min_interval_s = 0.2
+
     def __init__(self, *, id: str | None = None) -> None:
         super().__init__("Joints", id=id)
         limits = arm_joint_limits()
@@ -24,7 +26,7 @@ class JointsPanel(Panel):
         self._hi = np.degrees(limits.upper_rad)
 
     def compose_text(self, t: Telemetry) -> Text:
-        width = max(24, self.content_size.width or 30)
+        width = max(24, self.body.content_size.width or 30)
         bar_w = max(5, width - 19)
         out = Text(f"{'':2} {'cmd°':>7} {'meas°':>7} {'in limits':^{bar_w}}", style="dim")
         q, qc = np.degrees(t.q_rad), np.degrees(t.q_cmd_rad)

@@ -14,6 +14,8 @@ from vrimit_tui.ui.widgets.panel import Panel
 class RecordingPanel(Panel):
     """Telemetry gives the live state; ``task_name``, ``store`` and ``last_saved`` are set by the screen."""
 
+    min_interval_s = 0.2
+
     def __init__(self, task: str, *, id: str | None = None) -> None:
         super().__init__("Recording", id=id)
         self.task_name = task

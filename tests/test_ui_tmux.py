@@ -1,0 +1,105 @@
+"""The README's run command as an operator over SSH meets it: `vrimit --synthetic` in an 80×24 tmux pane,
+read with capture-pane and driven with send-keys (letter keys only)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from vrimit_tui.engine.process import INTERRUPTED_LABEL
+from vrimit_tui.store.store import DemoStore
+
+REPO = Path(__file__).resolve().parents[1]
+START_TIMEOUT_S = 120.0
+
+pytestmark = pytest.mark.skipif(shutil.which("tmux") is None and os.environ.get("CI") != "true",
+                                reason="tmux is not installed (.ci/run installs it)")
+
+
+class Pane:
+    """One tmux server of its own (its own socket), one 80×24 pane running ``command``."""
+
+    def __init__(self, command: str, socket_name: str) -> None:
+        self.tmux = ["tmux", "-L", socket_name]
+        subprocess.run([*self.tmux, "new-session", "-d", "-s", "op", "-x", "80", "-y", "24", command], check=True)
+
+    def text(self) -> str:
+        return subprocess.run([*self.tmux, "capture-pane", "-p", "-t", "op"], capture_output=True, text=True).stdout
+
+    def keys(self, *keys: str) -> None:
+        subprocess.run([*self.tmux, "send-keys", "-t", "op", *keys], check=True)
+
+    def wait_for(self, *needles: str, timeout_s: float) -> str:
+        deadline = time.monotonic() + timeout_s
+        text = ""
+        while time.monotonic() < deadline:
+            text = self.text()
+            if all(n in text for n in needles):
+                return text
+            time.sleep(0.2)
+        raise AssertionError(f"{needles} never appeared; the pane shows:\n{text}")
+
+    def kill(self) -> None:
+        subprocess.run([*self.tmux, "kill-server"], capture_output=True)
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def joint_lines(text: str) -> list[str]:
+    return [line for line in text.splitlines() if any(f"j{k} " in line for k in range(1, 7))]
+
+
+def launch(tmp_path: Path, name: str) -> tuple[Pane, Path]:
+    rc = tmp_path / "rc"
+    command = (f"cd {REPO} && VRIMIT_RUNS={tmp_path} TERM=xterm-256color {sys.executable} -m vrimit_tui "
+               f"--synthetic --listen 127.0.0.1:{free_udp_port()}; echo $? > {rc}")
+    return Pane(command, f"{name}-{os.getpid()}"), rc
+
+
+def test_live_joints_change_between_captures_and_q_quits_with_status_0(tmp_path: Path) -> None:
+    pane, rc = launch(tmp_path, "vrimit-quit")
+    try:
+        pane.wait_for("tracked", "ENGAGED", "j6", timeout_s=START_TIMEOUT_S)
+        first = joint_lines(pane.text())
+        deadline = time.monotonic() + 10
+        while joint_lines(pane.text()) == first and time.monotonic() < deadline:
+            time.sleep(0.3)
+        assert joint_lines(pane.text()) != first, "the joint values did not change while the hand moved"
+        pane.keys("q")
+        deadline = time.monotonic() + 30
+        while not rc.exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert rc.read_text().strip() == "0"
+    finally:
+        pane.kill()
+
+
+def test_a_dropped_terminal_leaves_the_demo_in_progress_saved(tmp_path: Path) -> None:
+    pane, _rc = launch(tmp_path, "vrimit-hup")
+    store = tmp_path / "demos-reach.zarr"
+    try:
+        pane.wait_for("tracked", "ENGAGED", timeout_s=START_TIMEOUT_S)
+        pane.keys("r")
+        pane.wait_for("REC", timeout_s=20)
+        time.sleep(1.5)
+    finally:
+        pane.kill()  # the terminal goes away: every process in the pane gets SIGHUP, as when SSH drops
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and not (store / "meta").exists():
+        time.sleep(0.2)
+    time.sleep(0.5)
+    with DemoStore.open(store) as s:
+        infos = s.episodes()
+    assert [i.label for i in infos] == [INTERRUPTED_LABEL]
+    assert infos[0].n_pairs >= 5
