@@ -159,8 +159,7 @@ def test_hts_left_hand_and_debug_header() -> None:
 
 def test_hts_rejects_incomplete_and_foreign_text() -> None:
     wrist, landmarks = fixture_bytes().decode().strip().splitlines()
-    assert reason_of(wrist.encode()) == "malformed"
-    assert reason_of(f"\n{landmarks}".encode()) == "malformed"  # what HTS sends when it has no wrist pose
+    assert reason_of(f"\n{landmarks}".encode()) == "no_wrist_pose"  # landmarks alone, and no wrist seen before
     assert reason_of(f"{wrist}\n{landmarks.replace('Right', 'Left')}".encode()) == "malformed"
     assert reason_of(f"{wrist}\n{wrist}\n{landmarks}".encode()) == "malformed"
     assert reason_of(f"{wrist}\n{landmarks.rsplit(',', 3)[0]}".encode()) == "joint_count"

@@ -17,7 +17,7 @@ TOP = np.array(TOP_DOWN_QUAT_XYZW)
 def hand(wrist, tip_gap_m: float = 0.05, quat=None) -> HandState:
     wrist = np.asarray(wrist, dtype=float)
     thumb = wrist + np.array([0.0, 0.0, -0.1])
-    return HandState(tracked=True, wrist_m=wrist, thumb_tip_m=thumb,
+    return HandState(tracked=True, fingers_tracked=True, wrist_m=wrist, thumb_tip_m=thumb,
                      index_tip_m=thumb + np.array([tip_gap_m, 0, 0]), wrist_quat_xyzw=quat)
 
 
@@ -69,6 +69,17 @@ def test_pinch_hysteresis() -> None:
     assert r.step(hand([0, 1, 0], 0.015)).gripper_open == 0.0  # latched closed
     assert r.step(hand([0, 1, 0], 0.025)).gripper_open == 0.0  # still closed inside the band
     assert r.step(hand([0, 1, 0], 0.035)).gripper_open > 0.5  # released above grasp_release_m
+
+
+def test_untracked_fingertips_hold_the_gripper_while_the_wrist_drives() -> None:
+    r = Retargeter(RetargetConfig())
+    r.engage(hand([0, 1, 0]), TCP, TOP)
+    half_open = r.step(hand([0, 1, 0], 0.03)).gripper_open
+    wrist_only = hand([0, 1.05, 0], 0.0)  # tips collapsed on each other, as an untracked joint's coordinates may be
+    wrist_only.fingers_tracked = False
+    target = r.step(wrist_only)
+    assert target.engaged and target.gripper_open == half_open
+    np.testing.assert_allclose(target.pos_m, TCP + np.array([0, 0, 0.05]), atol=1e-9)  # the wrist still moves the arm
 
 
 def test_follow_wrist_rotates_with_the_hand() -> None:

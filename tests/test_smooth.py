@@ -188,11 +188,11 @@ def test_invalid_joints_are_skipped(layout: str) -> None:
     np.testing.assert_allclose(state.thumb_tip_m, still + offsets[thumb], atol=1e-9)
     np.testing.assert_allclose(state.wrist_m, moved + offsets[WRIST[layout]], atol=5e-4)
     np.testing.assert_allclose(state.index_tip_m, moved + offsets[INDEX_TIP[layout]], atol=5e-4)
-    assert state.tracked
-    for _ in range(20):  # the thumb stays invalid past the lost timeout: the hand is not tracked
+    assert state.tracked and state.fingers_tracked
+    for _ in range(20):  # the thumb stays invalid past the lost timeout: the wrist still drives, the fingers not
         state = sm.step(t_ns, hand_frame(t_ns, moved, layout=layout, valid=valid, jitter=garbage))
         t_ns += FRAME_NS
-    assert not state.tracked
+    assert state.tracked and not state.fingers_tracked
 
 
 def test_sample_bookkeeping_and_passthrough() -> None:

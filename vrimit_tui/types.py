@@ -42,6 +42,9 @@ class HandFrame:
     wrist_quat_xyzw: np.ndarray | None = None
     """Wrist orientation in the headset frame where the format carries it (HTS does)."""
     wire: WireFormat = "json"
+    partial: Literal["wrist_only", "landmarks_only"] | None = None
+    """Which half of a Hand Tracking Streamer sample this is (its runtime lost one pose); None = whole.
+    The missing half's joints are marked invalid in ``valid``."""
 
 
 @dataclass(slots=True)
@@ -49,7 +52,9 @@ class HandState:
     """The smoothed hand: the tracked points the retargeting needs, in the headset frame."""
 
     tracked: bool
-    """False once no valid sample arrived for longer than the smoother's lost timeout."""
+    """False once no valid wrist sample arrived for longer than the smoother's lost timeout."""
+    fingers_tracked: bool = False
+    """Thumb and index tips both tracked: only then does the pinch move the gripper."""
     wrist_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     thumb_tip_m: np.ndarray = field(default_factory=lambda: np.zeros(3))
     index_tip_m: np.ndarray = field(default_factory=lambda: np.zeros(3))

@@ -18,7 +18,7 @@ from typing import Final
 import numpy as np
 
 from vrimit_tui.errors import ConfigError, VrimitError
-from vrimit_tui.hand.layout import JOINT_COUNT, LAYOUT_CODES, MEDIAPIPE21_TO_OPENXR26
+from vrimit_tui.hand.layout import JOINT_COUNT, LAYOUT_CODES, MEDIAPIPE21_TO_OPENXR26, WRIST
 from vrimit_tui.transforms import quat_to_matrix
 from vrimit_tui.types import HandFrame
 
@@ -34,11 +34,23 @@ MIN_KEY_BYTES: Final = 16
 DECODE_REASONS: Final[tuple[str, ...]] = (
     "oversized", "truncated", "malformed", "bad_magic", "bad_version", "unknown_layout", "bad_hand",
     "joint_count", "non_finite", "out_of_range", "bad_hmac", "missing_hmac", "unsupported",
+    "decimal_comma", "no_wrist_pose",
 )
 """Why ``decode`` rejected a datagram (see docs/protocol.md for each)."""
-RECEIVER_REASONS: Final[tuple[str, ...]] = ("stale_seq", "source_not_allowed")
-"""Why the receiver dropped a datagram that may well decode."""
+RECEIVER_REASONS: Final[tuple[str, ...]] = ("stale_seq", "source_not_allowed", "connection_limit")
+"""Why the receiver dropped a datagram that may well decode (or, over TCP, a connection)."""
 DROP_REASONS: Final[tuple[str, ...]] = DECODE_REASONS + RECEIVER_REASONS
+DROP_HINTS: Final[dict[str, str]] = {
+    "decimal_comma": (
+        "the headset prints numbers with a decimal comma (its language or region): set the Quest's "
+        "language/region to one that writes 1.5 (e.g. English (US)) and restart Hand Tracking Streamer"
+    ),
+}
+"""What the operator can do about a drop reason that only a change on the sender's side cures."""
+PARTIAL_KINDS: Final[tuple[str, ...]] = ("wrist_only", "landmarks_only")
+"""Half Hand Tracking Streamer samples that are used, not dropped (``HandFrame.partial``)."""
+HTS_WRIST_MAX_AGE_S: Final = 0.5
+"""A landmarks-only HTS sample is placed at its hand's wrist pose if that is at most this old [s]."""
 
 BINARY_MAGIC: Final = b"VRH1"
 _BINARY_FAMILY = b"VRH"  # the magic without its version byte: b"VRH2" is a version we do not speak
@@ -61,6 +73,8 @@ _HTS_SIDES = {"Right": "right", "Left": "left"}
 _HTS_STARTS = (b"Right ", b"Left ", b"Head ")
 _HTS_LANDMARKS = 21
 _HTS_TO_SIDE = {hand: side for side, hand in _HTS_SIDES.items()}
+_HTS_WRIST_VALUES = 7
+_DECIMAL_COMMA_TOKEN = re.compile(r"-?\d+(?:,\d+)?")  # "0,2502" or HTS's "0" of a missing joint
 _QUAT_NORM_TOL = 0.05  # 3 printed decimals put a real quaternion within ±0.001 of unit norm; more is not one
 _NUMBER_TYPES = frozenset((int, float))  # type() not isinstance(): bool is an int subclass
 
@@ -85,13 +99,42 @@ def unity_to_openxr_quat(q_xyzw: np.ndarray) -> np.ndarray:
     return np.array([-q[0], -q[1], q[2], q[3]])
 
 
+class HtsWristMemory:
+    """The newest wrist pose of each hand from Hand Tracking Streamer, to place landmarks-only samples.
+
+    HTS sends landmarks alone when the runtime has no root pose; they are relative to the wrist, so
+    they are placed at the hand's last known wrist pose (``HTS_WRIST_MAX_AGE_S`` at most).
+    """
+
+    __slots__ = ("_max_age_ns", "_poses")
+
+    def __init__(self, max_age_s: float = HTS_WRIST_MAX_AGE_S) -> None:
+        self._max_age_ns = round(max_age_s * 1e9)
+        self._poses: dict[str, tuple[np.ndarray, np.ndarray, int]] = {}
+
+    def remember(self, frame: HandFrame) -> None:
+        """Keep ``frame``'s wrist pose if it carries one (an accepted HTS sample with a wrist line)."""
+        if frame.wrist_quat_xyzw is not None and frame.valid[WRIST["mediapipe21"]] and frame.layout == "mediapipe21":
+            self._poses[frame.hand] = (frame.joints_m[WRIST["mediapipe21"]], frame.wrist_quat_xyzw, frame.t_recv_ns)
+
+    def pose(self, hand: str, t_recv_ns: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """(wrist position, wrist quaternion) of ``hand`` in the headset frame, if recent enough at ``t_recv_ns``."""
+        known = self._poses.get(hand)
+        if known is None or t_recv_ns - known[2] > self._max_age_ns:
+            return None
+        return known[0], known[1]
+
+
 # -- decoding -----------------------------------------------------------------------------------
 
 
-def decode(datagram: bytes, t_recv_ns: int, key: bytes | None = None) -> HandFrame:
+def decode(
+    datagram: bytes, t_recv_ns: int, key: bytes | None = None, wrists: HtsWristMemory | None = None,
+) -> HandFrame:
     """Decode and validate one datagram of any supported format into a headset-frame ``HandFrame``.
 
-    With a ``key``, only HMAC-signed binary datagrams are accepted. Raises ``DecodeError`` only.
+    With a ``key``, only HMAC-signed binary datagrams are accepted. ``wrists`` places HTS
+    landmarks-only samples (without it they are dropped as ``no_wrist_pose``). Raises ``DecodeError`` only.
     """
     size = len(datagram)
     if size > MAX_DATAGRAM_BYTES:
@@ -108,7 +151,7 @@ def decode(datagram: bytes, t_recv_ns: int, key: bytes | None = None) -> HandFra
     if start.startswith(_HTS_STARTS):
         if key is not None:
             raise DecodeError("missing_hmac", "a key is configured: Hand Tracking Streamer text cannot be signed")
-        return _decode_hts(datagram, t_recv_ns)
+        return _decode_hts(datagram, t_recv_ns, wrists)
     raise DecodeError("bad_magic", f"not a vrimit or Hand Tracking Streamer datagram (starts {bytes(datagram[:8])!r})")
 
 
@@ -240,13 +283,33 @@ def _decode_json(datagram: bytes, t_recv_ns: int) -> HandFrame:
     )
 
 
-def _decode_hts(datagram: bytes, t_recv_ns: int) -> HandFrame:
+def _hts_values(kind: str, text: str, expected: int) -> np.ndarray:
+    """The numbers of one HTS line, ``expected`` of them; a decimal-comma locale gets its own reason."""
+    try:
+        values = np.array([float(v) for v in text.split(",")])
+    except ValueError:
+        values = None
+    if values is not None and values.size == expected:
+        return values
+    tokens = text.strip().split(", ")
+    if any("," in t for t in tokens) and all(_DECIMAL_COMMA_TOKEN.fullmatch(t) for t in tokens):
+        raise DecodeError("decimal_comma", f"{kind} line writes numbers with a decimal comma ({tokens[0]!r})")
+    if values is None:
+        raise DecodeError("malformed", f"{kind} line holds a value that is not a number")
+    if kind == "wrist":
+        raise DecodeError("malformed", f"wrist line has {values.size} values, expected 7 (x, y, z, qx, qy, qz, qw)")
+    if values.size % 3:
+        raise DecodeError("malformed", f"landmarks line has {values.size} values, not a multiple of 3")
+    raise DecodeError("joint_count", f"{values.size // 3} landmarks, expected {_HTS_LANDMARKS}")
+
+
+def _decode_hts(datagram: bytes, t_recv_ns: int, wrists: HtsWristMemory | None) -> HandFrame:
     try:
         text = datagram.decode("utf-8")
     except UnicodeDecodeError:
         raise DecodeError("malformed", "Hand Tracking Streamer text is not UTF-8") from None
     side: str | None = None
-    values: dict[str, list[float]] = {}
+    lines: dict[str, str] = {}
     meta: set[tuple[str, str]] = set()
     for line in text.splitlines():
         line = line.strip()
@@ -262,46 +325,57 @@ def _decode_hts(datagram: bytes, t_recv_ns: int) -> HandFrame:
         if side is not None and line_side != side:
             raise DecodeError("malformed", "wrist and landmarks lines of different hands in one datagram")
         side = line_side
-        if kind in values:
+        if kind in lines:
             raise DecodeError("malformed", f"two {kind} lines in one datagram")
-        try:
-            values[kind] = [float(v) for v in rest.split(",")]
-        except ValueError:
-            raise DecodeError("malformed", f"{kind} line holds a value that is not a number") from None
+        lines[kind] = rest
         if frame_id is not None:
             meta.add((frame_id, stamp))
     if side is None:
         raise DecodeError("malformed", "no Hand Tracking Streamer line")
-    if "wrist" not in values or "landmarks" not in values:
-        missing = "wrist" if "wrist" not in values else "landmarks"
-        raise DecodeError("malformed", f"no {missing} line: a hand sample needs both")
     if len(meta) > 1:
         raise DecodeError("malformed", "wrist and landmarks lines carry different frame ids")
-    wrist = np.array(values["wrist"])
-    if wrist.size != 7:
-        raise DecodeError("malformed", f"wrist line has {wrist.size} values, expected 7 (x, y, z, qx, qy, qz, qw)")
-    landmarks = np.array(values["landmarks"])
-    if landmarks.size != 3 * _HTS_LANDMARKS:
-        if landmarks.size % 3:
-            raise DecodeError("malformed", f"landmarks line has {landmarks.size} values, not a multiple of 3")
-        raise DecodeError("joint_count", f"{landmarks.size // 3} landmarks, expected {_HTS_LANDMARKS}")
-    if not (np.isfinite(wrist).all() and np.isfinite(landmarks).all()):
+    hand = _HTS_SIDES[side]
+    wrist = _hts_values("wrist", lines["wrist"], _HTS_WRIST_VALUES) if "wrist" in lines else None
+    landmarks = _hts_values("landmarks", lines["landmarks"], 3 * _HTS_LANDMARKS) if "landmarks" in lines else None
+    if not ((wrist is None or np.isfinite(wrist).all()) and (landmarks is None or np.isfinite(landmarks).all())):
         raise DecodeError("non_finite", "a wrist or landmark value is NaN or infinite")
-    norm = float(np.linalg.norm(wrist[3:]))
-    if abs(norm - 1.0) > _QUAT_NORM_TOL:
-        raise DecodeError("malformed", f"wrist quaternion has norm {norm:.3f}, expected 1")
-    quat = unity_to_openxr_quat(wrist[3:] / norm)
-    # HTS landmarks are IHand.GetJointPosesFromWrist: in the wrist's own axes (docs/protocol.md).
-    local_m = landmarks.reshape(_HTS_LANDMARKS, 3) * UNITY_TO_OPENXR
-    joints_m = wrist[:3] * UNITY_TO_OPENXR + local_m @ quat_to_matrix(quat).T
+    valid = np.ones(_HTS_LANDMARKS, dtype=bool)
+    partial = None
+    if wrist is not None:
+        norm = float(np.linalg.norm(wrist[3:]))
+        if abs(norm - 1.0) > _QUAT_NORM_TOL:
+            raise DecodeError("malformed", f"wrist quaternion has norm {norm:.3f}, expected 1")
+        quat: np.ndarray | None = unity_to_openxr_quat(wrist[3:] / norm)
+        wrist_m, place_quat = wrist[:3] * UNITY_TO_OPENXR, quat
+    else:
+        # The root pose failed: place the landmarks at the hand's last wrist pose, the wrist itself unmeasured.
+        known = wrists.pose(hand, t_recv_ns) if wrists is not None else None
+        if known is None:
+            raise DecodeError("no_wrist_pose", f"landmarks-only sample and no {hand} wrist pose in the last "
+                                               f"{HTS_WRIST_MAX_AGE_S:g} s to place them at")
+        wrist_m, place_quat = known
+        quat = None
+        valid[0] = False
+        partial = "landmarks_only"
+    if landmarks is None:
+        joints_m = np.repeat(wrist_m[None, :], _HTS_LANDMARKS, axis=0)
+        valid[1:] = False
+        partial = "wrist_only"
+    else:
+        # HTS landmarks are IHand.GetJointPosesFromWrist: in the wrist's own axes (docs/protocol.md).
+        local = landmarks.reshape(_HTS_LANDMARKS, 3)
+        missing = ~local.any(axis=1)  # HTS writes "0, 0, 0" for a joint the runtime did not return
+        missing[0] = False  # landmark 0 is the wrist itself, always at the origin of its own axes
+        valid &= ~missing
+        joints_m = wrist_m + (local * UNITY_TO_OPENXR) @ quat_to_matrix(place_quat).T
     _check_coordinates(joints_m)
     seq = t_sample_s = None
     if meta:
         frame_id, stamp = next(iter(meta))
         seq, t_sample_s = int(frame_id), int(stamp) * 1e-9
     return HandFrame(
-        hand=_HTS_SIDES[side], layout="mediapipe21", joints_m=joints_m, valid=np.ones(_HTS_LANDMARKS, dtype=bool),
-        t_recv_ns=t_recv_ns, seq=seq, t_sample_s=t_sample_s, wrist_quat_xyzw=quat, wire="hts",
+        hand=hand, layout="mediapipe21", joints_m=joints_m, valid=valid, t_recv_ns=t_recv_ns, seq=seq,
+        t_sample_s=t_sample_s, wrist_quat_xyzw=quat, wire="hts", partial=partial,
     )
 
 

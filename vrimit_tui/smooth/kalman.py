@@ -77,8 +77,8 @@ class SmootherConfig:
     """At most this many consecutive samples of a point are rejected as outliers; the next one
     out of the gate is a real jump and re-initialises that point's filter on it."""
     lost_timeout_s: float = 0.2
-    """A point with no fused sample for this long is lost; the hand is tracked only while all
-    three points are. A lost point re-initialises (zero velocity) on its next sample."""
+    """A point with no fused sample for this long is lost; the hand is tracked while its wrist is,
+    its fingers while both tips are. A lost point re-initialises (zero velocity) on its next sample."""
     init_vel_std_mps: float = 0.5
     """Std of the velocity a (re-)initialised filter starts from (at zero) [m/s]."""
     max_extrapolation_s: float = 0.05
@@ -250,11 +250,9 @@ class HandSmoother:
                 self._t_last_sample_ns = frame.t_recv_ns
 
         pts = self._points
-        tracked = True
-        for p in pts:
-            if p.t_fused_ns is None or t_ns - p.t_fused_ns > self._lost_ns:
-                tracked = False
-                break
+        # The wrist alone drives the arm (HTS sends wrist-only samples when finger tracking fails);
+        # the fingertips only drive the gripper, which holds while they are lost.
+        fresh = [p.t_fused_ns is not None and t_ns - p.t_fused_ns <= self._lost_ns for p in pts]
         t0, t1, t2 = pts[0].t_filter_ns, pts[1].t_filter_ns, pts[2].t_filter_ns
         x = self._x
         if t0 == t1 == t2:
@@ -266,7 +264,8 @@ class HandSmoother:
                               [min(max(t_ns - t2, 0), ext)]]) * 1e-9
             pos = x[:, :3] + h_col * x[:, 3:]
         return HandState(
-            tracked=tracked,
+            tracked=fresh[0],
+            fingers_tracked=fresh[1] and fresh[2],
             wrist_m=pos[0],
             thumb_tip_m=pos[1],
             index_tip_m=pos[2],

@@ -107,8 +107,13 @@ class Retargeter:
         self._engaged = False
 
     def gripper_opening(self, hand: HandState) -> float:
-        """Pinch distance → opening in [0, 1], latched closed below ``grasp_close_m`` until ``grasp_release_m``."""
+        """Pinch distance → opening in [0, 1], latched closed below ``grasp_close_m`` until ``grasp_release_m``.
+
+        Without tracked fingertips the opening holds: an untracked tip must never close the gripper.
+        """
         c = self.config
+        if not hand.fingers_tracked:
+            return self._hold.gripper_open
         d = math.dist(hand.thumb_tip_m, hand.index_tip_m)
         if self._latched_closed and d > c.grasp_release_m:
             self._latched_closed = False
