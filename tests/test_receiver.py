@@ -254,13 +254,14 @@ def test_sender_streams_every_format_end_to_end(fmt: str) -> None:
         sender = HandSender(config)
         sender.run()
         sender.close()
-        batch = drain_until(rx, 30)
-        assert sender.samples == sender.sent == 30 and sender.send_errors == 0
-        assert rx.stats.accepted == 30
+        sent = 15 if fmt == "hts" else 30  # HTS sends a hand at most every 10 ms: every other 120 Hz frame
+        batch = drain_until(rx, sent)
+        assert sender.samples == sender.sent == sent and sender.send_errors == 0
+        assert rx.stats.accepted == sent
         got = batch.latest["right"]
         assert got.wire == fmt and got.layout == ("mediapipe21" if fmt == "hts" else "openxr26")
         if fmt != "hts":
-            assert got.seq == 29
+            assert got.seq == sent - 1
             assert got.t_recv_ns * 1e-9 >= got.t_sample_s  # sample time is the schedule time, before sending
         np.testing.assert_allclose(got.joints_m[0 if fmt == "hts" else 1], (0.15, 1.1, -0.4), atol=0.02)
 

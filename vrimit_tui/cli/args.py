@@ -4,8 +4,22 @@ from __future__ import annotations
 
 import argparse
 import ipaddress
+from typing import NamedTuple
 
 DEFAULT_LISTEN = ("127.0.0.1", 9000)
+TRANSPORTS = ("udp", "tcp")
+
+
+class Endpoint(NamedTuple):
+    """Where to listen or send: transport, host, port (``tcp://127.0.0.1:8000``; plain ``HOST:PORT`` is UDP)."""
+
+    transport: str
+    host: str
+    port: int
+
+    def __str__(self) -> str:
+        host = f"[{self.host}]" if ":" in self.host else self.host
+        return f"{self.transport}://{host}:{self.port}"
 
 
 def host_port(text: str) -> tuple[str, int]:
@@ -26,6 +40,16 @@ def host_port(text: str) -> tuple[str, int]:
         except ValueError:
             raise argparse.ArgumentTypeError(f"host must be an IP address or localhost, got {host!r}") from None
     return host, port
+
+
+def endpoint(text: str) -> Endpoint:
+    """Parse ``[udp://|tcp://]HOST:PORT`` (no scheme means UDP); argparse type."""
+    scheme, sep, rest = text.partition("://")
+    if not sep:
+        scheme, rest = "udp", text
+    if scheme not in TRANSPORTS:
+        raise argparse.ArgumentTypeError(f"transport must be udp:// or tcp://, got {scheme}://")
+    return Endpoint(scheme, *host_port(rest))
 
 
 def _bounded(kind: type, lo: float | None, hi: float | None, what: str):
@@ -70,8 +94,9 @@ def int_list_in(lo: int | None, hi: int | None, what: str = "values"):
 
 
 def add_listen_argument(parser: argparse.ArgumentParser) -> None:
-    """``--listen HOST:PORT`` with the contract's default, 127.0.0.1:9000."""
+    """``--listen [tcp://]HOST:PORT`` (an ``Endpoint``) with the contract's default, UDP 127.0.0.1:9000."""
     parser.add_argument(
-        "--listen", type=host_port, default=DEFAULT_LISTEN, metavar="HOST:PORT",
-        help="UDP address to receive hand samples on (default 127.0.0.1:9000)",
+        "--listen", type=endpoint, default=Endpoint("udp", *DEFAULT_LISTEN), metavar="[tcp://]HOST:PORT",
+        help="address to receive hand samples on: UDP by default (127.0.0.1:9000), or tcp://HOST:PORT "
+             "for Hand Tracking Streamer's TCP mode (its default target is 127.0.0.1:8000 through adb reverse)",
     )

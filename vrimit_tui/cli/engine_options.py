@@ -36,12 +36,13 @@ def engine_config_from(args: argparse.Namespace) -> EngineConfig:
 
     key = read_key_file(args.key_file) if args.key_file is not None else None
     base = EngineConfig()
-    host, port = args.listen
+    listen = args.listen
     return EngineConfig(
         rate_hz=args.rate,
         hand=args.hand,
         auto_engage=not args.manual_clutch,
-        receiver=ReceiverConfig(host=host, port=port, allow_sources=tuple(args.allow), key=key),
+        receiver=ReceiverConfig(host=listen.host, port=listen.port, transport=listen.transport,
+                                allow_sources=tuple(args.allow), key=key),
         smoother=replace(SmootherConfig(), lost_timeout_s=args.lost_timeout_ms / 1000.0),
         retarget=replace(base.retarget, scale=args.scale, orientation=args.orientation),
     )

@@ -21,7 +21,7 @@ from vrimit_tui.engine.telemetry import STAGES, WIRE_FORMATS, TelemetryBuffer
 from vrimit_tui.errors import ConfigError
 from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE
 from vrimit_tui.hand.protocol import DROP_REASONS
-from vrimit_tui.hand.receiver import ReceiverConfig, UdpReceiver
+from vrimit_tui.hand.receiver import ReceiverConfig, open_receiver
 from vrimit_tui.robot.ik import IKConfig, IKSolver
 from vrimit_tui.robot.model import HOME_Q_RAD, TOP_DOWN_QUAT_XYZW
 from vrimit_tui.robot.sim import Sim, SimConfig
@@ -83,7 +83,7 @@ class Engine:
         self._publish_period_ns = round(c.publish_period_s * 1e9)
         self._published_at_ns = 0
         self._publishes = 0
-        self.receiver = UdpReceiver(c.receiver)
+        self.receiver = open_receiver(c.receiver)
         try:
             self.smoother = HandSmoother(c.smoother)
             self.retargeter = Retargeter(c.retarget)
@@ -377,6 +377,8 @@ class Engine:
             "packets": {
                 "received": stats.received, "accepted": stats.accepted,
                 "rate_hz": round(stats.packet_rate_hz, 2), "dropped": dict(stats.dropped),
+                "partial": dict(stats.partial), "transport": self.config.receiver.transport,
+                "connections": stats.connections,
             },
             "ik_faults": self.ik_faults,
             "overruns": self.overruns,

@@ -26,14 +26,16 @@ class SyntheticSource:
     sender is tied to that thread and ends with it.
     """
 
-    def __init__(self, target: tuple[str, int], extra_args: Sequence[str] = ()) -> None:
+    def __init__(self, target: tuple[str, int], extra_args: Sequence[str] = (), transport: str = "udp") -> None:
         self.target = target
         self.extra_args = list(extra_args)
+        self.transport = transport
         self._proc: subprocess.Popen[bytes] | None = None
 
     def start(self) -> None:
         host, port = self.target
-        cmd = [sys.executable, "-m", "vrimit_tui", "send", "--to", f"{host}:{port}", *self.extra_args]
+        cmd = [sys.executable, "-m", "vrimit_tui", "send", "--to", f"{self.transport}://{host}:{port}",
+               *self.extra_args]
         preexec = _die_with_parent if sys.platform.startswith("linux") else None
         self._proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                       stdin=subprocess.DEVNULL, preexec_fn=preexec)

@@ -446,11 +446,12 @@ def _fixed(value: float, decimals: int) -> str:
     return text[1:] if text.startswith("-") and not text.strip("-0.") else text  # "-0.0000" → "0.0000"
 
 
-def encode_hts(frame: HandFrame) -> bytes:
+def encode_hts(frame: HandFrame, debug: bool = False) -> bytes:
     """Hand Tracking Streamer text, as the Quest app prints it (Unity frame, landmarks in wrist axes).
 
     The wrist orientation is ``frame.wrist_quat_xyzw`` (identity when absent); an openxr26 frame
-    sends its mediapipe21 subset.
+    sends its mediapipe21 subset. ``debug`` writes the labels of the app's debug option, which
+    carry the frame counter (``frame.seq``) and the sample time [ns]: ``Right wrist | f = 7 | t = …:``.
     """
     joints_m = _checked_joints(frame)
     if frame.layout == "openxr26":
@@ -461,8 +462,11 @@ def encode_hts(frame: HandFrame) -> bytes:
     local_m = (joints_m - wrist_m) @ quat_to_matrix(quat)  # row-vector form of R^T (p - wrist)
     pose = [*(wrist_m * UNITY_TO_OPENXR), *unity_to_openxr_quat(quat)]
     side = _HTS_TO_SIDE[frame.hand]
-    wrist_line = f"{side} wrist:, " + ", ".join([_fixed(v, 4) for v in pose[:3]] + [_fixed(v, 3) for v in pose[3:]])
-    landmark_line = f"{side} landmarks:, " + ", ".join(_fixed(v, 4) for v in (local_m * UNITY_TO_OPENXR).ravel())
+    header = f" | f = {_required_seq(frame, 'hts debug')} | t = {round(_sample_time_s(frame) * 1e9)}" if debug else ""
+    wrist_values = [_fixed(v, 4) for v in pose[:3]] + [_fixed(v, 3) for v in pose[3:]]
+    wrist_line = f"{side} wrist{header}:, " + ", ".join(wrist_values)
+    landmark_values = [_fixed(v, 4) for v in (local_m * UNITY_TO_OPENXR).ravel()]
+    landmark_line = f"{side} landmarks{header}:, " + ", ".join(landmark_values)
     return f"{wrist_line}\n{landmark_line}".encode()
 
 

@@ -3,12 +3,15 @@
 ``drain()`` reads every pending datagram, decodes and validates it, drops stale sequence numbers
 and unknown sources, and returns the newest valid frame per hand, so latency never builds up in
 a queue. Every drop is counted under its reason; nothing that arrives can raise out of ``drain``.
+``Intake`` holds what UDP and TCP (``hand/tcp.py``) share: the checks, the counters, the
+statistics; ``open_receiver`` picks the transport the config names.
 """
 
 from __future__ import annotations
 
 import errno
 import ipaddress
+import logging
 import math
 import socket
 import struct
@@ -16,11 +19,26 @@ import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Final
+from typing import TYPE_CHECKING, Final, Literal
 
 from vrimit_tui.errors import ConfigError, VrimitError
-from vrimit_tui.hand.protocol import DEFAULT_PORT, DROP_REASONS, MAX_DATAGRAM_BYTES, MIN_KEY_BYTES, DecodeError, decode
+from vrimit_tui.hand.protocol import (
+    DEFAULT_PORT,
+    DROP_HINTS,
+    DROP_REASONS,
+    MAX_DATAGRAM_BYTES,
+    MIN_KEY_BYTES,
+    PARTIAL_KINDS,
+    DecodeError,
+    HtsWristMemory,
+    decode,
+)
 from vrimit_tui.types import HandFrame
+
+if TYPE_CHECKING:
+    from vrimit_tui.hand.tcp import TcpReceiver
+
+_log = logging.getLogger(__name__)
 
 SEQ_RESTART_JUMP: Final = 1000
 """A sequence number this far below the last accepted one means the sender restarted (~8 s at 120 Hz)."""
@@ -45,7 +63,11 @@ class ReceiverConfig:
     host: str = "127.0.0.1"
     """Address to bind. Anything but loopback needs ``allow_sources`` or ``key``."""
     port: int = DEFAULT_PORT
-    """UDP port (0 = any free port, for tests). 9000 is also Hand Tracking Streamer's default."""
+    """Port (0 = any free port, for tests). 9000 is also Hand Tracking Streamer's UDP default (8000 its TCP one)."""
+    transport: Literal["udp", "tcp"] = "udp"
+    """UDP datagrams, or a TCP listener for newline-framed text (Hand Tracking Streamer, vrimit JSON)."""
+    max_connections: int = 8
+    """TCP: connections held open at once (HTS opens one per hand, plus short probes); more are refused."""
     allow_sources: tuple[str, ...] = ()
     """Source addresses or networks ("192.168.1.20", "10.0.0.0/24") accepted; empty = any."""
     key: bytes | None = None
@@ -75,6 +97,12 @@ class ReceiverConfig:
                 raise ConfigError(f"allow_sources entry {source!r} is not an IP address or network") from None
         if self.key is not None and (not isinstance(self.key, bytes) or len(self.key) < MIN_KEY_BYTES):
             raise ConfigError(f"the receiver key must be at least {MIN_KEY_BYTES} bytes")
+        if self.transport not in ("udp", "tcp"):
+            raise ConfigError(f"receiver transport must be udp or tcp, got {self.transport!r}")
+        if self.transport == "tcp" and self.key is not None:
+            raise ConfigError("TCP carries text formats, which cannot be signed: drop the key and use an allow-list")
+        if type(self.max_connections) is not int or not 1 <= self.max_connections <= 1024:
+            raise ConfigError(f"max_connections must be an integer in 1..1024, got {self.max_connections!r}")
         if type(self.max_datagrams_per_drain) is not int or self.max_datagrams_per_drain < 1:
             raise ConfigError(f"max_datagrams_per_drain must be an integer >= 1, got {self.max_datagrams_per_drain!r}")
         if not (math.isfinite(self.drain_budget_s) and self.drain_budget_s > 0):
@@ -112,14 +140,19 @@ class ReceiverStats:
     """Receive time of the newest accepted datagram."""
     last_source: tuple[str, int] | None = None
     """(host, port) the newest accepted datagram came from: the headset or sender in use."""
+    partial: dict[str, int] = field(default_factory=lambda: dict.fromkeys(PARTIAL_KINDS, 0))
+    """Accepted half Hand Tracking Streamer samples by kind (``PARTIAL_KINDS``); also counted in ``accepted``."""
+    connections: int = 0
+    """Open TCP connections (always 0 over UDP)."""
 
     @property
     def dropped_total(self) -> int:
         return sum(self.dropped.values())
 
 
-def _bind_error(host: str, port: int, exc: OSError) -> ConfigError:
-    where = f"UDP {host}:{port}"
+def bind_error(transport: str, host: str, port: int, exc: OSError) -> ConfigError:
+    """The configuration error a failed ``bind`` means, in words an operator can act on."""
+    where = f"{transport.upper()} {host}:{port}"
     if exc.errno == errno.EADDRINUSE:
         return ConfigError(f"{where} is already in use: is another vrimit or hand-tracking receiver running?")
     if exc.errno == errno.EADDRNOTAVAIL:
@@ -129,32 +162,14 @@ def _bind_error(host: str, port: int, exc: OSError) -> ConfigError:
     return ConfigError(f"cannot listen on {where}: {exc.strerror or exc}")
 
 
-class UdpReceiver:
-    """Owns the UDP socket; ``drain()`` once per control tick. A context manager."""
+class Intake:
+    """What every transport shares: source and sequence checks, decoding, counters, statistics.
 
-    def __init__(self, config: ReceiverConfig | None = None) -> None:
-        self.config = c = config or ReceiverConfig()
-        host = "127.0.0.1" if c.host == "localhost" else c.host
-        family = socket.AF_INET6 if ipaddress.ip_address(host).version == 6 else socket.AF_INET
-        sock = socket.socket(family, socket.SOCK_DGRAM)
-        try:
-            sock.bind((host, c.port))
-        except OSError as exc:
-            sock.close()
-            raise _bind_error(host, c.port, exc) from None
-        sock.setblocking(False)
-        # A small kernel buffer bounds the backlog a flood can queue in front of the newest valid sample
-        # (latest wins anyway); it still holds ~50 JSON hand samples, half a second at 90 Hz.
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECV_BUFFER_BYTES)
-        self.kernel_timestamps = False
-        """True when receive times come from the kernel (SO_TIMESTAMPNS), else from ``time.time_ns()``."""
-        if _SO_TIMESTAMPNS is not None:
-            try:
-                sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
-                self.kernel_timestamps = True
-            except OSError:
-                pass
-        self._sock: socket.socket | None = sock
+    A transport calls ``take`` for each datagram (or each assembled TCP sample) it reads.
+    """
+
+    def __init__(self, config: ReceiverConfig) -> None:
+        self.config = c = config
         self.keep_raw = False
         """Fill ``ReceiveBatch.raw`` (the recorder turns this on while recording)."""
         self._budget_ns = round(c.drain_budget_s * 1e9)
@@ -171,27 +186,15 @@ class UdpReceiver:
         self._filter = bool(c.allow_sources)
         self._reset_ns = int(c.seq_reset_after_s * 1e9)
         self._seq: dict[tuple[object, str], tuple[int, int]] = {}
+        self._wrists = HtsWristMemory()
         self._received = 0
         self._accepted = 0
         self._dropped = dict.fromkeys(DROP_REASONS, 0)
+        self._partial = dict.fromkeys(PARTIAL_KINDS, 0)
+        self._hinted: set[str] = set()
         self._accept_times: deque[int] = deque(maxlen=_RATE_MAX_PER_S)
         self._last_ns: int | None = None
         self._last_source: tuple[str, int] | None = None
-
-    @property
-    def address(self) -> tuple[str, int]:
-        """The bound (host, port): with port 0 in the config, the port the OS picked."""
-        host, port = self._open().getsockname()[:2]
-        return host, port
-
-    def fileno(self) -> int:
-        """The socket's descriptor, to wait on it with ``select`` when the caller wants to block."""
-        return self._open().fileno()
-
-    def _open(self) -> socket.socket:
-        if self._sock is None:
-            raise VrimitError("the UDP receiver is closed")
-        return self._sock
 
     def _source_allowed(self, host: str) -> bool:
         if host in self._allow_exact:
@@ -204,61 +207,35 @@ class UdpReceiver:
         candidates = (addr,) if mapped is None else (addr, mapped)
         return any(a in net for net in self._allow_networks for a in candidates)
 
-    def drain(self) -> ReceiveBatch:
-        """Read what is pending (up to ``max_datagrams_per_drain`` or ``drain_budget_s``): newest valid
-        frame per hand."""
-        sock = self._open()
-        latest: dict[str, HandFrame] = {}
-        raw: list[tuple[int, bytes]] = []
-        dropped = self._dropped
-        key = self.config.key
-        give_up_ns = time.perf_counter_ns() + self._budget_ns
-        for k in range(self.config.max_datagrams_per_drain):
-            if k and time.perf_counter_ns() > give_up_ns:  # always read one: progress under any load
-                break
-            try:
-                data, ancillary, _flags, addr = sock.recvmsg(MAX_DATAGRAM_BYTES + 1, _ANC_BYTES)
-            except (BlockingIOError, InterruptedError):
-                break
-            t_ns = 0
-            for level, kind, payload in ancillary:
-                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) == _TIMESPEC.size:
-                    sec, nsec = _TIMESPEC.unpack(payload)
-                    t_ns = sec * 1_000_000_000 + nsec
-            if not t_ns:
-                t_ns = time.time_ns()
-            self._received += 1
-            if self._filter and not self._source_allowed(addr[0]):
-                dropped["source_not_allowed"] += 1
-                continue
-            try:
-                frame = decode(data, t_ns, key)
-            except DecodeError as exc:
-                dropped[exc.reason] += 1
-                continue
-            if frame.seq is not None and not self._fresh(addr[:2], frame.hand, frame.seq, t_ns):
-                dropped["stale_seq"] += 1
-                continue
-            self._accepted += 1
-            self._accept_times.append(t_ns)
-            self._last_ns = t_ns
-            self._last_source = addr[:2]
-            latest[frame.hand] = frame
-            if self.keep_raw:
-                raw.append((t_ns, data))
-        return ReceiveBatch(latest, raw)
+    def drop(self, reason: str) -> None:
+        """Count one drop; the first of a reason the operator must fix on the sender is logged once."""
+        self._dropped[reason] += 1
+        if reason in DROP_HINTS and reason not in self._hinted:
+            self._hinted.add(reason)
+            _log.warning("vrimit: dropping hand samples (%s): %s", reason, DROP_HINTS[reason])
 
-    def flush(self) -> int:
-        """Discard every pending datagram unread and return how many: after a deliberate pause the
-        backlog is history, not input (it would count as latency and replay old motion)."""
-        sock = self._open()
-        n = 0
-        while True:
-            try:
-                sock.recv(MAX_DATAGRAM_BYTES + 1)
-            except (BlockingIOError, InterruptedError):
-                return n
-            n += 1
+    def take(self, data: bytes, t_ns: int, source: tuple[str, int], latest: dict[str, HandFrame],
+             raw: list[tuple[int, bytes]]) -> None:
+        """Decode and check one datagram from ``source``; an accepted frame becomes the newest of its hand."""
+        try:
+            frame = decode(data, t_ns, self.config.key, self._wrists)
+        except DecodeError as exc:
+            self.drop(exc.reason)
+            return
+        if frame.seq is not None and not self._fresh(source, frame.hand, frame.seq, t_ns):
+            self.drop("stale_seq")
+            return
+        self._accepted += 1
+        self._accept_times.append(t_ns)
+        self._last_ns = t_ns
+        self._last_source = source
+        if frame.wire == "hts":
+            self._wrists.remember(frame)
+            if frame.partial is not None:
+                self._partial[frame.partial] += 1
+        latest[frame.hand] = frame
+        if self.keep_raw:
+            raw.append((t_ns, data))
 
     def _fresh(self, source: object, hand: str, seq: int, t_ns: int) -> bool:
         """Per (source, hand): accept increasing seq; after silence or a big jump back, start afresh."""
@@ -284,8 +261,95 @@ class UdpReceiver:
         return ReceiverStats(
             received=self._received, accepted=self._accepted, dropped=dict(self._dropped),
             packet_rate_hz=len(times) * 1e9 / RATE_WINDOW_NS, last_t_recv_ns=self._last_ns,
-            last_source=self._last_source,
+            last_source=self._last_source, partial=dict(self._partial), connections=self._connections(),
         )
+
+    def _connections(self) -> int:
+        return 0
+
+
+class UdpReceiver(Intake):
+    """Owns the UDP socket; ``drain()`` once per control tick. A context manager."""
+
+    def __init__(self, config: ReceiverConfig | None = None) -> None:
+        super().__init__(config or ReceiverConfig())
+        c = self.config
+        host = "127.0.0.1" if c.host == "localhost" else c.host
+        family = socket.AF_INET6 if ipaddress.ip_address(host).version == 6 else socket.AF_INET
+        sock = socket.socket(family, socket.SOCK_DGRAM)
+        try:
+            sock.bind((host, c.port))
+        except OSError as exc:
+            sock.close()
+            raise bind_error("udp", host, c.port, exc) from None
+        sock.setblocking(False)
+        # A small kernel buffer bounds the backlog a flood can queue in front of the newest valid sample
+        # (latest wins anyway); it still holds ~50 JSON hand samples, half a second at 90 Hz.
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, RECV_BUFFER_BYTES)
+        self.kernel_timestamps = False
+        """True when receive times come from the kernel (SO_TIMESTAMPNS), else from ``time.time_ns()``."""
+        if _SO_TIMESTAMPNS is not None:
+            try:
+                sock.setsockopt(socket.SOL_SOCKET, _SO_TIMESTAMPNS, 1)
+                self.kernel_timestamps = True
+            except OSError:
+                pass
+        self._sock: socket.socket | None = sock
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The bound (host, port): with port 0 in the config, the port the OS picked."""
+        host, port = self._open().getsockname()[:2]
+        return host, port
+
+    def fileno(self) -> int:
+        """The socket's descriptor, to wait on it with ``select`` when the caller wants to block."""
+        return self._open().fileno()
+
+    def _open(self) -> socket.socket:
+        if self._sock is None:
+            raise VrimitError("the UDP receiver is closed")
+        return self._sock
+
+    def drain(self) -> ReceiveBatch:
+        """Read what is pending (up to ``max_datagrams_per_drain`` or ``drain_budget_s``): newest valid
+        frame per hand."""
+        sock = self._open()
+        latest: dict[str, HandFrame] = {}
+        raw: list[tuple[int, bytes]] = []
+        give_up_ns = time.perf_counter_ns() + self._budget_ns
+        for k in range(self.config.max_datagrams_per_drain):
+            if k and time.perf_counter_ns() > give_up_ns:  # always read one: progress under any load
+                break
+            try:
+                data, ancillary, _flags, addr = sock.recvmsg(MAX_DATAGRAM_BYTES + 1, _ANC_BYTES)
+            except (BlockingIOError, InterruptedError):
+                break
+            t_ns = 0
+            for level, kind, payload in ancillary:
+                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) == _TIMESPEC.size:
+                    sec, nsec = _TIMESPEC.unpack(payload)
+                    t_ns = sec * 1_000_000_000 + nsec
+            if not t_ns:
+                t_ns = time.time_ns()
+            self._received += 1
+            if self._filter and not self._source_allowed(addr[0]):
+                self.drop("source_not_allowed")
+                continue
+            self.take(data, t_ns, addr[:2], latest, raw)
+        return ReceiveBatch(latest, raw)
+
+    def flush(self) -> int:
+        """Discard every pending datagram unread and return how many: after a deliberate pause the
+        backlog is history, not input (it would count as latency and replay old motion)."""
+        sock = self._open()
+        n = 0
+        while True:
+            try:
+                sock.recv(MAX_DATAGRAM_BYTES + 1)
+            except (BlockingIOError, InterruptedError):
+                return n
+            n += 1
 
     def close(self) -> None:
         """Close the socket; further ``drain()`` calls raise ``VrimitError``."""
@@ -298,3 +362,13 @@ class UdpReceiver:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def open_receiver(config: ReceiverConfig | None = None) -> UdpReceiver | TcpReceiver:
+    """The receiver of the transport ``config`` names (UDP by default), bound and ready to drain."""
+    config = config or ReceiverConfig()
+    if config.transport == "tcp":
+        from vrimit_tui.hand.tcp import TcpReceiver
+
+        return TcpReceiver(config)
+    return UdpReceiver(config)

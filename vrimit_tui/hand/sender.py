@@ -1,9 +1,13 @@
-"""Streams a synthetic hand over UDP at a fixed rate, with a tracker's noise and a network's faults.
+"""Streams a synthetic hand over UDP (or TCP) at a fixed rate, with a tracker's noise and a network's faults.
 
 Sample k is taken at schedule time k / rate (drift-free: a late send never shifts later samples)
 and carries that time as its sample time. Tracking error comes from ``NoiseModel``; dropouts
 remove runs of samples (their sequence numbers are spent, as on a lossy link); latency delays
 each datagram, and jitter can reorder them. Given a seed, the datagrams are reproducible.
+
+``fmt="hts"`` behaves as Hand Tracking Streamer does: ``rate_hz`` is the headset's tracking rate
+and a frame is sent only if ``HTS_MIN_INTERVAL_S`` has passed since the last send (so 72 and 90 Hz
+go out at their rate, 120 Hz at 60 Hz); over TCP each sample is its two lines, newline-terminated.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ import threading
 import time
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import Any, Final, Literal, NamedTuple
 
 import numpy as np
 
@@ -27,6 +31,9 @@ from vrimit_tui.hand.synthetic import PATH_NAMES, HandPath, SyntheticHand, make_
 from vrimit_tui.types import Hand, HandFrame, WireFormat
 
 _FORMATS = ("json", "binary", "hts")
+HTS_MIN_INTERVAL_S: Final = 0.010
+"""Hand Tracking Streamer sends a hand at most every 10 ms (``_frequency`` in HandLandmarkStreamer.cs)."""
+_CONNECT_TIMEOUT_S = 0.5
 
 
 @dataclass(frozen=True, slots=True)
@@ -35,7 +42,11 @@ class SenderConfig:
 
     target: tuple[str, int] = ("127.0.0.1", DEFAULT_PORT)
     """Receiver (host, port)."""
+    transport: Literal["udp", "tcp"] = "udp"
+    """UDP datagrams, or newline-framed lines over a TCP connection (reconnected when it breaks)."""
     fmt: WireFormat = "json"
+    hts_debug: bool = False
+    """HTS only: the labels of the app's debug option, with frame counter and sample time."""
     rate_hz: float = 90.0
     """Samples per second, in [30, 120] like a headset's hand tracking."""
     hand: Hand = "right"
@@ -67,6 +78,12 @@ class SenderConfig:
             raise ConfigError(f"sender target must be (host, port) with port in 1..65535, got {self.target!r}")
         if self.fmt not in _FORMATS:
             raise ConfigError(f"format must be one of {', '.join(_FORMATS)}, got {self.fmt!r}")
+        if self.transport not in ("udp", "tcp"):
+            raise ConfigError(f"transport must be udp or tcp, got {self.transport!r}")
+        if self.transport == "tcp" and self.fmt == "binary":
+            raise ConfigError("TCP carries newline-framed text: use the json or hts format (binary may hold a newline)")
+        if self.hts_debug and self.fmt != "hts":
+            raise ConfigError("hts_debug applies to the hts format only")
         if not 30.0 <= self.rate_hz <= 120.0:
             raise ConfigError(f"send rate must be in [30, 120] Hz, got {self.rate_hz}")
         if self.hand not in ("left", "right"):
@@ -114,11 +131,14 @@ class HandSender:
         self._hand = SyntheticHand(c.hand, c.layout)
         self._encode = self._encoder()
         host, port = c.target
+        kind = socket.SOCK_STREAM if c.transport == "tcp" else socket.SOCK_DGRAM
         try:
-            family, _, _, _, self._address = socket.getaddrinfo(host, port, type=socket.SOCK_DGRAM)[0]
+            self._family, _, _, _, self._address = socket.getaddrinfo(host, port, type=kind)[0]
         except socket.gaierror as exc:
             raise ConfigError(f"cannot resolve sender target {host}:{port}: {exc.strerror}") from None
-        self._sock = socket.socket(family, socket.SOCK_DGRAM)
+        self._sock: socket.socket | None = socket.socket(self._family, kind) if c.transport == "udp" else None
+        self.connects = 0
+        """TCP connections made (1 + reconnects)."""
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self._error: BaseException | None = None
@@ -133,10 +153,13 @@ class HandSender:
         self.elapsed_s = 0.0
 
     def _encoder(self) -> Callable[[HandFrame], bytes]:
-        fmt, key = self.config.fmt, self.config.key
+        fmt, key, debug = self.config.fmt, self.config.key, self.config.hts_debug
+        end = b"\n" if self.config.transport == "tcp" else b""
         if fmt == "binary":
             return lambda frame: encode_binary(frame, key)
-        return encode_json if fmt == "json" else encode_hts
+        if fmt == "json":
+            return lambda frame: encode_json(frame) + end
+        return lambda frame: encode_hts(frame, debug) + end
 
     def packets(self, t0_s: float = 0.0) -> Iterator[Packet]:
         """The planned datagrams in send order; sample times are ``t0_s`` + schedule time.
@@ -152,11 +175,17 @@ class HandSender:
         latency_s, jitter_s = c.latency_ms * 1e-3, c.latency_jitter_ms * 1e-3
         in_flight: list[Packet] = []
         dropout_until_s = -math.inf
+        min_interval_s = HTS_MIN_INTERVAL_S - 1e-9 if c.fmt == "hts" else 0.0
+        last_sent_s = -math.inf
         k = 0
         while k < n_samples:
             t_s = k * period_s
             while in_flight and in_flight[0].send_at_s <= t_s:
                 yield heapq.heappop(in_flight)
+            if t_s - last_sent_s < min_interval_s:  # HTS skips a tracking frame this soon after a send
+                k += 1
+                continue
+            last_sent_s = t_s
             self.samples += 1
             if t_s < dropout_until_s or (c.dropout_prob > 0 and rng.random() < c.dropout_prob):
                 if t_s >= dropout_until_s:
@@ -190,13 +219,36 @@ class HandSender:
                 if (wait_s > 0 and self._stop.wait(wait_s)) or self._stop.is_set():
                     break
                 try:
-                    self._sock.sendto(packet.payload, self._address)
+                    self._send(packet.payload)
                     self.sent += 1
                 except OSError as exc:  # an unreachable network should not end the stream: count it
                     self.send_errors += 1
                     self.last_send_error = exc.strerror or str(exc)
         finally:
             self.elapsed_s = time.monotonic() - t0_mono
+
+    def _send(self, payload: bytes) -> None:
+        if self.config.transport == "udp":
+            assert self._sock is not None
+            self._sock.sendto(payload, self._address)
+            return
+        if self._sock is None:  # (re)connect; a refused connect is one send error, retried at the next sample
+            sock = socket.socket(self._family, socket.SOCK_STREAM)
+            sock.settimeout(_CONNECT_TIMEOUT_S)
+            try:
+                sock.connect(self._address)
+            except OSError:
+                sock.close()
+                raise
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # as HTS does: no Nagle delay
+            self._sock = sock
+            self.connects += 1
+        try:
+            self._sock.sendall(payload)
+        except OSError:
+            self._sock.close()
+            self._sock = None
+            raise
 
     def _stream_guarded(self) -> None:
         try:
@@ -235,7 +287,9 @@ class HandSender:
         try:
             self.stop()
         finally:
-            self._sock.close()
+            if self._sock is not None:
+                self._sock.close()
+                self._sock = None
 
     def __enter__(self) -> HandSender:
         self.start()

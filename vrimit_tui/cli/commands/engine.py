@@ -22,13 +22,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float_in(0.1, None, "duration"), help="stop after S seconds")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     parser.add_argument("--synthetic", choices=PATHS, help="feed the built-in synthetic hand along this path")
-    parser.add_argument("--synthetic-format", choices=("json", "binary", "hts"), default="binary")
+    parser.add_argument("--synthetic-format", choices=("json", "binary", "hts"),
+                        help="wire format of the synthetic hand (default binary; hts over tcp://)")
     parser.add_argument("--synthetic-rate", type=float_in(30, 120, "synthetic rate"), default=90.0)
     parser.add_argument("--noise-mm", type=float_in(0, 50, "noise"), default=2.0, help="synthetic tracking noise")
 
 
 def _sender_args(args: argparse.Namespace, duration_s: float | None) -> list[str]:
-    extra = ["--path", args.synthetic, "--format", args.synthetic_format, "--rate", str(args.synthetic_rate),
+    fmt = args.synthetic_format or ("hts" if args.listen.transport == "tcp" else "binary")
+    extra = ["--path", args.synthetic, "--format", fmt, "--rate", str(args.synthetic_rate),
              "--hand", args.hand, "--noise-mm", str(args.noise_mm)]
     if duration_s is not None:
         extra += ["--duration", str(duration_s)]
@@ -51,7 +53,7 @@ def _run_headless(args: argparse.Namespace, config) -> int:
         engine.log = RunLog()
         source = None
         if args.synthetic:
-            source = SyntheticSource(engine.receiver.address, _sender_args(args, args.duration))
+            source = SyntheticSource(engine.receiver.address, _sender_args(args, args.duration), args.listen.transport)
             source.start()
         try:
             engine.run(duration_s=args.duration)
@@ -93,7 +95,8 @@ def _run_live(args: argparse.Namespace, config) -> int:
 
     console = Console()
     with EngineProcess(config) as engine:
-        source = SyntheticSource(engine.address, _sender_args(args, args.duration)) if args.synthetic else None
+        source = (SyntheticSource(engine.address, _sender_args(args, args.duration), args.listen.transport)
+                  if args.synthetic else None)
         if source:
             source.start()
         end = None if args.duration is None else time.monotonic() + args.duration

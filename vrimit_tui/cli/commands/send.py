@@ -1,4 +1,4 @@
-"""``vrimit send``: stream a synthetic hand to a UDP receiver, with tracker noise and network faults."""
+"""``vrimit send``: stream a synthetic hand to a UDP (or TCP) receiver, with tracker noise and network faults."""
 
 from __future__ import annotations
 
@@ -7,21 +7,23 @@ import json
 import math
 import sys
 
-from vrimit_tui.cli.args import DEFAULT_LISTEN, float_in, host_port, int_in
+from vrimit_tui.cli.args import DEFAULT_LISTEN, Endpoint, endpoint, float_in, int_in
 
 NAME = "send"
-HELP = "stream a synthetic hand over UDP (vrimit json/binary or Hand Tracking Streamer text)"
+HELP = "stream a synthetic hand over UDP or TCP (vrimit json/binary or Hand Tracking Streamer text)"
 
 PATHS = ("line", "circle", "reach", "pick", "still")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
-        "--to", type=host_port, default=DEFAULT_LISTEN, metavar="HOST:PORT",
-        help="receiver address (default 127.0.0.1:9000)",
+        "--to", type=endpoint, default=Endpoint("udp", *DEFAULT_LISTEN), metavar="[tcp://]HOST:PORT",
+        help="receiver address (default UDP 127.0.0.1:9000; tcp://HOST:PORT streams lines over TCP)",
     )
     parser.add_argument("--format", choices=("json", "binary", "hts"), default="json",
-                        help="wire format (default json)")
+                        help="wire format (default json); hts sends a hand at most every 10 ms, as the app does")
+    parser.add_argument("--hts-debug", action="store_true",
+                        help="hts: the app's debug labels, with frame counter and send time")
     parser.add_argument("--rate", type=float_in(30, 120, "rate"), default=90.0,
                         help="samples/s in [30, 120] (default 90)")
     parser.add_argument("--hand", choices=("right", "left"), default="right")
@@ -64,16 +66,16 @@ def run(args: argparse.Namespace) -> int:
         outlier_prob=args.outlier_prob,
     )
     config = SenderConfig(
-        target=args.to, fmt=args.format, rate_hz=args.rate, hand=args.hand, layout=args.layout, path=args.path,
+        target=(args.to.host, args.to.port), transport=args.to.transport, fmt=args.format, hts_debug=args.hts_debug,
+        rate_hz=args.rate, hand=args.hand, layout=args.layout, path=args.path,
         noise=noise, dropout_prob=args.dropout_prob, dropout_burst_s=args.dropout_ms * 1e-3,
         latency_ms=args.latency_ms, latency_jitter_ms=args.jitter_ms, key=key, duration_s=duration_s,
         seed=args.seed,
     )
-    host, port = args.to
     sender = HandSender(config, path)
     if not args.json:
         until = f"for {duration_s:.1f} s" if duration_s is not None else "until Ctrl-C"
-        print(f"vrimit send: {args.format} {args.hand} hand, path {args.path}, {args.rate:g} Hz to {host}:{port} "
+        print(f"vrimit send: {args.format} {args.hand} hand, path {args.path}, {args.rate:g} Hz to {args.to} "
               f"{until}", file=sys.stderr)
     interrupted = False
     try:
@@ -85,9 +87,9 @@ def run(args: argparse.Namespace) -> int:
     # Over the intervals between sends: n datagrams at f Hz span (n - 1) / f seconds.
     rate_hz = (sender.sent - 1) / sender.elapsed_s if sender.sent > 1 and sender.elapsed_s > 0 else 0.0
     summary = {
-        "target": f"{host}:{port}", "format": args.format, "hand": args.hand, "path": args.path,
+        "target": str(args.to), "format": args.format, "hand": args.hand, "path": args.path,
         "samples": sender.samples, "sent": sender.sent, "dropped_by_dropout": sender.dropped,
-        "send_errors": sender.send_errors, "last_send_error": sender.last_send_error,
+        "send_errors": sender.send_errors, "connects": sender.connects, "last_send_error": sender.last_send_error,
         "elapsed_s": round(sender.elapsed_s, 3), "rate_hz": round(rate_hz, 2),
         "interrupted": interrupted,
     }
@@ -95,9 +97,9 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         errors = f", {sender.send_errors} send errors ({sender.last_send_error})" if sender.send_errors else ""
-        print(f"sent {sender.sent} of {sender.samples} samples ({args.format}) to {host}:{port} in "
+        print(f"sent {sender.sent} of {sender.samples} samples ({args.format}) to {args.to} in "
               f"{sender.elapsed_s:.1f} s ({summary['rate_hz']:g}/s), {sender.dropped} dropped by dropout{errors}")
     if sender.sent == 0 and sender.send_errors:
-        print(f"vrimit: error: no datagram could be sent to {host}:{port}: {sender.last_send_error}", file=sys.stderr)
+        print(f"vrimit: error: nothing could be sent to {args.to}: {sender.last_send_error}", file=sys.stderr)
         return 1
     return 0

@@ -1,0 +1,294 @@
+"""The TCP hand-sample receiver: a non-blocking listener for newline-framed text, drained per tick.
+
+Hand Tracking Streamer connects to the PC over TCP (wired through ``adb reverse`` to
+127.0.0.1:8000, or wireless) and writes each sample as ``<Side> wrist:, …`` and ``<Side>
+landmarks:, …`` lines. ``TcpReceiver`` pairs those lines per connection and hand into the datagram
+the UDP path decodes, so both transports share decoding, checks, counters and raw recording
+(``Intake``). vrimit JSON samples, one per line, work too; the binary format does not (its bytes
+may hold a newline).
+
+Bounded and non-blocking: one ``select(0)`` per drain; at most ``max_connections`` connections
+(more are refused, counted ``connection_limit``, unless the oldest has been silent for
+``IDLE_EVICT_S``: a reconnecting headset replaces the half-open connection it left behind); a
+line longer than ``MAX_DATAGRAM_BYTES`` is discarded as it arrives (``oversized``), so no
+connection buffers more than ``READ_CAP_BYTES``; decoding stops at the receiver's per-drain
+budget and resumes on the next tick.
+"""
+
+from __future__ import annotations
+
+import errno
+import ipaddress
+import re
+import selectors
+import socket
+import time
+from dataclasses import dataclass, field
+from typing import Final
+
+from vrimit_tui.errors import VrimitError
+from vrimit_tui.hand.protocol import MAX_DATAGRAM_BYTES
+from vrimit_tui.hand.receiver import Intake, ReceiveBatch, ReceiverConfig, bind_error
+from vrimit_tui.types import HandFrame
+
+READ_CAP_BYTES: Final = 64 * 1024
+"""A connection's unprocessed bytes are read from the kernel only while fewer than this are held."""
+PAIR_WAIT_S: Final = 0.005
+"""A wrist line whose landmarks line has not come this long after it is taken as a wrist-only sample [s]
+(HTS writes both lines in one write, so they normally arrive together)."""
+IDLE_EVICT_S: Final = 1.0
+"""With every slot taken, a connection silent this long [s] gives its slot to a new one."""
+ACCEPT_BACKLOG: Final = 16
+_ACCEPTS_PER_DRAIN = 16
+_PAIR_LABEL = re.compile(rb"\s*(Right|Left) (wrist|landmarks)(?: \| f = (\d+) \| t = \d+)?:")
+
+
+@dataclass(slots=True)
+class _Connection:
+    """One accepted client: its socket, unprocessed bytes, and wrist lines waiting for their landmarks."""
+
+    sock: socket.socket
+    peer: tuple[str, int]
+    last_active_ns: int
+    buf: bytearray = field(default_factory=bytearray)
+    t_read_ns: int = 0
+    """Receive time of the bytes in ``buf`` (when they were read)."""
+    skipping: bool = False
+    """Inside an overlong line: discard until its newline."""
+    closed: bool = False
+    """The peer closed (or reset) the connection; it goes once its buffered lines are processed."""
+    pending: dict[bytes, tuple[bytes, int, bytes | None]] = field(default_factory=dict)
+    """Per side (b"Right"/b"Left"): the wrist line, its receive time and frame id, waiting for landmarks."""
+
+
+class TcpReceiver(Intake):
+    """Owns the listening socket and its connections; ``drain()`` once per control tick. A context manager."""
+
+    def __init__(self, config: ReceiverConfig | None = None) -> None:
+        super().__init__(config or ReceiverConfig(transport="tcp"))
+        c = self.config
+        host = "127.0.0.1" if c.host == "localhost" else c.host
+        family = socket.AF_INET6 if ipaddress.ip_address(host).version == 6 else socket.AF_INET
+        listener = socket.socket(family, socket.SOCK_STREAM)
+        try:
+            listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            listener.bind((host, c.port))
+            listener.listen(ACCEPT_BACKLOG)
+        except OSError as exc:
+            listener.close()
+            raise bind_error("tcp", host, c.port, exc) from None
+        listener.setblocking(False)
+        self.kernel_timestamps = False
+        """Always False: TCP bytes carry the time they were read (``time.time_ns()``)."""
+        self._listener: socket.socket | None = listener
+        self._selector = selectors.DefaultSelector()
+        self._selector.register(listener, selectors.EVENT_READ, None)
+        self._conns: dict[int, _Connection] = {}
+        self._pair_wait_ns = round(PAIR_WAIT_S * 1e9)
+        self._idle_evict_ns = round(IDLE_EVICT_S * 1e9)
+        self._turn = 0
+
+    @property
+    def address(self) -> tuple[str, int]:
+        """The bound (host, port): with port 0 in the config, the port the OS picked."""
+        host, port = self._open().getsockname()[:2]
+        return host, port
+
+    def fileno(self) -> int:
+        """A descriptor that is readable when a connection or data is pending (the selector's)."""
+        self._open()
+        return self._selector.fileno()
+
+    def _open(self) -> socket.socket:
+        if self._listener is None:
+            raise VrimitError("the TCP receiver is closed")
+        return self._listener
+
+    def _connections(self) -> int:
+        return len(self._conns)
+
+    def drain(self) -> ReceiveBatch:
+        """Accept and read what is pending, then decode complete samples (up to ``max_datagrams_per_drain``
+        or ``drain_budget_s``): newest valid frame per hand."""
+        self._open()
+        latest: dict[str, HandFrame] = {}
+        raw: list[tuple[int, bytes]] = []
+        give_up_ns = time.perf_counter_ns() + self._budget_ns
+        for key, _events in self._selector.select(0):
+            if key.data is None:
+                self._accept(give_up_ns)
+            else:
+                self._read(key.data)
+        conns = list(self._conns.values())
+        if conns:  # a different connection goes first each tick, so a flood on one cannot starve the others
+            self._turn = (self._turn + 1) % len(conns)
+            conns = conns[self._turn:] + conns[:self._turn]
+        remaining = self.config.max_datagrams_per_drain
+        for conn in conns:
+            if remaining > 0 and time.perf_counter_ns() <= give_up_ns:
+                remaining -= self._process(conn, latest, raw, remaining, give_up_ns)
+            self._expire_pending(conn, latest, raw)
+            if conn.closed and not conn.buf:
+                self._close_connection(conn)
+        return ReceiveBatch(latest, raw)
+
+    def _accept(self, give_up_ns: int) -> None:
+        listener = self._open()
+        for k in range(_ACCEPTS_PER_DRAIN):
+            if k and time.perf_counter_ns() > give_up_ns:
+                return
+            try:
+                sock, addr = listener.accept()
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError as exc:  # out of descriptors, or the client reset before we took it
+                if exc.errno in (errno.EMFILE, errno.ENFILE, errno.ENOBUFS, errno.ENOMEM):
+                    return
+                continue
+            now_ns = time.time_ns()
+            if self._filter and not self._source_allowed(addr[0]):
+                sock.close()
+                self.drop("source_not_allowed")
+                continue
+            if len(self._conns) >= self.config.max_connections and not self._evict_idle(now_ns):
+                sock.close()
+                self.drop("connection_limit")
+                continue
+            sock.setblocking(False)
+            conn = _Connection(sock, (addr[0], addr[1]), now_ns)
+            self._conns[sock.fileno()] = conn
+            self._selector.register(sock, selectors.EVENT_READ, conn)
+
+    def _evict_idle(self, now_ns: int) -> bool:
+        """Close the connection silent longest if it has been so for ``IDLE_EVICT_S``; True if one was."""
+        oldest = min(self._conns.values(), key=lambda c: c.last_active_ns)
+        if now_ns - oldest.last_active_ns < self._idle_evict_ns:
+            return False
+        self._close_connection(oldest)
+        return True
+
+    def _read(self, conn: _Connection) -> None:
+        if len(conn.buf) >= READ_CAP_BYTES or conn.closed:
+            return  # still processing what we hold; the kernel buffer and TCP flow control wait
+        try:
+            data = conn.sock.recv(READ_CAP_BYTES)
+        except (BlockingIOError, InterruptedError):
+            return
+        except OSError:
+            data = b""
+        if not data:
+            conn.closed = True
+            self._selector.unregister(conn.sock)  # a closed socket stays readable: stop polling it
+            return
+        conn.t_read_ns = conn.last_active_ns = time.time_ns()
+        conn.buf += data
+
+    def _process(self, conn: _Connection, latest: dict[str, HandFrame], raw: list[tuple[int, bytes]],
+                 limit: int, give_up_ns: int) -> int:
+        """Take the complete lines ``conn`` holds, at most ``limit`` samples; returns how many were taken."""
+        buf = conn.buf
+        taken = 0
+        while taken < limit:
+            end = buf.find(b"\n")
+            if end < 0:
+                if len(buf) > MAX_DATAGRAM_BYTES:  # no newline within a sample's worth of bytes
+                    if not conn.skipping:
+                        self._received += 1
+                        self.drop("oversized")
+                        conn.skipping = True
+                    buf.clear()
+                break
+            line = bytes(buf[:end]).rstrip(b"\r")
+            del buf[:end + 1]
+            if conn.skipping:  # the tail of an overlong line
+                conn.skipping = False
+                continue
+            if not line.strip():
+                continue  # HTS's landmarks-only message starts with an empty line
+            if len(line) > MAX_DATAGRAM_BYTES:
+                self._received += 1
+                self.drop("oversized")
+                continue
+            taken += self._line(conn, line, latest, raw)
+            if time.perf_counter_ns() > give_up_ns:
+                break
+        if conn.closed and buf.find(b"\n") < 0:
+            buf.clear()  # an unterminated last line of a closed connection never completes
+        return taken
+
+    def _line(self, conn: _Connection, line: bytes, latest: dict[str, HandFrame],
+              raw: list[tuple[int, bytes]]) -> int:
+        """Pair one line into samples and take them; returns how many samples were taken."""
+        t_ns = conn.t_read_ns
+        label = _PAIR_LABEL.match(line)
+        if label is None:  # vrimit JSON, a head pose, junk: one line is one sample
+            self._take(conn, line, t_ns, latest, raw)
+            return 1
+        side, kind, frame_id = label.groups()
+        waiting = conn.pending.pop(side, None)
+        taken = 0
+        if kind == b"wrist":
+            if waiting is not None:  # the previous wrist line got no landmarks: a wrist-only sample
+                self._take(conn, waiting[0], waiting[1], latest, raw)
+                taken = 1
+            conn.pending[side] = (line, t_ns, frame_id)
+            return taken
+        if waiting is not None and waiting[2] == frame_id:
+            self._take(conn, waiting[0] + b"\n" + line, t_ns, latest, raw)
+            return 1
+        if waiting is not None:
+            self._take(conn, waiting[0], waiting[1], latest, raw)
+            taken = 1
+        self._take(conn, line, t_ns, latest, raw)  # landmarks-only
+        return taken + 1
+
+    def _expire_pending(self, conn: _Connection, latest: dict[str, HandFrame], raw: list[tuple[int, bytes]]) -> None:
+        now_ns = time.time_ns()
+        for side, (line, t_ns, _frame_id) in list(conn.pending.items()):
+            if now_ns - t_ns >= self._pair_wait_ns:
+                del conn.pending[side]
+                self._take(conn, line, t_ns, latest, raw)
+
+    def _take(self, conn: _Connection, data: bytes, t_ns: int, latest: dict[str, HandFrame],
+              raw: list[tuple[int, bytes]]) -> None:
+        self._received += 1
+        self.take(data, t_ns, conn.peer, latest, raw)
+
+    def flush(self) -> int:
+        """Discard every pending byte unread and return how many lines that was: after a deliberate
+        pause the backlog is history, not input."""
+        self._open()
+        lines = 0
+        for conn in list(self._conns.values()):
+            lines += conn.buf.count(b"\n") + len(conn.pending)
+            conn.buf.clear()
+            conn.pending.clear()
+            conn.skipping = False
+            while not conn.closed:
+                self._read(conn)
+                if not conn.buf:
+                    break
+                lines += conn.buf.count(b"\n")
+                conn.buf.clear()
+        return lines
+
+    def _close_connection(self, conn: _Connection) -> None:
+        self._conns.pop(conn.sock.fileno(), None)
+        if not conn.closed:
+            self._selector.unregister(conn.sock)
+        conn.sock.close()
+
+    def close(self) -> None:
+        """Close every connection and the listener; further ``drain()`` calls raise ``VrimitError``."""
+        for conn in list(self._conns.values()):
+            self._close_connection(conn)
+        if self._listener is not None:
+            self._selector.close()
+            self._listener.close()
+            self._listener = None
+
+    def __enter__(self) -> TcpReceiver:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
