@@ -67,6 +67,9 @@ _MASK = struct.Struct("<I")
 UNITY_TO_OPENXR: Final = np.array([1.0, 1.0, -1.0])
 """Per-axis sign that maps a Unity (left-handed, +Y up, +Z forward) vector to OpenXR and back."""
 IDENTITY_QUAT_XYZW: Final = np.array([0.0, 0.0, 0.0, 1.0])
+SDK_TO_HEADSET: Final = np.diag([1.0, -1.0, -1.0])
+"""hand-tracking-sdk's right-handed frame (Unity with Y mirrored, +Y down) → vrimit's headset frame
+(Unity with Z mirrored, +Y up): a half turn about X, ``p_vrimit = SDK_TO_HEADSET @ p_sdk``."""
 
 _HTS_LABEL = re.compile(r"(Right|Left) (wrist|landmarks)(?: \| f = (\d{1,10}) \| t = (\d{1,20}))?:")
 _HTS_SIDES = {"Right": "right", "Left": "left"}
