@@ -643,6 +643,22 @@ class DemoStore:
         return [i for i in self._infos
                 if _matches(i, task=task, status=status, label=label, success=success, source=source)]
 
+    def select(
+        self, ids: Iterable[str] | None = None, *, task: str | None = None, status: str | None = "kept",
+        label: str | None = None, success: SuccessFilter | None = None, source: str | None = None,
+    ) -> list[EpisodeInfo]:
+        """The episodes matching every filter: those of ``ids`` in the order given (each must match), else all
+        in store order."""
+        matching = self.episodes(task=task, status=status, label=label, success=success, source=source)
+        if ids is None:
+            return matching
+        by_id = {i.id: i for i in matching}
+        order = list(dict.fromkeys(ids))
+        missing = [i for i in order if i not in by_id]
+        if missing:
+            raise UnknownEpisodeError(f"{self.path}: no episode(s) {', '.join(missing)} match the selection")
+        return [by_id[i] for i in order]
+
     def get_episode(self, episode_id: str, *, with_traj: bool = True, with_raw: bool = True) -> Episode:
         """One episode's data and metadata, read consistently even while a writer saves or compacts."""
         for _ in range(5):
@@ -705,7 +721,8 @@ class DemoStore:
         """Write a new store at ``dest`` holding the selected episodes (ids and metadata kept).
 
         ``dest`` must not exist (or be an empty directory); the copy is built aside and renamed in,
-        so a killed export leaves nothing at ``dest``. Returns the exported ids.
+        so a killed export leaves nothing at ``dest``. Returns the exported ids, in the order of ``ids``
+        when given (else store order).
         """
         dest = Path(dest)
         if dest.exists() and (not dest.is_dir() or any(dest.iterdir())):
@@ -716,14 +733,10 @@ class DemoStore:
             dest.parent.mkdir(parents=True, exist_ok=True)
         except OSError as exc:
             raise StoreError(f"cannot export to {dest}: {exc}") from None
-        wanted = set(ids) if ids is not None else None
+        order = list(dict.fromkeys(ids)) if ids is not None else None
         tmp = sibling(dest, f"{NEW_TAG}-{os.getpid()}")
         for _ in range(3):
-            selected = [i for i in self.episodes(task=task, status=status, label=label, success=success, source=source)
-                        if wanted is None or i.id in wanted]
-            if wanted is not None and len(selected) != len(wanted):
-                missing = sorted(wanted - {i.id for i in selected})
-                raise UnknownEpisodeError(f"{self.path}: no episode(s) {', '.join(missing)} match the selection")
+            selected = self.select(order, task=task, status=status, label=label, success=success, source=source)
             if not selected:
                 raise StoreError(f"{self.path}: no episode matches the selection; nothing exported")
             generation = self.generation

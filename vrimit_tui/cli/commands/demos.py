@@ -76,11 +76,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     _store_arg(p)
     p.add_argument("--json", action="store_true")
 
-    p = sub.add_parser("export", help="write a new store holding a selection",
-                       description="Write the selected episodes into a new store (never overwrites).")
+    p = sub.add_parser("export", help="write a selection as a new store, a LeRobot dataset or a robomimic file",
+                       description="Write the selected episodes as a new zarr store (Diffusion Policy's layout), "
+                                   "a LeRobot v3.0 dataset or a robomimic hdf5 file (docs/export.md).")
     _store_arg(p)
-    p.add_argument("--to", type=Path, required=True, metavar="DEST", help="the new store's directory")
-    p.add_argument("--ids", nargs="+", metavar="ID", help="only these episodes")
+    p.add_argument("--to", type=Path, required=True, metavar="DEST",
+                   help="the new store or dataset directory, or the .hdf5 file for robomimic")
+    p.add_argument("--format", choices=("zarr", "lerobot", "robomimic"), default="zarr",
+                   help="what to write (default zarr)")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace DEST if it holds an earlier export of the same format (never anything else)")
+    p.add_argument("--ids", nargs="+", metavar="ID", help="only these episodes, in this order")
     _filter_args(p, "kept")
     p.add_argument("--json", action="store_true")
 
@@ -230,13 +236,15 @@ def _compact(args: argparse.Namespace) -> int:
 
 
 def _export(args: argparse.Namespace) -> int:
+    from vrimit_tui.store.export import export_demos
     from vrimit_tui.store.store import DemoStore
 
     with DemoStore.open(args.store) as store:
         _notices(store)
-        ids = store.export(args.to, ids=args.ids, task=args.task, status=_status(args.status), label=args.label,
-                           success=args.success, source=args.source)
-    _emit(args, {"dest": str(args.to), "exported": ids}, f"exported {len(ids)} episode(s) to {args.to}")
+        ids = export_demos(store, args.to, args.format, ids=args.ids, overwrite=args.overwrite, task=args.task,
+                           status=_status(args.status), label=args.label, success=args.success, source=args.source)
+    _emit(args, {"dest": str(args.to), "format": args.format, "exported": ids},
+          f"exported {len(ids)} episode(s) to {args.to} ({args.format})")
     return 0
 
 
