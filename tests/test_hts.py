@@ -10,6 +10,7 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
+from hts_fixture import HTS_DOC_DATAGRAM
 
 from vrimit_tui.bench.hts import sdk_joints_m
 from vrimit_tui.engine.engine import Engine, EngineConfig
@@ -26,15 +27,6 @@ from vrimit_tui.hand.receiver import ReceiverConfig, UdpReceiver
 from vrimit_tui.hand.sender import HandSender, SenderConfig
 from vrimit_tui.hand.synthetic import DEFAULT_CENTER_M, NATURAL_WRIST_QUAT_XYZW, SyntheticHand
 
-HTS_DOC_DATAGRAM = (  # the datagram of HTS's CONNECTIONS.md (also tests/test_protocol.py)
-    b"Right wrist:, 0.2502, 1.0635, 0.2540, 0.194, -0.116, 0.094, -0.970\n"
-    b"Right landmarks:, 0.0000, 0.0000, 0.0000, -0.0275, -0.0197, 0.0362, -0.0438, -0.0335, 0.0608, -0.0418, "
-    b"-0.0480, 0.0913, -0.0329, -0.0595, 0.1111, -0.0236, -0.0073, 0.0960, -0.0179, -0.0226, 0.1302, -0.0150, "
-    b"-0.0428, 0.1435, -0.0116, -0.0633, 0.1518, -0.0017, -0.0025, 0.0956, 0.0054, -0.0226, 0.1329, 0.0081, "
-    b"-0.0456, 0.1478, 0.0100, -0.0680, 0.1589, 0.0175, -0.0065, 0.0887, 0.0252, -0.0222, 0.1236, 0.0279, "
-    b"-0.0407, 0.1424, 0.0282, -0.0595, 0.1580, 0.0230, -0.0094, 0.0341, 0.0351, -0.0137, 0.0779, 0.0433, "
-    b"-0.0227, 0.1061, 0.0477, -0.0342, 0.1223"
-)
 T_NS = 1_700_000_000_000_000_000
 HAND = SyntheticHand("right", "mediapipe21")
 THUMB, INDEX = THUMB_TIP["mediapipe21"], INDEX_TIP["mediapipe21"]
