@@ -216,3 +216,13 @@ def test_a_pinch_from_missing_fingertips_never_closes_the_gripper(tips_missing: 
     engine.close()
     assert gripper[29] == 1.0
     assert gripper[-1] == (1.0 if tips_missing else 0.0)
+
+
+def test_bench_hts_reports_both_costs_and_their_agreement() -> None:
+    import argparse
+
+    from vrimit_tui.bench.hts import run
+
+    out = run(argparse.Namespace(datagrams=10, rounds=1))
+    assert out["vrimit_decode_us"]["median"] > 0 and out["sdk_parse_assemble_convert_us"]["median"] > 0
+    assert out["sdk_over_vrimit"] > 0 and out["max_position_difference_m"] < 1.5e-4
