@@ -309,7 +309,7 @@ class Engine:
         schedule = self._schedule
         tcp_pos, tcp_quat = self.sim.tcp_pose()
         hand = self._hand
-        if hand.tracked:
+        if hand.fingers_tracked:
             d = hand.thumb_tip_m - hand.index_tip_m
             self._pinch_m = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
         if stats.last_source != self._sender[0]:
@@ -336,7 +336,8 @@ class Engine:
             slots_skipped=schedule.slots_skipped if schedule else 0, late_ticks=self.late_ticks,
             episode_seed=math.nan if self.episode_seed is None else self.episode_seed,
             has_episode=float(self.recorder.has_episode), recording_s=self.recorder.duration_s,
-            success_now=success, pinch_m=self._pinch_m, last_sample_ns=hand.t_last_sample_ns,
+            success_now=success, pinch_m=self._pinch_m, fingers_tracked=float(hand.fingers_tracked),
+            last_sample_ns=hand.t_last_sample_ns,
             wire=self._wire, sender=self._sender[1], arm_points_m=self.sim.arm_points_m().reshape(-1),
             goal_pos_m=goal, object_pos_m=_NAN3 if obj is None else obj,
         )

@@ -34,7 +34,7 @@ _SCALARS: tuple[tuple[str, int], ...] = (
     ("slots_total", 1), ("slots_skipped", 1), ("overruns", 1), ("ik_faults", 1),
     ("ring_count", 1), ("latency_count", 1), ("late_ticks", 1),
     ("episode_seed", 1), ("has_episode", 1), ("recording_s", 1), ("success_now", 1),
-    ("pinch_m", 1), ("last_sample_ns", 1), ("wire", 1), ("sender", TEXT_BYTES // 8),
+    ("pinch_m", 1), ("fingers_tracked", 1), ("last_sample_ns", 1), ("wire", 1), ("sender", TEXT_BYTES // 8),
     ("arm_points_m", 3 * len(ARM_POINTS)), ("goal_pos_m", 3), ("object_pos_m", 3),
 )
 
@@ -90,6 +90,8 @@ class Telemetry:
     """Whether the task counts as a success right now (None without a task)."""
     pinch_m: float | None = None
     """Smoothed thumb–index tip distance [m] (None before the first sample)."""
+    fingers_tracked: bool = False
+    """The thumb and index tips are tracked (else the gripper holds its opening)."""
     last_sample_ns: int = 0
     """Receive time of the newest fused hand sample (0 = none yet), ``time.time_ns`` clock."""
     wire: str = ""
@@ -306,7 +308,8 @@ class TelemetryBuffer:
             episode_seed=None if one("episode_seed") != one("episode_seed") else int(one("episode_seed")),
             has_episode=bool(one("has_episode")), recording_s=one("recording_s"),
             success_now=None if one("success_now") != one("success_now") else bool(one("success_now")),
-            pinch_m=_optional(one("pinch_m")), last_sample_ns=int(one("last_sample_ns")),
+            pinch_m=_optional(one("pinch_m")), fingers_tracked=bool(one("fingers_tracked")),
+            last_sample_ns=int(one("last_sample_ns")),
             wire=WIRE_FORMATS[int(one("wire"))] if 0 <= one("wire") < len(WIRE_FORMATS) else "",
             sender=_floats_to_text(a[self._slot["sender"]]),
             arm_points_m=vec("arm_points_m").reshape(len(ARM_POINTS), 3),

@@ -101,6 +101,11 @@ class TeleopSession:
         return self.config.store_for(self.task)
 
     @property
+    def transport(self) -> str:
+        """``udp`` or ``tcp``: how the hand samples arrive."""
+        return self.config.engine.receiver.transport
+
+    @property
     def listen(self) -> tuple[str, int]:
         """The engine's bound address (the port the OS picked when the config says 0)."""
         if self._engine is not None and self._engine.address is not None:
@@ -139,7 +144,11 @@ class TeleopSession:
         from vrimit_tui.engine.source import SyntheticSource
 
         host, port = self.listen
-        self._source = SyntheticSource((host, port), syn.sender_args(self.config.engine.hand))
+        transport = self.config.engine.receiver.transport
+        # Over TCP only the Hand Tracking Streamer text is framed (newline-terminated lines).
+        fmt = "hts" if transport == "tcp" else syn.fmt
+        args = replace(syn, fmt=fmt).sender_args(self.config.engine.hand)
+        self._source = SyntheticSource((host, port), args, transport=transport)
         self._source.start()
 
     def start(self, timeout_s: float = 60.0) -> None:

@@ -93,7 +93,7 @@ class VrimitApp(App[None]):
         engine = self.session.engine
         scheduling = getattr(engine, "scheduling", None)
         screen = TeleopScreen(
-            self.session.task, _workspace(self.session), self.session.listen,
+            self.session.task, _workspace(self.session), self.session.listen, self.session.transport,
             scheduling=str(getattr(scheduling, "message", scheduling or "")),
         )
         self.push_screen(screen)
@@ -116,7 +116,7 @@ class VrimitApp(App[None]):
 
     def _set_subtitle(self) -> None:
         host, port = self.session.listen
-        self.sub_title = f"{self.session.task} · UDP {host}:{port}"
+        self.sub_title = f"{self.session.task} · {self.session.transport.upper()} {host}:{port}"
 
     def call_session(self, what: str, fn: Callable[..., Any], *args: Any,
                      done: Callable[[Any], None] | None = None) -> None:

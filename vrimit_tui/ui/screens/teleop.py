@@ -44,11 +44,13 @@ class TeleopScreen(Screen[None]):
         Binding("l", "cycle_panel", "Panels"),
     ]
 
-    def __init__(self, task: str, workspace: Box, listen: tuple[str, int], scheduling: str = "") -> None:
+    def __init__(self, task: str, workspace: Box, listen: tuple[str, int], transport: str = "udp",
+                 scheduling: str = "") -> None:
         super().__init__()
         self.task_name = task
         self.workspace = workspace
         self.listen = listen
+        self.transport = transport
         self.scheduling = scheduling
         self._mounted = False
         self._store: StoreSummary | None = None
@@ -72,12 +74,12 @@ class TeleopScreen(Screen[None]):
         with Horizontal(id="middle"):
             yield RecordingPanel(self.task_name, id="recording")
             with ContentSwitcher(initial="hand", id="side"):
-                yield HandPanel(self.listen, id="hand")
+                yield HandPanel(self.listen, self.transport, id="hand")
                 yield LatencyPanel(self.scheduling, id="latency")
-                yield ConnectionPanel(self.listen, id="connection")
+                yield ConnectionPanel(self.listen, self.transport, id="connection")
         with Horizontal(id="details"):
             yield LatencyPanel(self.scheduling, id="latency-wide")
-            yield ConnectionPanel(self.listen, id="connection-wide")
+            yield ConnectionPanel(self.listen, self.transport, id="connection-wide")
         yield Footer(compact=True)
 
     def on_resize(self, event: Resize) -> None:

@@ -14,20 +14,24 @@ from vrimit_tui.ui.format import duration, number
 from vrimit_tui.ui.widgets.panel import Panel
 
 
-def no_hand_hint(listen: tuple[str, int]) -> Text:
-    """What to point at ``listen`` (host, port) when nothing has arrived yet."""
+def no_hand_hint(listen: tuple[str, int], transport: str = "udp") -> Text:
+    """What to point at ``listen`` (host, port over ``transport``) when nothing has arrived yet."""
     host, port = listen
+    scheme = "tcp://" if transport == "tcp" else ""
     out = Text("No hand samples yet.\n", style="bold yellow")
     try:
         loopback = host == "localhost" or ipaddress.ip_address(host).is_loopback
     except ValueError:
         loopback = False
     if loopback:
-        out.append(f"Try: vrimit send --to {host}:{port}\n")
-        out.append("A headset needs vrimit --listen 0.0.0.0:9000 --allow QUEST_IP", style="dim")
+        out.append(f"Try: vrimit send --to {scheme}{host}:{port}\n")
+        if transport == "tcp":
+            out.append(f"A headset on USB: adb reverse tcp:{port} tcp:{port}", style="dim")
+        else:
+            out.append("A headset needs vrimit --listen 0.0.0.0:9000 --allow QUEST_IP", style="dim")
     else:
-        out.append(f"Point Hand Tracking Streamer at this machine, UDP port {port}\n")
-        out.append(f"or: vrimit send --to THIS_IP:{port}", style="dim")
+        out.append(f"Point Hand Tracking Streamer at this machine, {transport.upper()} port {port}\n")
+        out.append(f"or: vrimit send --to {scheme}THIS_IP:{port}", style="dim")
     return out
 
 
@@ -36,13 +40,14 @@ class HandPanel(Panel):
 
     min_interval_s = 0.2
 
-    def __init__(self, listen: tuple[str, int], *, id: str | None = None) -> None:
+    def __init__(self, listen: tuple[str, int], transport: str = "udp", *, id: str | None = None) -> None:
         super().__init__("Hand", id=id)
         self.listen = listen
+        self.transport = transport
 
     def compose_text(self, t: Telemetry) -> Text:
         if t.received == 0:
-            return no_hand_hint(self.listen)
+            return no_hand_hint(self.listen, self.transport)
         age = t.hand_age_s
         out = Text()
         if t.tracked:
@@ -59,5 +64,8 @@ class HandPanel(Panel):
             out.append("released", style="yellow")
             out.append("  e engages", style="dim")
         pinch_cm = None if t.pinch_m is None else 100 * t.pinch_m
-        out.append(f"\npinch {number(pinch_cm, '{:.1f}')} cm → grip {100 * t.gripper_cmd:.0f}% open")
+        if t.tracked and not t.fingers_tracked:
+            out.append(f"\nfingers lost: grip holds {100 * t.gripper_cmd:.0f}%", style="yellow")
+        else:
+            out.append(f"\npinch {number(pinch_cm, '{:.1f}')} cm → grip {100 * t.gripper_cmd:.0f}% open")
         return out
