@@ -109,6 +109,11 @@ class Engine:
         self.tick_count = 0
         self.overruns = 0
         self.ik_faults = 0
+        self.tcp_step_max_m = 0.0
+        """Largest TCP move between two ticks since start (resets and homing excluded) [m]."""
+        self.target_step_max_m = 0.0
+        """Largest move of the engaged IK target between two ticks since start, across releases and
+        re-engages (resets and homing excluded): a clutch that re-anchors badly shows here [m]."""
         self.late_ticks = 0
         """Ticks since start that began ≥ 0.5 ms late. These counters are never reset (an episode reset
         included), so two snapshots of them give any window of the run."""
@@ -133,6 +138,13 @@ class Engine:
         self._prev_start_ns = 0
         self._last_publish_ns = 0
         self._target_pos_m, self._target_quat = self.ik.fk(self.q_cmd_rad)
+        self._continuity_break()
+
+    def _continuity_break(self) -> None:
+        """A deliberate discontinuity (a reset teleports the arm, home re-targets it): the next tick's
+        TCP and target steps are not measured against the ones before."""
+        self._tcp_prev: tuple[float, ...] | None = None
+        self._target_prev: tuple[float, ...] | None = None
 
     def reset_episode(self, seed: int) -> None:
         """Start a new episode: the task samples its scene from ``seed``, the arm goes HOME, clutch released."""
@@ -154,6 +166,7 @@ class Engine:
         self.ik.reset(self.q_cmd_rad)
         self._hold_here()
         self._target_pos_m, self._target_quat = self.ik.fk(self.q_cmd_rad)
+        self._continuity_break()
 
     # -- recording -----------------------------------------------------------------------------
     def start_recording(self, operator: str = "", source: str = "operator", seed: int | None = None) -> None:
@@ -266,6 +279,7 @@ class Engine:
                 self.log.add_latency(latency_ns)
         self.sim.step()
         self.q_rad = self.sim.q_rad()
+        self._measure_steps(target.pos_m if target.engaged else None)
         t5 = perf()
 
         if self.task is not None:
@@ -304,6 +318,17 @@ class Engine:
             self._last_publish_ns = 0
         self.tick_count += 1
 
+    def _measure_steps(self, target_m: np.ndarray | None) -> None:
+        tcp = tuple(self.sim.tcp_pose()[0])
+        if self._tcp_prev is not None:
+            self.tcp_step_max_m = max(self.tcp_step_max_m, math.dist(tcp, self._tcp_prev))
+        self._tcp_prev = tcp
+        if target_m is not None:
+            target = tuple(target_m)
+            if self._target_prev is not None:
+                self.target_step_max_m = max(self.target_step_max_m, math.dist(target, self._target_prev))
+            self._target_prev = target
+
     def _publish(self) -> None:
         stats = self.receiver.stats
         schedule = self._schedule
@@ -331,7 +356,8 @@ class Engine:
             gripper_open=self.sim.gripper_open(), tcp_pos_m=tcp_pos, tcp_quat_xyzw=tcp_quat,
             target_pos_m=self._target_pos_m, target_quat_xyzw=self._target_quat,
             packet_rate_hz=stats.packet_rate_hz, received=stats.received, accepted=stats.accepted,
-            overruns=self.overruns, ik_faults=self.ik_faults,
+            overruns=self.overruns, ik_faults=self.ik_faults, tcp_step_max_m=self.tcp_step_max_m,
+            target_step_max_m=self.target_step_max_m,
             slots_total=schedule.slots_total if schedule else self.tick_count,
             slots_skipped=schedule.slots_skipped if schedule else 0, late_ticks=self.late_ticks,
             episode_seed=math.nan if self.episode_seed is None else self.episode_seed,

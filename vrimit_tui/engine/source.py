@@ -40,6 +40,16 @@ class SyntheticSource:
         self._proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                       stdin=subprocess.DEVNULL, preexec_fn=preexec)
 
+    def pause(self) -> None:
+        """Freeze the sender (SIGSTOP): the stream goes silent as a headset's does when tracking stalls."""
+        if self._proc is not None and self._proc.poll() is None:
+            self._proc.send_signal(signal.SIGSTOP)
+
+    def resume(self) -> None:
+        """Let a paused sender go on (SIGCONT); it resumes its path where its clock says."""
+        if self._proc is not None and self._proc.poll() is None:
+            self._proc.send_signal(signal.SIGCONT)
+
     def check(self) -> str | None:
         """None while the sender runs (or ended cleanly); its error text if it failed."""
         if self._proc is None or self._proc.poll() is None or self._proc.returncode == 0:
@@ -49,6 +59,7 @@ class SyntheticSource:
 
     def stop(self) -> None:
         if self._proc is not None and self._proc.poll() is None:
+            self._proc.send_signal(signal.SIGCONT)  # a paused sender cannot act on SIGTERM
             self._proc.terminate()
             try:
                 self._proc.wait(3)

@@ -32,7 +32,7 @@ _SCALARS: tuple[tuple[str, int], ...] = (
     ("tcp_pos_m", 3), ("tcp_quat_xyzw", 4), ("target_pos_m", 3), ("target_quat_xyzw", 4),
     ("packet_rate_hz", 1), ("received", 1), ("accepted", 1),
     ("slots_total", 1), ("slots_skipped", 1), ("overruns", 1), ("ik_faults", 1),
-    ("ring_count", 1), ("latency_count", 1), ("late_ticks", 1),
+    ("ring_count", 1), ("latency_count", 1), ("late_ticks", 1), ("tcp_step_max_m", 1), ("target_step_max_m", 1),
     ("episode_seed", 1), ("has_episode", 1), ("recording_s", 1), ("success_now", 1),
     ("pinch_m", 1), ("fingers_tracked", 1), ("last_sample_ns", 1), ("wire", 1), ("sender", TEXT_BYTES // 8),
     ("arm_points_m", 3 * len(ARM_POINTS)), ("goal_pos_m", 3), ("object_pos_m", 3),
@@ -78,6 +78,10 @@ class Telemetry:
     late_us: np.ndarray
     latency_us: np.ndarray
     """Receive→command latency of the last ≤ RING new samples [µs]."""
+    tcp_step_max_m: float = 0.0
+    """Largest TCP move between two ticks since start, resets and homing excluded [m]."""
+    target_step_max_m: float = 0.0
+    """Largest move of the engaged IK target between two ticks since start [m] (see ``Engine``)."""
     late_ticks: int = 0
     """Ticks since start that began ≥ 0.5 ms late (with ``slots_*``: the whole run's on-time fraction)."""
     episode_seed: int | None = None
@@ -304,7 +308,8 @@ class TelemetryBuffer:
             stage_us={name: self._ring(a, name, n) for name in STAGES},
             total_us=self._ring(a, "total", n), period_us=self._ring(a, "period", n),
             late_us=self._ring(a, "late", n), latency_us=self._ring(a, "latency", n_lat),
-            late_ticks=int(one("late_ticks")),
+            late_ticks=int(one("late_ticks")), tcp_step_max_m=one("tcp_step_max_m"),
+            target_step_max_m=one("target_step_max_m"),
             episode_seed=None if one("episode_seed") != one("episode_seed") else int(one("episode_seed")),
             has_episode=bool(one("has_episode")), recording_s=one("recording_s"),
             success_now=None if one("success_now") != one("success_now") else bool(one("success_now")),

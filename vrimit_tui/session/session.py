@@ -156,6 +156,11 @@ class TeleopSession:
         self.start_engine(timeout_s)
         self.start_source()
 
+    @property
+    def source(self) -> Any:
+        """The synthetic hand's ``SyntheticSource`` while it runs (None without one)."""
+        return self._source
+
     def source_error(self) -> str | None:
         """The synthetic sender's error text if it failed (None while it runs or when there is none)."""
         return self._source.check() if self._source is not None else None

@@ -1,0 +1,246 @@
+"""Runs a scenario through the real app: Textual's Pilot presses the keys, the real engine process runs,
+a real ``vrimit send`` streams the hand over loopback, faults are real datagrams and real pauses.
+
+Each step passes or fails on its own line; a wait that times out reports the last telemetry it
+saw. The scenario's facts (what predicates read) come from the app's newest telemetry snapshot,
+the store on disk and the screen on top.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import shutil
+import tempfile
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from vrimit_tui.engine.engine import EngineConfig
+from vrimit_tui.engine.telemetry import Telemetry
+from vrimit_tui.hand.receiver import ReceiverConfig
+from vrimit_tui.scenario.faults import start_fault
+from vrimit_tui.scenario.report import ScenarioResult, StepResult
+from vrimit_tui.scenario.spec import FaultSpec, Scenario, Step
+from vrimit_tui.session.config import SessionConfig, SyntheticConfig
+from vrimit_tui.ui.app import VrimitApp, make_app
+from vrimit_tui.ui.config import AppConfig
+from vrimit_tui.ui.screens.teleop import TeleopScreen
+
+START_TIMEOUT_S = 120.0
+"""The engine loads PyBullet and placo in a fresh process first."""
+POLL_S = 0.05
+
+_SCREEN_NAMES = {"TeleopScreen": "teleop", "SaveDialog": "save_dialog", "ChoiceDialog": "choice_dialog",
+                 "TaskDialog": "task_dialog", "HelpDialog": "help_dialog"}
+
+
+def app_for(scenario: Scenario, store: Path) -> VrimitApp:
+    """The app a scenario describes, on a free loopback port, with its synthetic hand."""
+    a, h = scenario.app, scenario.hand
+    extra = ["--dropout-prob", f"{h.dropout_prob:g}", "--dropout-ms", f"{h.dropout_ms:g}"] if h.dropout_prob else []
+    synthetic = SyntheticConfig(path=h.path, fmt=h.format, rate_hz=h.rate_hz, noise_mm=h.noise_mm,
+                                extra_args=tuple(extra))
+    engine = replace(EngineConfig(), rate_hz=a.rate_hz, auto_engage=not a.manual_clutch,
+                     receiver=ReceiverConfig(port=0, transport=h.transport))
+    session = SessionConfig(engine=engine, task=a.task, store=store, operator=a.operator, synthetic=synthetic,
+                            first_seed=a.first_seed)
+    return make_app(AppConfig(session=session, refresh_hz=a.refresh_hz))
+
+
+class _Facts:
+    """What predicates read, computed on demand from the app, its telemetry and the store."""
+
+    def __init__(self, app: VrimitApp, store: Path) -> None:
+        self.app, self.store = app, store
+
+    def gather(self, names: tuple[str, ...]) -> dict[str, Any]:
+        t = self.app.telemetry
+        facts: dict[str, Any] = {"app_running": self.app.is_running, "screen": self._screen(),
+                                 "notifications": " | ".join(str(n.message) for n in self.app._notifications)}
+        if t is not None:
+            facts |= _telemetry_facts(t)
+        if any(n in _STORE_NAMES or n.startswith("last_") for n in names):
+            facts |= _store_facts(self.store, with_lost="last_lost_pairs" in names)
+        return facts
+
+    def _screen(self) -> str:
+        name = type(self.app.screen).__name__
+        return _SCREEN_NAMES.get(name, getattr(self.app.screen, "SCREEN_NAME", name))
+
+
+_STORE_NAMES = {"episodes", "kept", "discarded", "labels"}
+
+
+def _telemetry_facts(t: Telemetry) -> dict[str, Any]:
+    lat_ms = t.latency_us / 1000.0
+    facts: dict[str, Any] = {
+        "engaged": t.engaged, "tracked": t.tracked, "fingers_tracked": t.fingers_tracked, "recording": t.recording,
+        "has_episode": t.has_episode, "pairs": t.pair_count, "received": t.received, "accepted": t.accepted,
+        "dropped": sum(t.drops.values()), "success_now": bool(t.success_now),
+        "gripper_open": t.gripper_open, "gripper_cmd": t.gripper_cmd, "episode_seed": t.episode_seed,
+        "on_time": t.on_time_fraction, "overruns": t.overruns,
+        "latency_p50_ms": float(np.percentile(lat_ms, 50)) if lat_ms.size else None,
+        "latency_p99_ms": float(np.percentile(lat_ms, 99)) if lat_ms.size else None,
+        "tcp_step_max_mm": 1000.0 * t.tcp_step_max_m, "target_step_max_mm": 1000.0 * t.target_step_max_m,
+        "hand_age_s": t.hand_age_s,
+    } | {f"drops.{reason}": n for reason, n in t.drops.items()}
+    if np.all(np.isfinite(t.goal_pos_m)):
+        facts["tcp_to_goal_cm"] = 100.0 * float(np.linalg.norm(t.tcp_pos_m - t.goal_pos_m))
+        if np.all(np.isfinite(t.object_pos_m)):
+            facts["object_to_goal_cm"] = 100.0 * float(np.linalg.norm(t.object_pos_m - t.goal_pos_m))
+    return facts
+
+
+def _store_facts(path: Path, with_lost: bool) -> dict[str, Any]:
+    from vrimit_tui.errors import StoreError
+    from vrimit_tui.store.store import DemoStore
+
+    facts: dict[str, Any] = {"episodes": 0, "kept": 0, "discarded": 0, "labels": ""}
+    if not path.exists():
+        return facts
+    try:
+        with DemoStore.open(path) as store:
+            infos = store.episodes()
+            last = store.get_episode(infos[-1].id, with_traj=False, with_raw=False) if infos and with_lost else None
+    except StoreError:
+        return facts
+    facts |= {"episodes": len(infos), "kept": sum(i.status == "kept" for i in infos),
+              "discarded": sum(i.status == "discarded" for i in infos), "labels": ",".join(i.label for i in infos)}
+    if infos:
+        i = infos[-1]
+        facts |= {"last_label": i.label, "last_status": i.status, "last_pairs": i.n_pairs, "last_seed": i.seed,
+                  "last_success": {True: "yes", False: "no", None: "unknown"}[i.success]}
+    if last is not None:
+        facts["last_lost_pairs"] = int(np.count_nonzero(last.lost))
+    return facts
+
+
+def _telemetry_line(t: Telemetry | None) -> str:
+    if t is None:
+        return "no telemetry yet"
+    drops = {k: v for k, v in t.drops.items() if v}
+    return (f"engaged={t.engaged} tracked={t.tracked} recording={t.recording} pairs={t.pair_count} "
+            f"received={t.received} accepted={t.accepted} drops={drops} seed={t.episode_seed} "
+            f"tcp={np.round(t.tcp_pos_m, 3).tolist()} on_time={t.on_time_fraction:.3f}")
+
+
+async def run_scenario(scenario: Scenario, screenshots: Path | None = None, echo: Any = None) -> ScenarioResult:
+    """Run ``scenario`` headless and return its result (never raises for a failing step)."""
+    result = ScenarioResult(scenario.name, str(scenario.path))
+    t0 = time.monotonic()
+    with tempfile.TemporaryDirectory(prefix="vrimit-scenario-") as tmp:
+        store = Path(tmp) / "demos.zarr"
+        if scenario.app.store != "fresh":
+            shutil.copytree(scenario.path.parent / scenario.app.store, store)
+        app = app_for(scenario, store)
+        try:
+            await asyncio.wait_for(_drive(app, scenario, store, result, screenshots, echo), scenario.timeout_s)
+        except TimeoutError:
+            result.error = f"the scenario ran past its timeout_s = {scenario.timeout_s:g} s"
+    result.passed = not result.error and all(s.passed for s in result.steps) and len(result.steps) == len(
+        scenario.steps)
+    result.seconds = round(time.monotonic() - t0, 2)
+    return result
+
+
+async def _drive(app: VrimitApp, scenario: Scenario, store: Path, result: ScenarioResult,
+                 screenshots: Path | None, echo: Any) -> None:
+    facts = _Facts(app, store)
+    pending: list[Any] = []
+    async with app.run_test(size=scenario.app.size) as pilot:
+        started = await _until(pilot, lambda: app.telemetry is not None or not app.is_running, START_TIMEOUT_S)
+        if not started or app.telemetry is None:
+            error = app.start_error.message if app.start_error else "the app did not start"
+            result.error = f"the app did not start within {START_TIMEOUT_S:g} s: {error}"
+            return
+        timed = [asyncio.create_task(_timed_fault(app, f, pending)) for f in scenario.hand.faults]
+        try:
+            for step in scenario.steps:
+                outcome = await _run_step(app, pilot, step, facts, screenshots, scenario, pending)
+                result.steps.append(outcome)
+                if echo is not None:
+                    echo(outcome.line())
+                if not outcome.passed:
+                    break
+        finally:
+            for task in timed:
+                task.cancel()
+            for fault in pending:
+                fault.finish()
+
+
+async def _until(pilot: Any, predicate: Any, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        await pilot.pause(POLL_S)
+    return bool(predicate())
+
+
+async def _timed_fault(app: VrimitApp, fault: FaultSpec, pending: list[Any]) -> None:
+    await asyncio.sleep(fault.at_s)
+    pending.append(_start(app, fault))
+
+
+def _start(app: VrimitApp, fault: FaultSpec) -> Any:
+    session = app.session
+    syn = session.config.synthetic
+    args = syn.sender_args(session.config.engine.hand) if syn is not None else []
+    return start_fault(fault.kind, fault.seconds, fault.rate_hz, session.listen, session.source, args)
+
+
+async def _run_step(app: VrimitApp, pilot: Any, step: Step, facts: _Facts, screenshots: Path | None,
+                    scenario: Scenario, pending: list[Any]) -> StepResult:
+    t0 = time.monotonic()
+
+    def done(passed: bool, detail: str = "") -> StepResult:
+        return StepResult(step.index, step.describe(), passed, round(time.monotonic() - t0, 2), detail)
+
+    if step.kind == "press":
+        await pilot.press(*step.keys)
+        await pilot.pause(0.1)
+        return done(True)
+    if step.kind == "type":
+        await pilot.press(*("space" if c == " " else c for c in step.text))
+        return done(True)
+    if step.kind == "sleep":
+        await pilot.pause(step.seconds)
+        return done(True)
+    if step.kind == "screen":
+        if step.name == "teleop":
+            ok = await _until(pilot, lambda: isinstance(app.screen, TeleopScreen), step.timeout_s)
+            return done(ok, "" if ok else f"the screen on top is {facts._screen()}")
+        return done(False, f"no way to reach screen {step.name!r}")
+    if step.kind == "screenshot":
+        if screenshots is not None:
+            screenshots.mkdir(parents=True, exist_ok=True)
+            app.save_screenshot(filename=f"{scenario.path.stem}-{step.name}", path=str(screenshots))
+        return done(True, str(screenshots / step.name) if screenshots else "(no --screenshots folder)")
+    if step.kind == "fault":
+        assert step.fault is not None
+        pending.append(_start(app, step.fault))
+        return done(True)
+    predicate = step.predicate
+    assert predicate is not None
+    names = predicate.names
+    if step.kind == "assert":
+        await pilot.pause(0.1)
+        seen = facts.gather(names)
+        ok = predicate.holds(seen)
+        return done(ok, "" if ok else f"saw {_shown(seen, names)}; {_telemetry_line(app.telemetry)}")
+    seen: dict[str, Any] = {}
+    deadline = time.monotonic() + step.timeout_s
+    while time.monotonic() < deadline:
+        seen = facts.gather(names)
+        if predicate.holds(seen):
+            return done(True)
+        await pilot.pause(POLL_S)
+    return done(False, f"timed out; last saw {_shown(seen, names)}; {_telemetry_line(app.telemetry)}")
+
+
+def _shown(facts: dict[str, Any], names: tuple[str, ...]) -> str:
+    return ", ".join(f"{n}={facts.get(n)!r}" for n in names)
