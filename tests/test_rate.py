@@ -35,3 +35,9 @@ def test_ticks_never_start_before_they_are_due() -> None:
 def test_bad_rate(rate: float) -> None:
     with pytest.raises(ConfigError):
         RateSchedule(rate)
+
+
+@pytest.mark.parametrize("spin_ns", [-1, 1_000_001])
+def test_spin_is_bounded_by_one_period(spin_ns: int) -> None:
+    with pytest.raises(ConfigError):
+        RateSchedule(1000.0, spin_ns=spin_ns)

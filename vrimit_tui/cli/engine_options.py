@@ -14,7 +14,7 @@ if TYPE_CHECKING:
 
 
 def add_engine_options(parser: argparse.ArgumentParser) -> None:
-    """Listen address and access, control rate, hand, clutch, scale, orientation, lost timeout."""
+    """Listen address and access, control rate, hand, clutch, scale, orientation, lost timeout, scheduling."""
     add_listen_argument(parser)
     parser.add_argument("--allow", action="append", default=[], metavar="ADDR",
                         help="accept datagrams only from this source address (repeatable)")
@@ -25,11 +25,16 @@ def add_engine_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--orientation", choices=("top_down", "follow_wrist"), default="top_down")
     parser.add_argument("--manual-clutch", action="store_true", help="engage only on command, not when tracked")
     parser.add_argument("--lost-timeout-ms", type=int_in(10, 10_000, "lost timeout"), default=200)
+    parser.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=True,
+                        help="run the loop under SCHED_FIFO where permitted, else at a negative nice (on)")
+    parser.add_argument("--rt-priority", type=int_in(1, 99, "real-time priority"), default=50,
+                        help="SCHED_FIFO priority of the loop, 1..99 (50)")
 
 
 def engine_config_from(args: argparse.Namespace) -> EngineConfig:
     """The EngineConfig the options describe (raises ConfigError for bad combinations)."""
     from vrimit_tui.engine.engine import EngineConfig
+    from vrimit_tui.engine.realtime import RealtimeConfig
     from vrimit_tui.hand.protocol import read_key_file
     from vrimit_tui.hand.receiver import ReceiverConfig
     from vrimit_tui.smooth.kalman import SmootherConfig
@@ -45,4 +50,5 @@ def engine_config_from(args: argparse.Namespace) -> EngineConfig:
                                 allow_sources=tuple(args.allow), key=key),
         smoother=replace(SmootherConfig(), lost_timeout_s=args.lost_timeout_ms / 1000.0),
         retarget=replace(base.retarget, scale=args.scale, orientation=args.orientation),
+        realtime=RealtimeConfig(enabled=args.realtime, priority=args.rt_priority),
     )

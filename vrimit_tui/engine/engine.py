@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from vrimit_tui.engine.rate import RateSchedule, Tick
+from vrimit_tui.engine.realtime import RealtimeConfig, Scheduling, enter_realtime, in_force
 from vrimit_tui.engine.runlog import RunLog
 from vrimit_tui.engine.telemetry import STAGES, WIRE_FORMATS, TelemetryBuffer
 from vrimit_tui.errors import ConfigError
@@ -61,6 +62,8 @@ class EngineConfig:
     sim: SimConfig = field(default_factory=SimConfig)
     """Simulator settings; its rate is always the engine's rate, and a task's overrides apply on top."""
     recorder: RecorderConfig = field(default_factory=RecorderConfig)
+    realtime: RealtimeConfig = field(default_factory=RealtimeConfig)
+    """Scheduling the loop asks for where it runs as the engine process (``enabled=False``: none)."""
 
     def __post_init__(self) -> None:
         if not 10.0 <= self.rate_hz <= 2000.0:
@@ -345,10 +348,20 @@ class Engine:
             self.telemetry.publish_drops(stats.dropped)
 
     # -- the loop ------------------------------------------------------------------------------
+    def enter_realtime(self) -> Scheduling:
+        """Give the calling thread the scheduling ``config.realtime`` asks for (after start-up, before
+        ``run``); the result, also in ``summary()``, says what the system granted."""
+        return enter_realtime(self.config.realtime)
+
+    @property
+    def scheduling(self) -> Scheduling:
+        """The scheduling the calling thread runs under now (a watchdog demotion shows here)."""
+        return in_force()
+
     def run(self, duration_s: float | None = None, between_ticks: Callable[[], bool] | None = None) -> None:
         """Tick at ``rate_hz`` until ``duration_s`` elapsed or ``between_ticks()`` (called after every
         tick, so keep it cheap) returns True."""
-        self._schedule = schedule = RateSchedule(self.config.rate_hz)
+        self._schedule = schedule = RateSchedule(self.config.rate_hz, spin_ns=self.config.realtime.spin_us * 1000)
         end_ns = None if duration_s is None else time.perf_counter_ns() + int(duration_s * 1e9)
         while True:
             tick = schedule.wait()
@@ -383,6 +396,7 @@ class Engine:
             },
             "ik_faults": self.ik_faults,
             "overruns": self.overruns,
+            "scheduling": self.scheduling.to_json(),
         }
         if self.log is not None:
             out["loop"] = self.log.summary(round(1e9 / self.config.rate_hz))

@@ -19,6 +19,7 @@ from multiprocessing.shared_memory import SharedMemory
 from typing import Any
 
 from vrimit_tui.engine.engine import Engine, EngineConfig
+from vrimit_tui.engine.realtime import Scheduling
 from vrimit_tui.engine.telemetry import Telemetry, TelemetryBuffer
 from vrimit_tui.errors import ConfigError, RobotError, StoreError, VrimitError
 from vrimit_tui.hand.protocol import DROP_REASONS
@@ -46,6 +47,8 @@ class EngineProcess:
         self._proc: mp.process.BaseProcess | None = None
         self._telemetry: TelemetryBuffer | None = None
         self.address: tuple[str, int] | None = None
+        self.scheduling: Scheduling | None = None
+        """What the engine's loop runs under (policy, priority, nice, CPU, one-line message), from its ready message."""
 
     def start(self, timeout_s: float = 60.0) -> None:
         """Spawn the engine and wait until it is ticking; raises the child's error if it fails."""
@@ -69,6 +72,7 @@ class EngineProcess:
             self.stop()
             raise _ERRORS.get(payload[0], VrimitError)(payload[1])
         self.address = tuple(payload[0])
+        self.scheduling = payload[1]
 
     def snapshot(self) -> Telemetry:
         """A consistent copy of the engine's latest telemetry (no round trip to the engine)."""
@@ -94,6 +98,11 @@ class EngineProcess:
     @property
     def alive(self) -> bool:
         return self._proc is not None and self._proc.is_alive()
+
+    @property
+    def pid(self) -> int | None:
+        """The engine process's id (its loop runs on the main thread, whose thread id this is too)."""
+        return self._proc.pid if self._proc is not None else None
 
     def stop(self, timeout_s: float = 5.0) -> None:
         """Ask the engine to stop, wait for it, and free the shared memory."""
@@ -132,7 +141,8 @@ def _child_main(config: EngineConfig, task_name: str | None, shm_name: str, conn
     except VrimitError as exc:
         conn.send(("error", type(exc).__name__, exc.message))
         return
-    conn.send(("ready", engine.receiver.address))
+    # Start-up done (models loaded, first allocations made): now ask for real-time scheduling.
+    conn.send(("ready", engine.receiver.address, engine.enter_realtime()))
     commands = _Commands(engine, conn)
     signal.signal(signal.SIGTERM, commands.on_sigterm)
     try:

@@ -1,8 +1,10 @@
 """A fixed-rate tick schedule that skips missed periods instead of bursting to catch up.
 
-Ticks are due at ``t0 + k·period``. The loop sleeps until shortly before a due time and spins the
-last stretch, because ``time.sleep`` overshoots by tens of µs. After a stall longer than a period
-the missed slots are skipped (counted, never run late in a burst), so the arm never lurches.
+Ticks are due at ``t0 + k·period``. The loop sleeps until ``spin_ns`` before a due time and spins the
+last stretch, because ``time.sleep`` overshoots by tens of µs; so it busy-waits at most ``spin_ns`` per
+tick (a tick that overran waits not at all; ``realtime``'s watchdog covers a loop that never sleeps).
+After a stall longer than a period the missed slots are skipped (counted, never run late in a burst),
+so the arm never lurches.
 """
 
 from __future__ import annotations
@@ -43,7 +45,10 @@ class RateSchedule:
         if not 1.0 <= rate_hz <= 5000.0:
             raise ConfigError(f"loop rate must be in [1, 5000] Hz, got {rate_hz}")
         self.period_ns = round(1e9 / rate_hz)
+        if not 0 <= spin_ns <= self.period_ns:
+            raise ConfigError(f"the spin before a due time must be in [0, one period], got {spin_ns} ns")
         self.spin_ns = spin_ns
+        """The most the loop busy-waits per tick (it sleeps the rest); never more than this."""
         self._t0_ns = time.perf_counter_ns()
         self._next = 0
         self.slots_total = 0

@@ -55,6 +55,7 @@ def _run_headless(args: argparse.Namespace, config) -> int:
         if args.synthetic:
             source = SyntheticSource(engine.receiver.address, _sender_args(args, args.duration), args.listen.transport)
             source.start()
+        _say(engine.enter_realtime())  # after the sender started: it must not inherit the pinned CPU
         try:
             engine.run(duration_s=args.duration)
         except KeyboardInterrupt:
@@ -71,6 +72,11 @@ def _run_headless(args: argparse.Namespace, config) -> int:
     else:
         _print_summary(summary)
     return 0
+
+
+def _say(scheduling) -> None:
+    """The scheduling the loop got, once, on stderr (a summary carries it too)."""
+    print(f"vrimit: scheduling: {scheduling.message}", file=sys.stderr)
 
 
 def _print_summary(summary: dict) -> None:
@@ -95,6 +101,7 @@ def _run_live(args: argparse.Namespace, config) -> int:
 
     console = Console()
     with EngineProcess(config) as engine:
+        _say(engine.scheduling)
         source = (SyntheticSource(engine.address, _sender_args(args, args.duration), args.listen.transport)
                   if args.synthetic else None)
         if source:

@@ -1,0 +1,224 @@
+"""Real-time scheduling, checked against what the kernel says, in real child processes.
+
+Each case runs where it changes a process's scheduling: in a subprocess or the engine's own
+process, never in pytest's. Rights are taken away (CAP_SYS_NICE from the bounding set, the
+RLIMIT_RTPRIO/RLIMIT_NICE grants) in ``preexec_fn``, so the fallback is the kernel's refusal.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import json
+import os
+import resource
+import signal
+import subprocess
+import sys
+import textwrap
+from dataclasses import replace
+
+import pytest
+
+from vrimit_tui.engine.engine import EngineConfig
+from vrimit_tui.engine.process import EngineProcess
+from vrimit_tui.engine.realtime import RealtimeConfig, lower_priority
+from vrimit_tui.errors import ConfigError
+from vrimit_tui.hand.receiver import ReceiverConfig
+
+_PR_CAPBSET_DROP = 24
+_CAP_SYS_NICE = 23
+POLICY = {os.SCHED_OTHER: "other", os.SCHED_BATCH: "batch", os.SCHED_IDLE: "idle", os.SCHED_FIFO: "fifo"}
+
+
+def _can_fifo() -> bool:
+    """Whether a child of this process may ask for SCHED_FIFO (root/CAP_SYS_NICE or an RLIMIT_RTPRIO grant)."""
+    try:
+        subprocess.run([sys.executable, "-c", "import os; os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(1))"],
+                       check=True, capture_output=True, timeout=30)
+    except subprocess.CalledProcessError:
+        return False
+    return True
+
+
+needs_fifo = pytest.mark.skipif(not _can_fifo(), reason="SCHED_FIFO not permitted here (no CAP_SYS_NICE/RLIMIT_RTPRIO)")
+
+
+def _no_rights() -> None:
+    """preexec_fn: no CAP_SYS_NICE after exec (root only; others lack it anyway), no rtprio/nice grant."""
+    ctypes.CDLL(None, use_errno=True).prctl(_PR_CAPBSET_DROP, _CAP_SYS_NICE, 0, 0, 0)
+    resource.setrlimit(resource.RLIMIT_RTPRIO, (0, 0))
+    resource.setrlimit(resource.RLIMIT_NICE, (0, 0))
+
+
+def _kernel_view(pid: int) -> dict[str, object]:
+    """What the kernel says about thread ``pid``'s scheduling (the engine's loop is its main thread)."""
+    cpus = os.sched_getaffinity(pid)
+    return {
+        "policy": POLICY[os.sched_getscheduler(pid) & ~os.SCHED_RESET_ON_FORK],
+        "priority": os.sched_getparam(pid).sched_priority,
+        "nice": os.getpriority(os.PRIO_PROCESS, pid),
+        "cpu": next(iter(cpus)) if len(cpus) == 1 else None,
+    }
+
+
+def _python(code: str, preexec_fn=None, timeout_s: float = 60.0) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True,
+                          preexec_fn=preexec_fn, timeout=timeout_s)
+
+
+ENGINE_REPORT = """
+    import json, os
+    from dataclasses import replace
+    from vrimit_tui.engine.engine import EngineConfig
+    from vrimit_tui.engine.process import EngineProcess
+    from vrimit_tui.hand.receiver import ReceiverConfig
+    with EngineProcess(replace(EngineConfig(), receiver=ReceiverConfig(port=0))) as engine:
+        print(json.dumps({"pid": engine.pid, "ready": engine.scheduling.to_json(),
+                          "summary": engine.command("summary")["scheduling"],
+                          "kernel": {"policy": os.sched_getscheduler(engine.pid) & ~os.SCHED_RESET_ON_FORK,
+                                     "nice": os.getpriority(os.PRIO_PROCESS, engine.pid)}}))
+"""
+
+
+def test_engine_process_reports_the_scheduling_the_kernel_gave_its_loop() -> None:
+    with EngineProcess(replace(EngineConfig(), receiver=ReceiverConfig(port=0))) as engine:
+        got = engine.scheduling
+        kernel = _kernel_view(engine.pid)
+        summary = engine.command("summary")["scheduling"]
+    assert {k: getattr(got, k) for k in kernel} == kernel
+    assert summary == got.to_json()
+    if got.policy == "fifo":
+        assert got.priority == RealtimeConfig().priority and "SCHED_FIFO" in got.message
+        assert got.watchdog_ms == RealtimeConfig().watchdog_ms
+    else:
+        assert "refused" in got.message and "rtprio" in got.message
+
+
+def test_engine_without_rights_falls_back_and_says_how_to_grant_them() -> None:
+    done = _python(ENGINE_REPORT, preexec_fn=_no_rights)
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    ready, kernel = report["ready"], report["kernel"]
+    assert ready["policy"] == POLICY[kernel["policy"]] == "other"
+    assert ready["nice"] == kernel["nice"] >= 0
+    assert ready["watchdog_ms"] is None
+    assert "SCHED_FIFO refused (no CAP_SYS_NICE, RLIMIT_RTPRIO 0)" in ready["message"]
+    assert "limits.conf" in ready["message"] and " - rtprio 50" in ready["message"]
+    assert report["summary"] == ready
+
+
+ENTER = """
+    import json, os
+    from vrimit_tui.engine.realtime import RealtimeConfig, enter_realtime
+    got = enter_realtime(RealtimeConfig(policy={policy!r}))
+    print(json.dumps({{"got": got.to_json(), "policy": os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK,
+                      "nice": os.getpriority(os.PRIO_PROCESS, 0)}}))
+"""
+
+
+@needs_fifo
+def test_nice_fallback_is_granted_and_read_back() -> None:
+    done = _python(ENTER.format(policy="nice"))
+    report = json.loads(done.stdout)
+    assert report["policy"] == os.SCHED_OTHER and report["nice"] == RealtimeConfig().nice == report["got"]["nice"]
+    assert report["got"]["message"].startswith(f"no real-time: normal scheduling at nice {RealtimeConfig().nice}")
+
+
+def test_refused_nice_says_so() -> None:
+    done = _python(ENTER.format(policy="nice"), preexec_fn=_no_rights)
+    report = json.loads(done.stdout)
+    assert report["nice"] == report["got"]["nice"] >= 0
+    assert "a negative nice is refused (RLIMIT_NICE 0)" in report["got"]["message"]
+
+
+RUNAWAY = """
+    import json, os, time
+    from vrimit_tui.engine.rate import RateSchedule
+    from vrimit_tui.engine.realtime import RealtimeConfig, demotions, enter_realtime, in_force
+    print(enter_realtime(RealtimeConfig(watchdog_ms=100)).policy, flush=True)
+    schedule, t0, deadline = RateSchedule(1000.0), time.monotonic(), time.monotonic() + 20.0
+    # A loop whose every tick overruns its period never sleeps: it must not keep the CPU.
+    while os.sched_getscheduler(0) & ~os.SCHED_RESET_ON_FORK == os.SCHED_FIFO and time.monotonic() < deadline:
+        schedule.wait()
+        end = time.perf_counter_ns() + 2_000_000
+        while time.perf_counter_ns() < end:
+            pass
+    print(json.dumps({"demotions": demotions(), "now": in_force().to_json(), "ran_s": time.monotonic() - t0}))
+"""
+
+
+@needs_fifo
+def test_watchdog_demotes_a_runaway_real_time_loop() -> None:
+    done = _python(RUNAWAY)
+    first, second = done.stdout.splitlines()
+    assert first == "fifo"
+    report = json.loads(second)
+    assert report["demotions"] == 1
+    assert report["now"]["policy"] == "other"
+    assert "demoted to normal scheduling by the watchdog" in report["now"]["message"]
+
+
+@needs_fifo
+def test_kernel_kills_a_runaway_loop_that_cannot_be_demoted() -> None:
+    stuck = """
+        import signal
+        from vrimit_tui.engine.realtime import RealtimeConfig, enter_realtime
+        enter_realtime(RealtimeConfig(watchdog_ms=50))
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGXCPU})  # as if stuck in C code
+        while True:
+            pass
+    """
+    done = _python(stuck, timeout_s=30)
+    assert done.returncode == -signal.SIGKILL
+
+
+def test_a_job_started_through_lower_priority_runs_at_nice_19_batch() -> None:
+    code = "import os, sys, time; sys.stdout.write('up\\n'); sys.stdout.flush(); time.sleep(30)"
+    with subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, preexec_fn=lower_priority) as job:
+        try:
+            assert job.stdout.readline() == b"up\n"
+            for tid in os.listdir(f"/proc/{job.pid}/task"):
+                assert os.getpriority(os.PRIO_PROCESS, int(tid)) == 19
+                assert os.sched_getscheduler(int(tid)) == os.SCHED_BATCH
+        finally:
+            job.kill()
+
+
+def test_lower_priority_reaches_every_thread_of_a_running_process() -> None:
+    code = """
+        import sys, threading, time
+        for _ in range(3):
+            threading.Thread(target=time.sleep, args=(30,), daemon=True).start()
+        print("up", flush=True)
+        time.sleep(30)
+    """
+    with subprocess.Popen([sys.executable, "-c", textwrap.dedent(code)], stdout=subprocess.PIPE) as job:
+        try:
+            assert job.stdout.readline() == b"up\n"
+            lower_priority(job.pid)
+            tids = [int(t) for t in os.listdir(f"/proc/{job.pid}/task")]
+            assert len(tids) == 4
+            assert {os.getpriority(os.PRIO_PROCESS, t) for t in tids} == {19}
+            assert {os.sched_getscheduler(t) for t in tids} == {os.SCHED_BATCH}
+        finally:
+            job.kill()
+
+
+@pytest.mark.parametrize("kwargs", [{"priority": 0}, {"priority": 100}, {"nice": 5}, {"policy": "rr"},
+                                    {"watchdog_ms": 1}, {"spin_us": 5000}])
+def test_bad_realtime_config(kwargs: dict) -> None:
+    with pytest.raises(ConfigError):
+        RealtimeConfig(**kwargs)
+
+
+def test_engine_cli_off_switch_and_priority() -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "vrimit_tui", "engine", "--listen", "127.0.0.1:0", "--headless", "--json",
+         "--duration", "0.3", "--no-realtime"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    scheduling = json.loads(done.stdout)["scheduling"]
+    assert scheduling["policy"] == "other" and scheduling["cpu"] is None and not scheduling["gc_frozen"]
+    assert "vrimit: scheduling: real-time scheduling off" in done.stderr
+    bad = subprocess.run([sys.executable, "-m", "vrimit_tui", "engine", "--rt-priority", "0"],
+                         capture_output=True, text=True, timeout=60)
+    assert bad.returncode == 2 and "priority must be in [1, 99]" in bad.stderr
