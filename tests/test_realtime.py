@@ -7,6 +7,7 @@ RLIMIT_RTPRIO/RLIMIT_NICE grants) in ``preexec_fn``, so the fallback is the kern
 
 from __future__ import annotations
 
+import argparse
 import ctypes
 import json
 import os
@@ -19,6 +20,7 @@ from dataclasses import replace
 
 import pytest
 
+from vrimit_tui.bench.loop import parse_mode
 from vrimit_tui.engine.engine import EngineConfig
 from vrimit_tui.engine.process import EngineProcess
 from vrimit_tui.engine.realtime import RealtimeConfig, lower_priority
@@ -222,3 +224,28 @@ def test_engine_cli_off_switch_and_priority() -> None:
     bad = subprocess.run([sys.executable, "-m", "vrimit_tui", "engine", "--rt-priority", "0"],
                          capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "priority must be in [1, 99]" in bad.stderr
+
+
+def test_bench_loop_reports_each_mode_side_by_side_under_load() -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "vrimit_tui", "bench", "loop", "--seconds", "0.4", "--window", "0.2", "--load", "1",
+         "--modes", "default,realtime"], capture_output=True, text=True, timeout=180)
+    assert done.returncode == 0, done.stderr
+    result = json.loads(done.stdout)
+    assert result["load"]["processes"] == 1
+    assert [row["mode"] for row in result["table"]] == ["default", "realtime"]
+    default, rt = result["modes"]["default"], result["modes"]["realtime"]
+    assert default["scheduling"]["policy"] == "other"
+    assert rt["scheduling"]["policy"] in ("fifo", "other")
+    for mode in (default, rt):
+        assert mode["engine"]["ticks"] > 0 and mode["reference"]["ticks"] > 0
+        assert set(mode["targets"]) >= {"on_time_at_least_99.5_percent", "latency_p99_below_2_ms"}
+
+
+def test_bench_modes_switch_realtime_features() -> None:
+    assert parse_mode("default") == RealtimeConfig(enabled=False)
+    assert parse_mode("realtime-pin+mlock+spin50") == RealtimeConfig(pin=False, mlock=True, spin_us=50)
+    assert parse_mode("nice-gc") == RealtimeConfig(policy="nice", gc_freeze=False)
+    for bad in ("fast", "default+mlock", "realtime+spin5000", "realtime+gpu"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            parse_mode(bad)
