@@ -213,6 +213,11 @@ def test_bad_realtime_config(kwargs: dict) -> None:
         RealtimeConfig(**kwargs)
 
 
+def test_engine_refuses_a_spin_longer_than_its_period() -> None:
+    with pytest.raises(ConfigError, match="longer than one period"):
+        EngineConfig(rate_hz=2000.0, realtime=RealtimeConfig(spin_us=600))
+
+
 def test_engine_cli_off_switch_and_priority() -> None:
     done = subprocess.run(
         [sys.executable, "-m", "vrimit_tui", "engine", "--listen", "127.0.0.1:0", "--headless", "--json",

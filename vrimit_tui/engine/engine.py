@@ -70,6 +70,8 @@ class EngineConfig:
             raise ConfigError(f"engine rate must be in [10, 2000] Hz, got {self.rate_hz}")
         if self.hand not in ("left", "right"):
             raise ConfigError(f"hand must be left or right, got {self.hand!r}")
+        if self.realtime.spin_us * 1000 > 1e9 / self.rate_hz:
+            raise ConfigError(f"a spin of {self.realtime.spin_us} µs is longer than one period at {self.rate_hz} Hz")
         if not 0.0 <= self.publish_period_s <= 1.0:
             raise ConfigError(f"publish_period_s must be in [0, 1] s, got {self.publish_period_s}")
 
