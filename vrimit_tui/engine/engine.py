@@ -37,6 +37,8 @@ if TYPE_CHECKING:
     from vrimit_tui.tasks.base import Task
 
 _NAN3 = np.full(3, np.nan)
+STALL_REANCHOR_NS = 50_000_000
+"""A gap between ticks longer than this (the smoother's longest extrapolation) re-anchors the clutch."""
 FREE_STATE_NAMES: tuple[str, ...] = (*JOINT_STATE_NAMES, "tcp_x", "tcp_y", "tcp_z")
 """State recorded without a task: 6 joint angles and the TCP position (no target exists)."""
 
@@ -255,6 +257,13 @@ class Engine:
 
         if self.retargeter.engaged and not hand.tracked:
             self.retargeter.release()
+        start_ns = tick.start_ns if tick is not None else t0
+        stalled = self._prev_start_ns and start_ns - self._prev_start_ns > STALL_REANCHOR_NS
+        if self.retargeter.engaged and (hand.reacquired or stalled):
+            # The hand's estimate is not continuous with the last tick's (its filter restarted, or this
+            # loop stalled, as during a save): re-anchor it where the target is, so the target goes on
+            # from there instead of jumping by however far the hand moved meanwhile.
+            self.retargeter.engage(hand, self._target_pos_m, self._target_quat)
         wants = self._engage_requested or (c.auto_engage and not self._operator_released)
         if hand.tracked and not self.retargeter.engaged and wants:
             self.ik.reset(self.q_cmd_rad)
@@ -302,7 +311,6 @@ class Engine:
 
         stage_ns = [t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, self._last_publish_ns]
         total_ns = t6 - t0 + self._last_publish_ns
-        start_ns = tick.start_ns if tick is not None else t0
         late_ns = tick.late_ns if tick is not None else 0
         period_ns = start_ns - self._prev_start_ns if self._prev_start_ns else 0
         self._prev_start_ns = start_ns

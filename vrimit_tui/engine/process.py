@@ -10,12 +10,15 @@ episode still in memory is saved first into the store the client named, labelled
 from __future__ import annotations
 
 import contextlib
+import importlib
 import multiprocessing as mp
+import os
 import signal
 import sys
 import time
 from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
+from pathlib import Path
 from typing import Any
 
 from vrimit_tui.engine.engine import Engine, EngineConfig
@@ -38,10 +41,14 @@ _ERRORS: dict[str, type[VrimitError]] = {"ConfigError": ConfigError, "RobotError
 class EngineProcess:
     """Starts an ``Engine`` in a child process; ``snapshot()`` and ``command()`` talk to it."""
 
-    def __init__(self, config: EngineConfig | None = None, task: str | None = None) -> None:
+    def __init__(self, config: EngineConfig | None = None, task: str | None = None,
+                 log_path: Path | None = None) -> None:
         self.config = config or EngineConfig()
         self.task = task
         """Name of the task whose scene the engine builds (``reach``, ``pick_place``), or None."""
+        self.log_path = log_path
+        """Where the child's stdout and stderr go (appended); None keeps the client's. A full-screen
+        client passes one, so nothing the engine prints lands on its screen."""
         self._shm: SharedMemory | None = None
         self._conn: Connection | None = None
         self._proc: mp.process.BaseProcess | None = None
@@ -51,25 +58,33 @@ class EngineProcess:
         """What the engine's loop runs under (policy, priority, nice, CPU, one-line message), from its ready message."""
 
     def start(self, timeout_s: float = 60.0) -> None:
-        """Spawn the engine and wait until it is ticking; raises the child's error if it fails."""
+        """Spawn the engine and wait until it is ticking; raises the child's error if it fails.
+        Interrupted (Ctrl-C) while starting, it stops the child and frees the shared memory first."""
+        try:
+            self._start(timeout_s)
+        except BaseException:
+            self.stop()
+            raise
+
+    def _start(self, timeout_s: float) -> None:
         ctx = mp.get_context("spawn")
         self._shm = SharedMemory(create=True, size=TelemetryBuffer.nbytes(DROP_REASONS))
         self._telemetry = TelemetryBuffer(DROP_REASONS, self._shm.buf)
         parent, child = ctx.Pipe()
         self._conn = parent
-        self._proc = ctx.Process(target=_child_main, args=(self.config, self.task, self._shm.name, child), daemon=True)
+        log = str(self.log_path) if self.log_path is not None else None
+        self._proc = ctx.Process(target=_child_main, args=(self.config, self.task, self._shm.name, child, log),
+                                 daemon=True)
         self._proc.start()
         child.close()
         if not parent.poll(timeout_s):
-            self.stop()
             raise RobotError(f"the engine did not start within {timeout_s:.0f} s")
         try:
             kind, *payload = parent.recv()
         except EOFError:
-            self.stop()
-            raise RobotError("the engine process died while starting") from None
+            where = f" (see {self.log_path})" if self.log_path is not None else ""
+            raise RobotError(f"the engine process died while starting{where}") from None
         if kind == "error":
-            self.stop()
             raise _ERRORS.get(payload[0], VrimitError)(payload[1])
         self.address = tuple(payload[0])
         self.scheduling = payload[1]
@@ -130,7 +145,10 @@ class EngineProcess:
         self.stop()
 
 
-def _child_main(config: EngineConfig, task_name: str | None, shm_name: str, conn: Connection) -> None:
+def _child_main(config: EngineConfig, task_name: str | None, shm_name: str, conn: Connection,
+                log_path: str | None = None) -> None:
+    if log_path is not None:
+        _redirect_output(log_path)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
     # With "spawn" the child shares the client's resource tracker, so attaching adds no second owner.
@@ -138,6 +156,8 @@ def _child_main(config: EngineConfig, task_name: str | None, shm_name: str, conn
     try:
         task = make_task(task_name) if task_name is not None else None
         engine = Engine(config, TelemetryBuffer(DROP_REASONS, shm.buf), task=task)
+        # The store (zarr, numcodecs) now, not at the first save, where importing it stalls the loop ~0.5 s.
+        importlib.import_module("vrimit_tui.store.store")
     except VrimitError as exc:
         conn.send(("error", type(exc).__name__, exc.message))
         return
@@ -253,6 +273,16 @@ class _Commands:
             return "error", ("ConfigError", f"unknown engine command {name!r}")
         except VrimitError as exc:
             return "error", (type(exc).__name__, exc.message)
+
+
+def _redirect_output(log_path: str) -> None:
+    """Send this process's stdout and stderr (Python's and the C libraries') to ``log_path``, appended."""
+    Path(log_path).parent.mkdir(parents=True, exist_ok=True)
+    fd = os.open(log_path, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
+    os.dup2(fd, 1)
+    os.dup2(fd, 2)
+    os.close(fd)
+    print(f"--- vrimit engine {os.getpid()} starting {time.strftime('%Y-%m-%d %H:%M:%S')}", file=sys.stderr, flush=True)
 
 
 def _warn(text: str) -> None:

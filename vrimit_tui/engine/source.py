@@ -7,6 +7,7 @@ import ctypes
 import signal
 import subprocess
 import sys
+import threading
 from collections.abc import Sequence
 
 _PR_SET_PDEATHSIG = 1
@@ -40,13 +41,17 @@ class SyntheticSource:
         self._proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                       stdin=subprocess.DEVNULL, preexec_fn=preexec)
 
-    def pause(self) -> None:
-        """Freeze the sender (SIGSTOP): the stream goes silent as a headset's does when tracking stalls."""
-        if self._proc is not None and self._proc.poll() is None:
-            self._proc.send_signal(signal.SIGSTOP)
+    def mute(self, seconds: float) -> None:
+        """Freeze the sender for ``seconds`` (SIGSTOP, then SIGCONT), as a headset that stalls: it then
+        sends the samples it owes in a burst and goes on where its clock is."""
+        if self._proc is None or self._proc.poll() is not None:
+            return
+        self._proc.send_signal(signal.SIGSTOP)
+        timer = threading.Timer(seconds, self._resume)
+        timer.daemon = True
+        timer.start()
 
-    def resume(self) -> None:
-        """Let a paused sender go on (SIGCONT); it resumes its path where its clock says."""
+    def _resume(self) -> None:
         if self._proc is not None and self._proc.poll() is None:
             self._proc.send_signal(signal.SIGCONT)
 

@@ -37,7 +37,7 @@ DECODE_REASONS: Final[tuple[str, ...]] = (
     "decimal_comma", "no_wrist_pose",
 )
 """Why ``decode`` rejected a datagram (see docs/protocol.md for each)."""
-RECEIVER_REASONS: Final[tuple[str, ...]] = ("stale_seq", "source_not_allowed", "connection_limit")
+RECEIVER_REASONS: Final[tuple[str, ...]] = ("stale_seq", "source_not_allowed", "connection_limit", "overflow")
 """Why the receiver dropped a datagram that may well decode (or, over TCP, a connection)."""
 DROP_REASONS: Final[tuple[str, ...]] = DECODE_REASONS + RECEIVER_REASONS
 DROP_HINTS: Final[dict[str, str]] = {

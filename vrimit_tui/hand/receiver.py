@@ -9,6 +9,7 @@ statistics; ``open_receiver`` picks the transport the config names.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import ipaddress
 import logging
@@ -49,7 +50,9 @@ _SEQ_STATE_PRUNE_AT = 256  # streams remembered before silent ones are forgotten
 # Linux's SO_TIMESTAMPNS (== SCM_TIMESTAMPNS) is 35 on every mainstream architecture; Python does not export it.
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
 _TIMESPEC = struct.Struct("@ll")
-_ANC_BYTES = socket.CMSG_SPACE(_TIMESPEC.size)
+# Linux's SO_RXQ_OVFL (40): each datagram carries the socket's running count of datagrams the kernel dropped.
+_SO_RXQ_OVFL = getattr(socket, "SO_RXQ_OVFL", 40 if sys.platform.startswith("linux") else None)
+_ANC_BYTES = socket.CMSG_SPACE(_TIMESPEC.size) + socket.CMSG_SPACE(4)
 
 
 RECV_BUFFER_BYTES: Final = 64 * 1024
@@ -294,6 +297,10 @@ class UdpReceiver(Intake):
                 self.kernel_timestamps = True
             except OSError:
                 pass
+        if _SO_RXQ_OVFL is not None:
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, _SO_RXQ_OVFL, 1)
+        self._overflowed = 0
         self._sock: socket.socket | None = sock
 
     @property
@@ -327,9 +334,13 @@ class UdpReceiver(Intake):
                 break
             t_ns = 0
             for level, kind, payload in ancillary:
-                if level == socket.SOL_SOCKET and kind == _SO_TIMESTAMPNS and len(payload) == _TIMESPEC.size:
+                if level != socket.SOL_SOCKET:
+                    continue
+                if kind == _SO_TIMESTAMPNS and len(payload) == _TIMESPEC.size:
                     sec, nsec = _TIMESPEC.unpack(payload)
                     t_ns = sec * 1_000_000_000 + nsec
+                elif kind == _SO_RXQ_OVFL and len(payload) >= 4:
+                    self._count_overflow(int.from_bytes(payload[:4], sys.byteorder))
             if not t_ns:
                 t_ns = time.time_ns()
             self._received += 1
@@ -338,6 +349,14 @@ class UdpReceiver(Intake):
                 continue
             self.take(data, t_ns, addr[:2], latest, raw)
         return ReceiveBatch(latest, raw)
+
+    def _count_overflow(self, total: int) -> None:
+        """The kernel's running count of datagrams it dropped for a full buffer: count the new ones."""
+        new = (total - self._overflowed) & 0xFFFFFFFF
+        if new:
+            self._overflowed = total
+            self._received += new
+            self._dropped["overflow"] += new
 
     def flush(self) -> int:
         """Discard every pending datagram unread and return how many: after a deliberate pause the

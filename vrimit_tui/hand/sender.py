@@ -151,6 +151,9 @@ class HandSender:
         self.send_errors = 0
         self.last_send_error: str | None = None
         self.elapsed_s = 0.0
+        self.muted = 0
+        """Samples not sent because the sender was muted (``mute``)."""
+        self._muted_until = -math.inf
 
     def _encoder(self) -> Callable[[HandFrame], bytes]:
         fmt, key, debug = self.config.fmt, self.config.key, self.config.hts_debug
@@ -218,6 +221,9 @@ class HandSender:
                 wait_s = t0_mono + packet.send_at_s - time.monotonic()
                 if (wait_s > 0 and self._stop.wait(wait_s)) or self._stop.is_set():
                     break
+                if time.monotonic() < self._muted_until:
+                    self.muted += 1
+                    continue
                 try:
                     self._send(packet.payload)
                     self.sent += 1
@@ -226,6 +232,11 @@ class HandSender:
                     self.last_send_error = exc.strerror or str(exc)
         finally:
             self.elapsed_s = time.monotonic() - t0_mono
+
+    def mute(self, seconds: float) -> None:
+        """Send nothing for ``seconds`` from now, as a tracker that lost the hand does; the stream then
+        goes on where its clock is (the samples in between are never sent)."""
+        self._muted_until = time.monotonic() + seconds
 
     def _send(self, payload: bytes) -> None:
         if self.config.transport == "udp":

@@ -114,10 +114,17 @@ class ScriptedOperator:
         is nothing to aim, and the plan stays as it was.
         """
         task = self.task
-        if task.name != "pick_place" or not task.held(sim):
+        if task.name != "pick_place":
+            return plan
+        return self.look_at(plan, task.cube_pos_m(sim), sim.tcp_pose()[0], task.held(sim))
+
+    def look_at(self, plan: TcpPlan, cube_pos_m: np.ndarray, tcp_pos_m: np.ndarray, held: bool) -> TcpPlan:
+        """``look`` from what the operator sees (the cube and the TCP, base frame [m]; whether it is held),
+        for an operator outside the simulator's process who reads the engine's telemetry."""
+        if self.task.name != "pick_place" or not held:
             return plan
         release = plan.waypoints[PLACE_LOOK_INDEX].pos_m
-        shift = place_correction_m(task.cube_pos_m(sim), sim.tcp_pose()[0], task.place_pos_m, release)
+        shift = place_correction_m(np.asarray(cube_pos_m), np.asarray(tcp_pos_m), self.task.place_pos_m, release)
         return plan.shifted(PLACE_LOOK_INDEX, shift)
 
     def hand_of(self, tcp_pos_m: np.ndarray) -> np.ndarray:

@@ -85,18 +85,13 @@ class GarbageSender:
 
 
 class Silence:
-    """The synthetic sender frozen for ``seconds`` (SIGSTOP, then SIGCONT)."""
+    """The hand source muted for ``seconds`` (it resumes by itself)."""
 
     def __init__(self, source: Any, seconds: float) -> None:
-        self.source = source
-        source.pause()
-        self._timer = threading.Timer(seconds, source.resume)
-        self._timer.daemon = True
-        self._timer.start()
+        source.mute(seconds)
 
     def finish(self) -> None:
-        self._timer.cancel()
-        self.source.resume()
+        """Nothing to undo: the source resumes on its own clock."""
 
 
 class SecondSender:

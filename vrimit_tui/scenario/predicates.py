@@ -1,7 +1,8 @@
 """Predicates of scenario steps: ``pairs >= 10 and engaged``, ``drops.malformed > 0``, ``last_label == "a"``.
 
 A predicate is clauses joined by ``and``; a clause is ``[not] NAME [OP VALUE]`` with OP one of
-``== != < <= > >= contains``. Every name is declared in ``NAMES`` with its type, so a misspelt
+``== != < <= > >= contains`` and VALUE a number, ``true``/``false``, a quoted string or another
+name of the same type (``dropped == garbage_sent``). Every name is declared in ``NAMES`` with its type, so a misspelt
 name or a comparison that cannot be true is an error when the file is read, not a silent pass.
 """
 
@@ -24,6 +25,9 @@ NAMES: dict[str, tuple[type, str]] = {
     "received": (int, "datagrams received"),
     "accepted": (int, "datagrams accepted"),
     "dropped": (int, "datagrams dropped, all reasons"),
+    "unaccounted": (int, "received − accepted − dropped: datagrams no counter explains (0 when every one is)"),
+    "garbage_sent": (int, "malformed datagrams the scenario's garbage faults have sent so far"),
+    "wire": (str, "wire format of the newest accepted sample (json, binary, hts)"),
     "success_now": (bool, "the task counts as a success right now"),
     "tcp_to_goal_cm": (float, "distance from the TCP to the task's goal [cm]"),
     "object_to_goal_cm": (float, "distance from the task's object to its goal [cm]"),
@@ -40,6 +44,7 @@ NAMES: dict[str, tuple[type, str]] = {
     "episodes": (int, "episodes in the store, discarded ones included"),
     "kept": (int, "kept episodes in the store"),
     "discarded": (int, "discarded episodes in the store"),
+    "successes": (int, "episodes in the store the task judged a success"),
     "labels": (str, "the store's labels in store order, joined by commas"),
     "last_label": (str, "label of the newest episode in the store"),
     "last_success": (str, "success of the newest episode: yes, no or unknown"),
@@ -50,6 +55,7 @@ NAMES: dict[str, tuple[type, str]] = {
     "screen": (str, "name of the screen on top (teleop, save_dialog, choice_dialog, …)"),
     "notifications": (str, "every notification shown so far, joined by ' | '"),
     "app_running": (bool, "the app has not exited"),
+    "hand_done": (bool, "the scripted operator has played out its episode (path = \"operator\")"),
 } | {f"drops.{reason}": (int, f"datagrams dropped as {reason}") for reason in DROP_REASONS}
 """Every name a predicate can use: its type and what it means (docs/scenarios.md lists them)."""
 
@@ -67,9 +73,16 @@ class Clause:
     op: str | None
     value: Any
     negate: bool
+    other: str | None = None
+    """The name whose value is compared, when VALUE is a name."""
 
     def holds(self, facts: dict[str, Any]) -> bool:
         have = facts.get(self.name)
+        if self.other is not None:
+            other = facts.get(self.other)
+            if other is None:
+                return self.negate
+            return Clause(self.name, self.op, other, self.negate).holds(facts)
         if self.op is None:
             result = bool(have)
         elif have is None:
@@ -91,7 +104,7 @@ class Predicate:
 
     @property
     def names(self) -> tuple[str, ...]:
-        return tuple(c.name for c in self.clauses)
+        return tuple(n for c in self.clauses for n in (c.name, c.other) if n is not None)
 
     def holds(self, facts: dict[str, Any]) -> bool:
         return all(c.holds(facts) for c in self.clauses)
@@ -144,18 +157,23 @@ def parse_predicate(source: str) -> Predicate:
             raise ValueError(f"unknown predicate name {name!r}{hint}")
         kind = NAMES[name][0]
         i += 1
-        op = value = None
+        op = value = other = None
         if i < len(tokens) and tokens[i][0] == "op":
             op = tokens[i][1]
-            if i + 1 >= len(tokens) or tokens[i + 1][0] != "value":
+            if i + 1 >= len(tokens) or tokens[i + 1][0] not in ("value", "name"):
                 raise ValueError(f"expected a value after {name} {op} in predicate {source!r}")
-            value = tokens[i + 1][1]
-            _check(name, kind, op, value)
+            if tokens[i + 1][0] == "name":
+                other = tokens[i + 1][1]
+                if NAMES.get(other, (None,))[0] is not kind or (kind is bool and op not in ("==", "!=")):
+                    raise ValueError(f"{name} {op} {other}: compare a name only with a known name of its type")
+            else:
+                value = tokens[i + 1][1]
+                _check(name, kind, op, value)
             i += 2
         elif kind is not bool:
             what = "text" if kind is str else "a number"
             raise ValueError(f"{name} is {what}: compare it (e.g. '{name} {_example(kind)}')")
-        clauses.append(Clause(name, op, value, negate))
+        clauses.append(Clause(name, op, value, negate, other))
         if i == len(tokens):
             break
         if tokens[i][0] != "and":

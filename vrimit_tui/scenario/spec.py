@@ -17,13 +17,16 @@ from vrimit_tui.errors import VrimitError
 from vrimit_tui.scenario.predicates import Predicate, parse_predicate
 
 TASKS = ("reach", "pick_place")
-PATHS = ("line", "circle", "reach", "pick", "still")
+PATHS = ("operator", "line", "circle", "reach", "pick", "still")
+"""``operator``: the task's scripted operator, played per episode by ``hand = "play"`` steps; the
+others: a ``vrimit send`` path that runs from the start."""
+HAND_ACTIONS = ("play", "rest")
 FORMATS = ("json", "binary", "hts")
 TRANSPORTS = ("udp", "tcp")
 FAULT_KINDS = ("garbage", "silence", "second_sender")
 SCREENS = ("teleop",)
 """Screens a ``screen`` step can name (the operator app's screens add theirs here)."""
-STEP_KINDS = ("press", "type", "wait", "assert", "screenshot", "sleep", "screen", "fault")
+STEP_KINDS = ("press", "type", "wait", "assert", "screenshot", "sleep", "screen", "fault", "hand")
 
 
 class ScenarioError(VrimitError):
@@ -101,6 +104,8 @@ class Step:
             return f"{self.kind} {self.predicate.source if self.predicate else ''}{suffix}"
         if self.kind == "sleep":
             return f"sleep {self.seconds:g} s"
+        if self.kind == "hand":
+            return f"hand {self.name}"
         if self.kind == "fault" and self.fault is not None:
             return f"fault {self.fault.kind} for {self.fault.seconds:g} s"
         return f"{self.kind} {self.name}"
@@ -124,7 +129,7 @@ _APP = {"task", "rate_hz", "store", "size", "refresh_hz", "first_seed", "operato
 _HAND = {"path", "format", "transport", "rate_hz", "noise_mm", "dropout_prob", "dropout_ms", "faults"}
 _FAULT = {"kind", "seconds", "at_s", "rate_hz"}
 _STEP_FIELDS = {"press": set(), "type": set(), "wait": {"timeout_s"}, "assert": set(), "screenshot": set(),
-                "sleep": set(), "screen": set(), "fault": {"seconds", "rate_hz"}}
+                "sleep": set(), "screen": set(), "fault": {"seconds", "rate_hz"}, "hand": set()}
 
 
 class _Reader:
@@ -186,12 +191,15 @@ def load_scenario(path: str | Path) -> Scenario:
     steps_raw = top.get("steps", list, None)
     if not steps_raw:
         top.fail("a scenario needs at least one [[steps]] entry", key="steps")
-    return Scenario(
-        path=path, name=name, description=top.get("description", str, ""),
-        timeout_s=top.number("timeout_s", 120.0, 1.0, 3600.0),
-        app=_app(path, top.get("app", dict, {})), hand=_hand(path, top.get("hand", dict, {})),
-        steps=tuple(_step(path, i, raw) for i, raw in enumerate(steps_raw)),
-    )
+    hand = _hand(path, top.get("hand", dict, {}))
+    steps = tuple(_step(path, i, raw) for i, raw in enumerate(steps_raw))
+    for step in steps:
+        if step.kind == "hand" and hand.path != "operator":
+            raise ScenarioError(f'{path}: steps[{step.index}].hand: only the scripted operator (hand.path = '
+                                f'"operator") plays episodes; this hand follows path {hand.path!r}')
+    return Scenario(path=path, name=name, description=top.get("description", str, ""),
+                    timeout_s=top.number("timeout_s", 120.0, 1.0, 3600.0), app=_app(path, top.get("app", dict, {})),
+                    hand=hand, steps=steps)
 
 
 def _app(path: Path, table: dict) -> AppSpec:
@@ -218,13 +226,16 @@ def _hand(path: Path, table: dict) -> HandSpec:
     faults = tuple(_fault(path, f"hand.faults[{i}]", raw, timed=True)
                    for i, raw in enumerate(r.get("faults", list, [])))
     transport = r.choice("transport", TRANSPORTS, "udp")
+    path_name = r.choice("path", PATHS, "circle")
+    if path_name == "operator" and any(k in r.table for k in ("dropout_prob", "dropout_ms")):
+        r.fail("the scripted operator has no dropouts; use a silence fault", key="dropout_prob")
     fmt = r.choice("format", FORMATS, "hts" if transport == "tcp" else "binary")
     if transport == "tcp" and fmt != "hts":
         r.fail("over tcp the hand speaks the Hand Tracking Streamer text: format must be hts", key="format")
     if transport == "tcp" and any(f.kind == "garbage" for f in faults):
         r.fail("garbage faults are UDP datagrams; this hand uses tcp", key="faults")
     return HandSpec(
-        path=r.choice("path", PATHS, "circle"), format=fmt, transport=transport,
+        path=path_name, format=fmt, transport=transport,
         rate_hz=r.number("rate_hz", 90.0, 30.0, 120.0), noise_mm=r.number("noise_mm", 1.0, 0.0, 50.0),
         dropout_prob=r.number("dropout_prob", 0.0, 0.0, 1.0), dropout_ms=r.number("dropout_ms", 100.0, 0.0, 10_000.0),
         faults=faults,
@@ -272,6 +283,8 @@ def _step(path: Path, index: int, table: Any) -> Step:
     if kind == "screen":
         screen = r.choice("screen", SCREENS, "teleop")
         return Step(index, kind, name=screen)
+    if kind == "hand":
+        return Step(index, kind, name=r.choice("hand", HAND_ACTIONS, "play"))
     if kind == "screenshot":
         name = r.get("screenshot", str, "")
         if not name.endswith(".svg") or "/" in name or "\\" in name:

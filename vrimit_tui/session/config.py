@@ -63,10 +63,15 @@ class SessionConfig:
     """Feed the engine with the built-in synthetic hand instead of waiting for a headset."""
     first_seed: int | None = None
     """Scene seed of the first episode; None = one past the highest seed already in the store."""
+    source: str = ""
+    """What the demos' source says; "" = ``synthetic`` with the built-in hand, else ``operator``
+    (a scripted operator driving the app from outside says ``synthetic``)."""
 
     def __post_init__(self) -> None:
         if self.task not in TASK_NAMES:
             raise ConfigError(f"unknown task {self.task!r}; choose one of {', '.join(TASK_NAMES)}")
+        if self.source not in ("", "operator", "synthetic"):
+            raise ConfigError(f"session source must be operator or synthetic, got {self.source!r}")
         if self.first_seed is not None and not 0 <= self.first_seed < EVAL_SEED_BASE:
             raise ConfigError(f"the first episode seed must be in [0, {EVAL_SEED_BASE}): higher seeds are "
                               f"evaluation and held-out scenes, got {self.first_seed}")

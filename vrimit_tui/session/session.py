@@ -113,6 +113,11 @@ class TeleopSession:
         c = self.config.engine.receiver
         return c.host, c.port
 
+    @property
+    def log_path(self) -> Path:
+        """Where the engine process writes what it prints (beside the store, so the app's screen stays clean)."""
+        return self.store_path.parent / "logs" / "engine.log"
+
     def check_store(self, task: str) -> None:
         """SchemaMismatchError (one line) unless the store for ``task`` takes its demos; StoreError if unreadable."""
         check_store_fits(self.config.store_for(task), task, make_task(task).state_names)
@@ -125,7 +130,7 @@ class TeleopSession:
         from vrimit_tui.engine.process import EngineProcess
 
         self.check_store(self.task)
-        engine = EngineProcess(self.config.engine, task=self.task)
+        engine = EngineProcess(self.config.engine, task=self.task, log_path=self.log_path)
         engine.start(timeout_s)
         self._engine = engine
         try:
@@ -215,7 +220,7 @@ class TeleopSession:
             return False
         if t.has_episode:
             raise ConfigError("an unsaved episode is in memory: save it (s) or discard it (x) first")
-        source = "synthetic" if self.config.synthetic is not None else "operator"
+        source = self.config.source or ("synthetic" if self.config.synthetic is not None else "operator")
         self.engine.command("record_start", operator=self.config.operator, source=source, store=str(self.store_path))
         return True
 

@@ -9,7 +9,10 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import contextlib
 import json
+import os
+import threading
 from collections.abc import Callable, Iterable
 from dataclasses import replace
 from multiprocessing import resource_tracker
@@ -32,6 +35,10 @@ from vrimit_tui.ui.modals import ChoiceDialog, HelpDialog, SaveDialog, TaskDialo
 from vrimit_tui.ui.screens.teleop import TeleopScreen
 from vrimit_tui.ui.widgets.arm_view import Box
 
+APP_NICE = 10
+"""The app's drawing thread runs at this nice value once the engine is up, so it yields to the loop
+where the engine could not get real-time scheduling. Only this thread: engines and senders the
+session thread starts later (a task switch) keep their normal priority."""
 STORE_POLL_S = 2.0
 """How often the store's episode counts are re-read [s] (other tools may write between saves)."""
 
@@ -90,6 +97,9 @@ class VrimitApp(App[None]):
         self.session.start()
 
     def _started(self, _result: object) -> None:
+        with contextlib.suppress(OSError):
+            tid = threading.get_native_id()
+            os.setpriority(os.PRIO_PROCESS, tid, max(APP_NICE, os.getpriority(os.PRIO_PROCESS, tid)))
         engine = self.session.engine
         scheduling = getattr(engine, "scheduling", None)
         screen = TeleopScreen(

@@ -22,6 +22,7 @@ from vrimit_tui.engine.engine import EngineConfig
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.hand.receiver import ReceiverConfig
 from vrimit_tui.scenario.faults import start_fault
+from vrimit_tui.scenario.operator_hand import OperatorHand
 from vrimit_tui.scenario.report import ScenarioResult, StepResult
 from vrimit_tui.scenario.spec import FaultSpec, Scenario, Step
 from vrimit_tui.session.config import SessionConfig, SyntheticConfig
@@ -38,28 +39,36 @@ _SCREEN_NAMES = {"TeleopScreen": "teleop", "SaveDialog": "save_dialog", "ChoiceD
 
 
 def app_for(scenario: Scenario, store: Path) -> VrimitApp:
-    """The app a scenario describes, on a free loopback port, with its synthetic hand."""
+    """The app a scenario describes, on a free loopback port; its own synthetic hand unless the scripted
+    operator (which the runner streams from outside) drives it."""
     a, h = scenario.app, scenario.hand
-    extra = ["--dropout-prob", f"{h.dropout_prob:g}", "--dropout-ms", f"{h.dropout_ms:g}"] if h.dropout_prob else []
-    synthetic = SyntheticConfig(path=h.path, fmt=h.format, rate_hz=h.rate_hz, noise_mm=h.noise_mm,
-                                extra_args=tuple(extra))
+    synthetic = None
+    if h.path != "operator":
+        extra = ["--dropout-prob", f"{h.dropout_prob:g}", "--dropout-ms", f"{h.dropout_ms:g}"] if h.dropout_prob else []
+        synthetic = SyntheticConfig(path=h.path, fmt=h.format, rate_hz=h.rate_hz, noise_mm=h.noise_mm,
+                                    extra_args=tuple(extra))
     engine = replace(EngineConfig(), rate_hz=a.rate_hz, auto_engage=not a.manual_clutch,
                      receiver=ReceiverConfig(port=0, transport=h.transport))
     session = SessionConfig(engine=engine, task=a.task, store=store, operator=a.operator, synthetic=synthetic,
-                            first_seed=a.first_seed)
+                            first_seed=a.first_seed, source="synthetic")
     return make_app(AppConfig(session=session, refresh_hz=a.refresh_hz))
 
 
 class _Facts:
-    """What predicates read, computed on demand from the app, its telemetry and the store."""
+    """What predicates read, computed on demand from the app, its telemetry, the store and the operator."""
 
     def __init__(self, app: VrimitApp, store: Path) -> None:
         self.app, self.store = app, store
+        self.operator: OperatorHand | None = None
+        self.faults: list[Any] = []
+        """The faults started so far (a garbage fault counts what it sent)."""
 
     def gather(self, names: tuple[str, ...]) -> dict[str, Any]:
         t = self.app.telemetry
         facts: dict[str, Any] = {"app_running": self.app.is_running, "screen": self._screen(),
-                                 "notifications": " | ".join(str(n.message) for n in self.app._notifications)}
+                                 "notifications": " | ".join(str(n.message) for n in self.app._notifications),
+                                 "hand_done": self.operator is not None and self.operator.finished,
+                                 "garbage_sent": sum(getattr(f, "sent", 0) for f in self.faults)}
         if t is not None:
             facts |= _telemetry_facts(t)
         if any(n in _STORE_NAMES or n.startswith("last_") for n in names):
@@ -71,7 +80,7 @@ class _Facts:
         return _SCREEN_NAMES.get(name, getattr(self.app.screen, "SCREEN_NAME", name))
 
 
-_STORE_NAMES = {"episodes", "kept", "discarded", "labels"}
+_STORE_NAMES = {"episodes", "kept", "discarded", "successes", "labels"}
 
 
 def _telemetry_facts(t: Telemetry) -> dict[str, Any]:
@@ -79,7 +88,8 @@ def _telemetry_facts(t: Telemetry) -> dict[str, Any]:
     facts: dict[str, Any] = {
         "engaged": t.engaged, "tracked": t.tracked, "fingers_tracked": t.fingers_tracked, "recording": t.recording,
         "has_episode": t.has_episode, "pairs": t.pair_count, "received": t.received, "accepted": t.accepted,
-        "dropped": sum(t.drops.values()), "success_now": bool(t.success_now),
+        "dropped": sum(t.drops.values()), "unaccounted": t.received - t.accepted - sum(t.drops.values()),
+        "wire": t.wire, "success_now": bool(t.success_now),
         "gripper_open": t.gripper_open, "gripper_cmd": t.gripper_cmd, "episode_seed": t.episode_seed,
         "on_time": t.on_time_fraction, "overruns": t.overruns,
         "latency_p50_ms": float(np.percentile(lat_ms, 50)) if lat_ms.size else None,
@@ -98,7 +108,7 @@ def _store_facts(path: Path, with_lost: bool) -> dict[str, Any]:
     from vrimit_tui.errors import StoreError
     from vrimit_tui.store.store import DemoStore
 
-    facts: dict[str, Any] = {"episodes": 0, "kept": 0, "discarded": 0, "labels": ""}
+    facts: dict[str, Any] = {"episodes": 0, "kept": 0, "discarded": 0, "successes": 0, "labels": ""}
     if not path.exists():
         return facts
     try:
@@ -108,7 +118,8 @@ def _store_facts(path: Path, with_lost: bool) -> dict[str, Any]:
     except StoreError:
         return facts
     facts |= {"episodes": len(infos), "kept": sum(i.status == "kept" for i in infos),
-              "discarded": sum(i.status == "discarded" for i in infos), "labels": ",".join(i.label for i in infos)}
+              "discarded": sum(i.status == "discarded" for i in infos),
+              "successes": sum(i.success is True for i in infos), "labels": ",".join(i.label for i in infos)}
     if infos:
         i = infos[-1]
         facts |= {"last_label": i.label, "last_status": i.status, "last_pairs": i.n_pairs, "last_seed": i.seed,
@@ -148,18 +159,22 @@ async def run_scenario(scenario: Scenario, screenshots: Path | None = None, echo
 
 async def _drive(app: VrimitApp, scenario: Scenario, store: Path, result: ScenarioResult,
                  screenshots: Path | None, echo: Any) -> None:
-    facts = _Facts(app, store)
-    pending: list[Any] = []
+    run = _Run(app, scenario, _Facts(app, store), screenshots)
     async with app.run_test(size=scenario.app.size) as pilot:
         started = await _until(pilot, lambda: app.telemetry is not None or not app.is_running, START_TIMEOUT_S)
         if not started or app.telemetry is None:
             error = app.start_error.message if app.start_error else "the app did not start"
             result.error = f"the app did not start within {START_TIMEOUT_S:g} s: {error}"
             return
-        timed = [asyncio.create_task(_timed_fault(app, f, pending)) for f in scenario.hand.faults]
+        h = scenario.hand
+        if h.path == "operator":
+            run.facts.operator = OperatorHand(scenario.app.task, app.session.listen, fmt=h.format, rate_hz=h.rate_hz,
+                                              noise_mm=h.noise_mm, transport=h.transport)
+            run.facts.operator.start()
+        timed = [asyncio.create_task(_timed_fault(run, f)) for f in scenario.hand.faults]
         try:
             for step in scenario.steps:
-                outcome = await _run_step(app, pilot, step, facts, screenshots, scenario, pending)
+                outcome = await _run_step(run, pilot, step)
                 result.steps.append(outcome)
                 if echo is not None:
                     echo(outcome.line())
@@ -168,8 +183,33 @@ async def _drive(app: VrimitApp, scenario: Scenario, store: Path, result: Scenar
         finally:
             for task in timed:
                 task.cancel()
-            for fault in pending:
+            for fault in run.pending:
                 fault.finish()
+            if run.facts.operator is not None:
+                run.facts.operator.stop()
+
+
+class _Run:
+    """One scenario being run: the app, what predicates read, and the faults in progress."""
+
+    def __init__(self, app: VrimitApp, scenario: Scenario, facts: _Facts, screenshots: Path | None) -> None:
+        self.app, self.scenario, self.facts, self.screenshots = app, scenario, facts, screenshots
+        self.pending: list[Any] = facts.faults
+
+    def start_fault(self, fault: FaultSpec) -> None:
+        session = self.app.session
+        source = self.facts.operator if self.facts.operator is not None else session.source
+        syn = session.config.synthetic or SyntheticConfig(fmt=self.scenario.hand.format)
+        args = syn.sender_args(session.config.engine.hand)
+        self.pending.append(start_fault(fault.kind, fault.seconds, fault.rate_hz, session.listen, source, args))
+
+
+async def _pause(pilot: Any, seconds: float) -> None:
+    """Let the app run for ``seconds``; once it has exited (a quit step), just wait."""
+    if pilot.app.is_running:
+        await pilot.pause(seconds)
+    else:
+        await asyncio.sleep(seconds)
 
 
 async def _until(pilot: Any, predicate: Any, timeout_s: float) -> bool:
@@ -177,38 +217,33 @@ async def _until(pilot: Any, predicate: Any, timeout_s: float) -> bool:
     while time.monotonic() < deadline:
         if predicate():
             return True
-        await pilot.pause(POLL_S)
+        await _pause(pilot, POLL_S)
     return bool(predicate())
 
 
-async def _timed_fault(app: VrimitApp, fault: FaultSpec, pending: list[Any]) -> None:
+async def _timed_fault(run: _Run, fault: FaultSpec) -> None:
     await asyncio.sleep(fault.at_s)
-    pending.append(_start(app, fault))
+    run.start_fault(fault)
 
 
-def _start(app: VrimitApp, fault: FaultSpec) -> Any:
-    session = app.session
-    syn = session.config.synthetic
-    args = syn.sender_args(session.config.engine.hand) if syn is not None else []
-    return start_fault(fault.kind, fault.seconds, fault.rate_hz, session.listen, session.source, args)
-
-
-async def _run_step(app: VrimitApp, pilot: Any, step: Step, facts: _Facts, screenshots: Path | None,
-                    scenario: Scenario, pending: list[Any]) -> StepResult:
+async def _run_step(run: _Run, pilot: Any, step: Step) -> StepResult:
+    app, facts = run.app, run.facts
     t0 = time.monotonic()
 
     def done(passed: bool, detail: str = "") -> StepResult:
         return StepResult(step.index, step.describe(), passed, round(time.monotonic() - t0, 2), detail)
 
     if step.kind == "press":
+        if not app.is_running:
+            return done(False, "the app has exited")
         await pilot.press(*step.keys)
-        await pilot.pause(0.1)
+        await _pause(pilot, 0.1)
         return done(True)
     if step.kind == "type":
         await pilot.press(*("space" if c == " " else c for c in step.text))
         return done(True)
     if step.kind == "sleep":
-        await pilot.pause(step.seconds)
+        await _pause(pilot, step.seconds)
         return done(True)
     if step.kind == "screen":
         if step.name == "teleop":
@@ -216,19 +251,29 @@ async def _run_step(app: VrimitApp, pilot: Any, step: Step, facts: _Facts, scree
             return done(ok, "" if ok else f"the screen on top is {facts._screen()}")
         return done(False, f"no way to reach screen {step.name!r}")
     if step.kind == "screenshot":
-        if screenshots is not None:
-            screenshots.mkdir(parents=True, exist_ok=True)
-            app.save_screenshot(filename=f"{scenario.path.stem}-{step.name}", path=str(screenshots))
-        return done(True, str(screenshots / step.name) if screenshots else "(no --screenshots folder)")
+        if run.screenshots is None:
+            return done(True, "(no --screenshots folder)")
+        run.screenshots.mkdir(parents=True, exist_ok=True)
+        app.save_screenshot(filename=f"{run.scenario.path.stem}-{step.name}", path=str(run.screenshots))
+        return done(True)
     if step.kind == "fault":
         assert step.fault is not None
-        pending.append(_start(app, step.fault))
+        run.start_fault(step.fault)
+        return done(True)
+    if step.kind == "hand":
+        operator = facts.operator
+        assert operator is not None  # the spec allows hand steps only with the scripted operator
+        if step.name == "play":
+            t = app.telemetry
+            operator.play(t.episode_seed if t and t.episode_seed is not None else 0, lambda: app.telemetry)
+        else:
+            operator.return_to_rest()
         return done(True)
     predicate = step.predicate
     assert predicate is not None
     names = predicate.names
     if step.kind == "assert":
-        await pilot.pause(0.1)
+        await _pause(pilot, 0.1)
         seen = facts.gather(names)
         ok = predicate.holds(seen)
         return done(ok, "" if ok else f"saw {_shown(seen, names)}; {_telemetry_line(app.telemetry)}")
@@ -238,7 +283,7 @@ async def _run_step(app: VrimitApp, pilot: Any, step: Step, facts: _Facts, scree
         seen = facts.gather(names)
         if predicate.holds(seen):
             return done(True)
-        await pilot.pause(POLL_S)
+        await _pause(pilot, POLL_S)
     return done(False, f"timed out; last saw {_shown(seen, names)}; {_telemetry_line(app.telemetry)}")
 
 
