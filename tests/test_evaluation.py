@@ -117,7 +117,8 @@ def test_eval_command_json(capsys: pytest.CaptureFixture[str]) -> None:
                "--json"])
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
-    assert out["seeds"] == [EVAL_SEED_BASE + 5, EVAL_SEED_BASE + 7]
+    assert (out["first_seed"], out["last_seed"]) == (EVAL_SEED_BASE + 5, EVAL_SEED_BASE + 7)
+    assert out["planned"] == 3 and out["interrupted"] is False
     assert out["episodes"] == 3 and out["successes"] == 3 and out["success_rate"] == 1.0
     lo, hi = out["wilson_95"]
     assert 0.0 < lo < 1.0 == hi

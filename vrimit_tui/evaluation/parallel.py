@@ -2,17 +2,21 @@
 
 PyBullet steps one world on one core, and a world with several robots costs as much per robot
 as several worlds (``vrimit bench eval`` measures both), so the speed-up comes from processes.
-Each worker builds its world and loads the policy once, then runs chunks of seeds; an episode's
-outcome depends on its seed alone (see ``PickPlaceTask._spawn_cube``), so results do not depend
-on how seeds are split among workers.
+Each worker builds its world and loads the policy once, then runs one episode per task; an
+episode's outcome depends on its seed alone (see ``PickPlaceTask._spawn_cube``), so results do not
+depend on how seeds are split among workers. Ctrl-C reaches this process alone: it ends the workers
+at once and raises ``EvaluationInterrupted`` with the episodes that finished.
 """
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
+import signal
 import sys
-from collections.abc import Callable, Sequence
+import threading
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
@@ -22,6 +26,21 @@ from vrimit_tui.evaluation.stats import wilson_interval
 
 _worker: tuple[RolloutWorld, Any] | None = None
 _worker_error: VrimitError | None = None
+_WORKER_EXIT_S = 5.0
+"""How long a terminated worker may take to exit [s] (PyBullet DIRECT exits at once)."""
+
+
+class EvaluationInterrupted(KeyboardInterrupt):
+    """Ctrl-C ended ``run_episodes`` early; ``outcomes`` are the episodes that finished, in seed order.
+
+    A KeyboardInterrupt, so a caller that does not want the partial result still just stops.
+    """
+
+    def __init__(self, outcomes: list[EpisodeOutcome], physics_steps: int, planned: int) -> None:
+        super().__init__(f"evaluation interrupted after {len(outcomes)} of {planned} episodes")
+        self.outcomes = outcomes
+        self.physics_steps = physics_steps
+        self.planned = planned
 
 
 def default_workers() -> int:
@@ -63,6 +82,40 @@ def _init_worker(task: str, policy_spec: str, config: RolloutConfig) -> int | No
     return _torch_threads(1)
 
 
+def _init_pool_worker(task: str, policy_spec: str, config: RolloutConfig) -> int | None:
+    # The parent alone decides what Ctrl-C does (it ends the workers); a worker that raised
+    # KeyboardInterrupt mid-episode would only hand the parent a failed episode.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    return _init_worker(task, policy_spec, config)
+
+
+@contextlib.contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """Ignore SIGINT while worker processes start, so they inherit that before their first import
+    (a terminal's Ctrl-C reaches the whole process group); a no-op off the main thread."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _end_workers(pool: ProcessPoolExecutor) -> None:
+    """Terminate the pool's workers now instead of waiting for their running episodes
+    (what Python 3.14's ``ProcessPoolExecutor.terminate_workers`` does)."""
+    processes = list((pool._processes or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        if process.is_alive():
+            process.terminate()
+    for process in processes:
+        process.join(_WORKER_EXIT_S)
+    pool.shutdown(wait=True)
+
+
 def _run_chunk(seeds: Sequence[int]) -> tuple[list[EpisodeOutcome], int]:
     if _worker_error is not None:
         raise _worker_error
@@ -73,18 +126,6 @@ def _run_chunk(seeds: Sequence[int]) -> tuple[list[EpisodeOutcome], int]:
     return [world.run(policy, seed) for seed in seeds], world.physics_steps - before
 
 
-def _chunks(seeds: Sequence[int], workers: int) -> list[list[int]]:
-    # A few chunks per worker balance the load (pick-and-place episodes vary 2x in length).
-    n = min(len(seeds), workers * 4)
-    size, extra = divmod(len(seeds), n)
-    out, start = [], 0
-    for i in range(n):
-        end = start + size + (1 if i < extra else 0)
-        out.append(list(seeds[start:end]))
-        start = end
-    return out
-
-
 def run_episodes(
     task: str, policy_spec: str, seeds: Sequence[int], workers: int = 1, config: RolloutConfig | None = None,
     progress: Callable[[int, int], None] | None = None,
@@ -92,8 +133,9 @@ def run_episodes(
     """Roll ``policy_spec`` out on every seed; returns the outcomes in seed order and the physics steps run.
 
     ``workers`` = 1 runs the plain loop in this process; more start that many processes (spawned,
-    so nothing of this process's state, threads or physics clients leaks into them).
-    ``progress(done, total)`` is called as episodes finish.
+    so nothing of this process's state, threads or physics clients leaks into them), each given one
+    episode at a time. ``progress(done, total)`` is called as episodes finish. A KeyboardInterrupt
+    (Ctrl-C) ends the workers at once and raises ``EvaluationInterrupted`` with what finished.
     """
     config = config or RolloutConfig()
     if workers < 1:
@@ -102,37 +144,50 @@ def run_episodes(
     if not seeds:
         return [], 0
     if workers == 1 or len(seeds) == 1:
-        threads = _init_worker(task, policy_spec, config)
-        try:
-            outcomes: list[EpisodeOutcome] = []
-            steps = 0
-            for seed in seeds:
-                chunk, n = _run_chunk([seed])
-                outcomes += chunk
-                steps += n
-                if progress is not None:
-                    progress(len(outcomes), len(seeds))
-            return outcomes, steps
-        finally:
-            _close_worker()
-            _torch_threads(threads)
-    ctx = multiprocessing.get_context("spawn")
+        return _run_here(task, policy_spec, seeds, config, progress)
     by_seed: dict[int, EpisodeOutcome] = {}
     steps = 0
-    with ProcessPoolExecutor(max_workers=min(workers, len(seeds)), mp_context=ctx, initializer=_init_worker,
-                             initargs=(task, policy_spec, config)) as pool:
-        futures = [pool.submit(_run_chunk, chunk) for chunk in _chunks(seeds, workers)]
-        try:
-            for future in as_completed(futures):
-                chunk, n = future.result()
-                steps += n
-                by_seed.update((o.seed, o) for o in chunk)
-                if progress is not None:
-                    progress(len(by_seed), len(seeds))
-        except BaseException:
-            pool.shutdown(wait=True, cancel_futures=True)
-            raise
+    pool = ProcessPoolExecutor(max_workers=min(workers, len(seeds)), mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_init_pool_worker, initargs=(task, policy_spec, config))
+    try:
+        with _sigint_ignored():
+            futures = [pool.submit(_run_chunk, [seed]) for seed in seeds]
+        for future in as_completed(futures):
+            chunk, n = future.result()
+            steps += n
+            by_seed.update((o.seed, o) for o in chunk)
+            if progress is not None:
+                progress(len(by_seed), len(seeds))
+    except KeyboardInterrupt:
+        _end_workers(pool)
+        raise EvaluationInterrupted([by_seed[s] for s in seeds if s in by_seed], steps, len(seeds)) from None
+    except BaseException:
+        _end_workers(pool)
+        raise
+    pool.shutdown(wait=True)
     return [by_seed[s] for s in seeds], steps
+
+
+def _run_here(task: str, policy_spec: str, seeds: list[int], config: RolloutConfig,
+              progress: Callable[[int, int], None] | None) -> tuple[list[EpisodeOutcome], int]:
+    """``run_episodes`` in this process, one world for every seed."""
+    outcomes: list[EpisodeOutcome] = []
+    steps = 0
+    threads = None
+    try:
+        threads = _init_worker(task, policy_spec, config)
+        for seed in seeds:
+            chunk, n = _run_chunk([seed])
+            outcomes += chunk
+            steps += n
+            if progress is not None:
+                progress(len(outcomes), len(seeds))
+    except KeyboardInterrupt:
+        raise EvaluationInterrupted(outcomes, steps, len(seeds)) from None
+    finally:
+        _close_worker()
+        _torch_threads(threads)
+    return outcomes, steps
 
 
 def _close_worker() -> None:

@@ -10,6 +10,7 @@ module's closed-loop rollouts of the checkpoint file, the path ``vrimit eval --p
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import shutil
@@ -165,37 +166,55 @@ class TrainRun:
             f.write(json.dumps(record) + "\n")
 
     def _rollouts(self, event: str, epoch: int, path: Path, seeds: list[int],
-                  progress: Callable[[int, int], None] | None) -> dict[str, Any]:
-        """Closed-loop rollouts of the checkpoint file ``path`` on ``seeds``, logged as one ``event`` record."""
-        from vrimit_tui.evaluation.parallel import run_episodes, summarize
+                  progress: Callable[[int, int], None] | None, stop: StopFlag | None) -> dict[str, Any]:
+        """Closed-loop rollouts of the checkpoint file ``path`` on ``seeds``, logged as one ``event`` record.
+
+        A stop request (Ctrl-C) ends them at once: the record of the episodes that finished comes back
+        with ``partial`` set and is not logged, so no curve or best checkpoint rests on it.
+        """
+        from vrimit_tui.evaluation.parallel import EvaluationInterrupted, run_episodes, summarize
 
         t0 = time.perf_counter()
-        outcomes, _ = run_episodes(self.config.task, str(path), seeds, workers=min(self.config.workers, len(seeds)),
-                                   progress=progress)
+        partial = False
+        try:
+            with stop.stopping_at_once() if stop is not None else contextlib.nullcontext():
+                outcomes, _ = run_episodes(self.config.task, str(path), seeds,
+                                           workers=min(self.config.workers, len(seeds)), progress=progress)
+        except EvaluationInterrupted as exc:
+            outcomes, partial = exc.outcomes, True
         summary = summarize(outcomes)
         record = {"event": event, "epoch": epoch, "success_rate": summary["success_rate"],
                   "successes": summary["successes"], "episodes": summary["episodes"],
                   "wilson_95": summary["wilson_95"], "mean_length_s": summary["mean_length_s"],
                   "wall_s": round(time.perf_counter() - t0, 2)}
+        if partial:
+            return record | {"partial": True, "planned": len(seeds)}
         self._log(record)
         return record
 
-    def test(self, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    def test(self, progress: Callable[[int, int], None] | None = None, stop: StopFlag | None = None) -> dict[str, Any]:
         """Roll out ``best.pt`` (the latest checkpoint if nothing was evaluated) on the held-out seeds."""
         from vrimit_tui.evaluation.seeds import holdout_seeds
 
         c = self.config
         path, epoch = (self.best_path, self.best["epoch"]) if self.best else (self.checkpoint_path, self.trainer.epoch)
-        return self._rollouts("test", epoch, path, holdout_seeds(c.eval_seed, c.test_episodes), progress)
+        return self._rollouts("test", epoch, path, holdout_seeds(c.eval_seed, c.test_episodes), progress, stop)
 
-    def evaluate(self, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-        """Closed-loop rollouts of the current checkpoint (saved first); logs and returns the summary."""
+    def evaluate(self, progress: Callable[[int, int], None] | None = None,
+                 stop: StopFlag | None = None) -> dict[str, Any]:
+        """Closed-loop rollouts of the current checkpoint (saved first); logs and returns the summary.
+
+        An evaluation cut short (``partial`` in the record) changes neither the best checkpoint nor
+        the epoch of the latest evaluation, so a resumed run evaluates that epoch again.
+        """
         from vrimit_tui.evaluation.seeds import eval_seeds
 
         c = self.config
         self.save()
         record = self._rollouts("eval", self.trainer.epoch, self.checkpoint_path,
-                                eval_seeds(c.eval_seed, c.eval_episodes), progress)
+                                eval_seeds(c.eval_seed, c.eval_episodes), progress, stop)
+        if record.get("partial"):
+            return record
         self.last_eval_epoch = self.trainer.epoch
         if self.best is None or record["success_rate"] > self.best["success_rate"]:
             self.best = {"epoch": self.trainer.epoch, "success_rate": record["success_rate"]}
@@ -210,18 +229,37 @@ class TrainRun:
 
     def run(self, stop: StopFlag | None = None, on_event: Callable[[dict[str, Any]], None] | None = None,
             eval_progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
-        """Train to ``epochs``, checkpointing and evaluating on schedule; returns the run's summary."""
+        """Train to ``epochs``, checkpointing and evaluating on schedule; returns the run's summary.
+
+        Ctrl-C (``stop``) ends training at the next chunk boundary and an evaluation at once; the
+        summary's ``cut_short`` is then the record of the evaluation's finished episodes.
+        """
         c = self.config
         emit = on_event or (lambda record: None)
         t_start = time.perf_counter()
         evals: list[dict[str, Any]] = []
-        interrupted = False
+        cut_short: dict[str, Any] | None = None
         loss = math.nan
-        if self._eval_due(self.trainer.epoch):
-            evals.append(self.evaluate(eval_progress))
-            emit(evals[-1])
-        while self.trainer.epoch < self.epochs:
-            if stop is not None and stop.requested:
+
+        def stopping() -> bool:
+            return stop is not None and stop.requested
+
+        def evaluation() -> bool:
+            """Evaluate now; False when Ctrl-C came before or during it."""
+            nonlocal cut_short
+            if stopping():
+                return False
+            record = self.evaluate(eval_progress, stop)
+            if record.get("partial"):
+                cut_short = record
+                return False
+            evals.append(record)
+            emit(record)
+            return True
+
+        interrupted = self._eval_due(self.trainer.epoch) and not evaluation()
+        while not interrupted and self.trainer.epoch < self.epochs:
+            if stopping():
                 interrupted = True
                 break
             epoch = self.trainer.epoch
@@ -237,21 +275,24 @@ class TrainRun:
             self._log(record)
             emit(record)
             if self._eval_due(now):
-                evals.append(self.evaluate(eval_progress))
-                emit(evals[-1])
+                interrupted = not evaluation()
             elif c.checkpoint_every and now % c.checkpoint_every == 0:
                 self.save()
         self.save()
-        test = self.test(eval_progress) if c.test_episodes and not interrupted else None
-        if test is not None:
-            emit(test)
+        interrupted = interrupted or stopping()
+        test = None
+        if c.test_episodes and not interrupted:
+            test = self.test(eval_progress, stop)
+            if test.get("partial"):
+                cut_short, test, interrupted = test, None, True
+            else:
+                emit(test)
         return {
             "task": c.task, "out": str(self.out), "checkpoint": str(self.checkpoint_path),
             "best": self.best, "test": test, "epoch": self.trainer.epoch, "epochs": self.epochs,
-            "interrupted": interrupted,
+            "interrupted": interrupted, "cut_short": cut_short,
             "final_loss": round(loss, 8) if math.isfinite(loss) else None,
             "demos": len(self.demos.episode_ids), "demo_pairs": self.demos.n_pairs,
             "augmented_pairs": self.augmented.n_pairs if self.augmented else 0,
             "evaluations": evals, "wall_s": round(time.perf_counter() - t_start, 2),
         }
-

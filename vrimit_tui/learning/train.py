@@ -428,13 +428,26 @@ class StopFlag:
 
     def __init__(self) -> None:
         self.requested = False
+        self.immediate = False
+        """While set (``stopping_at_once``), a stop request also raises KeyboardInterrupt."""
+
+    @contextmanager
+    def stopping_at_once(self) -> Iterator[None]:
+        """Within this block the first Ctrl-C raises KeyboardInterrupt as well: for work that cannot
+        poll the flag, such as an evaluation, which then ends its workers and keeps what finished."""
+        self.immediate = True
+        try:
+            yield
+        finally:
+            self.immediate = False
 
 
 @contextmanager
 def deferred_interrupt() -> Iterator[StopFlag]:
     """Turn the first Ctrl-C into a stop request, so training ends on a whole epoch and checkpoints it.
 
-    A second Ctrl-C interrupts at once (the last checkpoint on disk stays valid: writes are atomic).
+    A second Ctrl-C interrupts at once (the last checkpoint on disk stays valid: writes are atomic),
+    and so does the first inside ``StopFlag.stopping_at_once``.
     Outside the main thread signals cannot be caught, and the flag simply never fires.
     """
     flag = StopFlag()
@@ -443,9 +456,10 @@ def deferred_interrupt() -> Iterator[StopFlag]:
         return
 
     def handler(signum: int, frame: object) -> None:
-        if flag.requested:
-            raise KeyboardInterrupt
+        again = flag.requested
         flag.requested = True
+        if again or flag.immediate:
+            raise KeyboardInterrupt
 
     previous = signal.signal(signal.SIGINT, handler)
     try:

@@ -19,7 +19,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", required=True, choices=("reach", "pick_place"), help="task to evaluate on")
     parser.add_argument("--episodes", type=int_in(1, 100_000, "episodes"), default=100, help="rollouts (100)")
     parser.add_argument("--seed", type=int_in(0, None, "seed"), default=0,
-                        help="rollout i uses seed 1000000 + seed + i: never a demo's seed (0)")
+                        help="rollout i uses seed 1000000 + seed + i: never a demo's seed (0); the JSON names "
+                             "the first and last as first_seed, last_seed")
     parser.add_argument("--workers", type=int_in(1, 64, "workers"), default=None,
                         help="worker processes (default: one per core)")
     parser.add_argument("--rate", type=float_in(50, 2000, "rate"), default=500.0, help="control (physics) rate [Hz]")
@@ -31,7 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vrimit_tui.evaluation.parallel import default_workers, run_episodes, summarize
+    from vrimit_tui.evaluation.parallel import EvaluationInterrupted, default_workers, run_episodes, summarize
     from vrimit_tui.evaluation.policies import check_policy_spec
     from vrimit_tui.evaluation.rollout import RolloutConfig
     from vrimit_tui.evaluation.seeds import eval_seeds
@@ -42,24 +43,37 @@ def run(args: argparse.Namespace) -> int:
     workers = min(args.workers or default_workers(), args.episodes)
 
     def progress(done: int, total: int) -> None:
-        if not args.json and (done == total or done % 10 == 0):
+        if done == total or done % 10 == 0:
             print(f"  {done}/{total} episodes", file=sys.stderr, flush=True)
 
     t0 = time.perf_counter()
-    outcomes, steps = run_episodes(args.task, args.policy, seeds, workers=workers, config=config, progress=progress)
+    interrupted = False
+    try:
+        outcomes, steps = run_episodes(args.task, args.policy, seeds, workers=workers, config=config,
+                                       progress=progress)
+    except EvaluationInterrupted as exc:
+        outcomes, steps, interrupted = exc.outcomes, exc.physics_steps, True
     wall_s = time.perf_counter() - t0
-    result = {"task": args.task, "policy": args.policy, "seed": args.seed, "seeds": [seeds[0], seeds[-1]],
-              "workers": workers, "wall_s": round(wall_s, 2), "physics_steps": steps}
+    result = {"task": args.task, "policy": args.policy, "seed": args.seed, "first_seed": seeds[0],
+              "last_seed": seeds[-1], "planned": len(seeds), "interrupted": interrupted, "workers": workers,
+              "wall_s": round(wall_s, 2), "physics_steps": steps}
     result |= summarize(outcomes)
+    status = 130 if interrupted else 0
     if args.json:
         print(json.dumps(result))
-        return 0
+        return status
     for o in outcomes:
         mark = "ok  " if o.success else "fail"
         extra = f" ({o.error})" if o.error else ""
         print(f"{mark} seed {o.seed}: {o.actions} actions, {o.duration_s:.1f} s{extra}")
+    head = f"{args.task} / {args.policy}: "
+    if interrupted:
+        head += f"stopped after {result['episodes']} of {len(seeds)} episodes; "
+    if not outcomes:
+        print(head + "no episode finished")
+        return status
     lo, hi = result["wilson_95"]
-    print(f"{args.task} / {args.policy}: success {result['successes']}/{result['episodes']} = "
+    print(f"{head}success {result['successes']}/{result['episodes']} = "
           f"{result['success_rate']:.2f} (95% Wilson {lo:.2f}–{hi:.2f}), mean length "
           f"{result['mean_length_actions']} actions ({result['mean_length_s']} s), {wall_s:.1f} s wall")
-    return 0
+    return status

@@ -151,4 +151,17 @@ def run(args: argparse.Namespace) -> int:
         loss = "-" if summary["final_loss"] is None else summary["final_loss"]
         print(f"{state}: epoch {summary['epoch']}/{summary['epochs']}, loss {loss}{best_text}; "
               f"checkpoint {summary['checkpoint']}", file=sys.stdout)
+        if summary["cut_short"]:
+            print(describe_cut_short(summary["cut_short"]))
     return 130 if summary["interrupted"] else 0
+
+
+def describe_cut_short(record: dict) -> str:
+    """The finished part of an evaluation Ctrl-C stopped (not logged: no curve point rests on it)."""
+    what = "held-out test" if record["event"] == "test" else "evaluation"
+    if not record["episodes"]:
+        return f"the {what} at epoch {record['epoch']} was stopped before any episode finished"
+    lo, hi = record["wilson_95"]
+    return (f"the {what} at epoch {record['epoch']} was stopped after {record['episodes']} of {record['planned']} "
+            f"episodes: {record['successes']} succeeded ({record['success_rate']:.2f}, 95% Wilson {lo:.2f}–{hi:.2f}); "
+            "not logged")
