@@ -131,16 +131,19 @@ def test_eval_command_refuses_what_is_not_a_checkpoint(tmp_path, capsys: pytest.
     assert "no such file" in capsys.readouterr().err
     notes = tmp_path / "notes.txt"
     notes.write_text("not a model\n")
-    assert main(["eval", "--policy", str(notes), "--task", "reach"]) == 2
+    assert main(["eval", "--policy", str(notes), "--task", "reach"]) == 1
     err = capsys.readouterr().err
-    assert "not a policy checkpoint" in err and "Traceback" not in err
+    assert f"{notes} is damaged or truncated: it is not a whole checkpoint archive" in err and "Traceback" not in err
     assert main(["eval", "--policy", str(tmp_path), "--task", "reach"]) == 2
     assert "directory" in capsys.readouterr().err
 
 
 def test_a_damaged_checkpoint_fails_cleanly_in_worker_processes(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
-    fake = tmp_path / "policy.pt"
-    fake.write_bytes(b"PK\x03\x04 not really a zip archive")
+    import zipfile
+
+    fake = tmp_path / "policy.pt"  # a whole zip archive, so only torch.load in the workers finds it is no checkpoint
+    with zipfile.ZipFile(fake, "w") as archive:
+        archive.writestr("policy/notes.txt", "not a model")
     rc = main(["eval", "--policy", str(fake), "--task", "reach", "--episodes", "2", "--workers", "2"])
     err = capsys.readouterr().err
-    assert rc == 1 and "checkpoint" in err and "Traceback" not in err
+    assert rc == 1 and f"{fake} is damaged or truncated" in err and "Traceback" not in err

@@ -190,7 +190,7 @@ def test_bad_checkpoints_are_clear_errors(tmp_path) -> None:
         load_checkpoint(tmp_path / "absent.pt")
     junk = tmp_path / "junk.pt"
     junk.write_bytes(b"not a checkpoint")
-    with pytest.raises(CheckpointError, match="cannot read"):
+    with pytest.raises(CheckpointError, match=r"junk\.pt is damaged or truncated"):
         load_checkpoint(junk)
     foreign = tmp_path / "foreign.pt"
     torch.save({"weights": torch.zeros(3)}, foreign)

@@ -30,8 +30,8 @@ from vrimit_tui.tasks.base import Task
 
 BUILTIN_POLICIES: tuple[str, ...] = ("expert", "random")
 CHECKPOINT_LOADER = "vrimit_tui.learning.checkpoint"
-"""Module whose ``load_policy(path, task) -> Policy`` loads a trained checkpoint (the learning issue)."""
-_TORCH_ZIP_MAGIC = b"PK\x03\x04"  # torch.save writes a zip archive
+"""Module whose ``load_policy(path, task) -> Policy`` loads a trained checkpoint and whose cheap
+``check_file(path)`` raises a VrimitError unless the file is a whole checkpoint."""
 
 
 @runtime_checkable
@@ -138,7 +138,8 @@ class RandomPolicy:
 
 
 def check_policy_spec(spec: str) -> None:
-    """Raise ConfigError unless ``spec`` is a built-in policy or a loadable checkpoint file.
+    """ConfigError unless ``spec`` is a built-in policy or a checkpoint file, CheckpointError when that
+    file is damaged or truncated.
 
     Cheap (no model is loaded), so a command can refuse a bad ``--policy`` before starting workers.
     """
@@ -150,19 +151,13 @@ def check_policy_spec(spec: str) -> None:
     if not path.is_file():
         raise ConfigError(f"--policy {path} is a directory, not a checkpoint file")
     try:
-        with path.open("rb") as f:
-            head = f.read(len(_TORCH_ZIP_MAGIC))
-    except OSError as exc:
-        raise ConfigError(f"cannot read checkpoint {path}: {exc.strerror}") from None
-    if head != _TORCH_ZIP_MAGIC:
-        raise ConfigError(f"{path} is not a policy checkpoint (expected a file written by `vrimit train`)")
-    try:
         found = importlib.util.find_spec(CHECKPOINT_LOADER) is not None
     except ModuleNotFoundError:
         found = False
     if not found:
-        raise ConfigError(f"{path} looks like a checkpoint, but this installation has no {CHECKPOINT_LOADER} "
+        raise ConfigError(f"{path} may be a checkpoint, but this installation has no {CHECKPOINT_LOADER} "
                           "to load it")
+    importlib.import_module(CHECKPOINT_LOADER).check_file(path)
 
 
 def load_policy(spec: str, task: Task, seed: int = 0) -> Policy:

@@ -4,22 +4,26 @@ A checkpoint is one ``torch.save`` file of plain data and tensors: the format ta
 state and action names, where the data came from (store paths, episode ids), the training config,
 the epoch, each network's weights with its normalisation and parametrisation, and each trainer's
 optimizer and RNG state. It is written to a temporary file beside the target and moved over it
-with ``os.replace``, so a reader (or a crash, or Ctrl-C) only ever sees a whole checkpoint. It is
-read with ``torch.load(weights_only=True)``, which refuses anything but data.
+with ``os.replace``, so a reader (or a crash, or Ctrl-C) only ever sees a whole checkpoint; like
+every file a run writes it gets the mode the umask gives. Before ``torch.load(weights_only=True)``
+(which refuses anything but data) reads it, the zip archive's directory and every entry's CRC are
+checked: torch reads a file with damaged tensor bytes without a word. A damaged file, whatever the
+damage, is one ``CheckpointError``: "CKPT is damaged or truncated: …".
+
+torch is imported where it is used, so a command can check a ``--policy`` file without loading it.
 """
 
 from __future__ import annotations
 
-import os
+import io
 import pickle
-import tempfile
 import time
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
-import torch
-
 from vrimit_tui.learning.errors import CheckpointError
+from vrimit_tui.store.fsio import atomic_write_bytes
 
 FORMAT = "vrimit-checkpoint"
 VERSION = 1
@@ -61,39 +65,59 @@ class Checkpoint:
 
 def save_checkpoint(path: str | Path, payload: dict) -> Path:
     """Write ``payload`` (with the format tag and the UTC time added) to ``path`` atomically; returns the path."""
+    import torch
+
     target = Path(path)
     if payload.get("kind") not in KINDS:
         raise CheckpointError(f"checkpoint kind must be one of {', '.join(KINDS)}, got {payload.get('kind')!r}")
     data = {"format": FORMAT, "version": VERSION, "saved": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
             **payload}
+    buffer = io.BytesIO()
+    torch.save(data, buffer)
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=target.parent, prefix=f".{target.name}.", suffix=".tmp")
+        atomic_write_bytes(target, buffer.getvalue(), durable=True)
     except OSError as exc:
         raise CheckpointError(f"cannot write checkpoint {target}: {exc}") from exc
-    try:
-        with os.fdopen(fd, "wb") as f:
-            torch.save(data, f)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, target)
-    except BaseException as exc:
-        Path(tmp).unlink(missing_ok=True)
-        if isinstance(exc, OSError):
-            raise CheckpointError(f"cannot write checkpoint {target}: {exc}") from exc
-        raise
     return target
+
+
+def damaged(path: Path, reason: str) -> CheckpointError:
+    """The one error for a checkpoint file that cannot be read whole, whatever the damage."""
+    return CheckpointError(f"{path} is damaged or truncated: {reason}")
+
+
+def check_file(path: str | Path) -> None:
+    """CheckpointError unless ``path`` is a whole checkpoint archive (its directory and CRCs check out).
+
+    Reads the file but not torch: cheap enough to run before starting evaluation workers.
+    """
+    source = Path(path)
+    try:
+        with zipfile.ZipFile(source) as archive:
+            bad = archive.testzip()
+    except zipfile.BadZipFile:
+        raise damaged(source, "it is not a whole checkpoint archive (a file `vrimit train` writes)") from None
+    except (OSError, EOFError, ValueError, NotImplementedError, zipfile.LargeZipFile) as exc:
+        raise damaged(source, f"its archive cannot be read ({exc})") from None
+    if bad is not None:
+        raise damaged(source, f"its entry {bad} does not match its checksum")
 
 
 def load_checkpoint(path: str | Path, kind: str | None = None) -> Checkpoint:
     """Read a checkpoint; CheckpointError when it is missing, damaged, foreign or not of ``kind``."""
+    import torch
+
     source = Path(path)
     if not source.is_file():
         raise CheckpointError(f"no checkpoint at {source}")
+    check_file(source)
     try:
         data = torch.load(source, map_location="cpu", weights_only=True)
     except (OSError, EOFError, RuntimeError, ValueError, pickle.UnpicklingError) as exc:
-        raise CheckpointError(f"cannot read checkpoint {source}: {exc}") from exc
+        # torch's messages run to a paragraph; its first sentence says what failed
+        reason = str(exc).strip().split("\n")[0].split(". ")[0] or type(exc).__name__
+        raise damaged(source, reason) from None
     if not isinstance(data, dict) or data.get("format") != FORMAT:
         raise CheckpointError(f"{source} is not a vrimit checkpoint")
     if data.get("version") != VERSION:

@@ -1,0 +1,87 @@
+"""What a person reads from the command line: summaries, refusals, damaged checkpoints, what a run trained on."""
+
+from __future__ import annotations
+
+import os
+import socket
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from vrimit_tui.cli.main import main
+from vrimit_tui.learning.toy import ToyReach
+from vrimit_tui.store.episode import Episode
+from vrimit_tui.store.store import DemoStore
+
+
+@pytest.fixture(scope="module")
+def toy_store(tmp_path_factory) -> Path:
+    """Four kept successful demos, then one discarded and one failed."""
+    toy = ToyReach()
+    path = tmp_path_factory.mktemp("output") / "demos.zarr"
+    with DemoStore.open(path, writable=True, create=True) as store:
+        for k, (states, actions) in enumerate(toy.demos(6, seed=2)):
+            n = len(states)
+            ep_id = store.append_episode(Episode(
+                task="reach", state_names=toy.state_names, action_names=toy.action_names,
+                state=states.astype(np.float32), action=actions.astype(np.float32), t_s=np.arange(n) * 0.1,
+                lost=np.zeros(n, bool), operator="toy", source="synthetic", success=k != 5, seed=k))
+            if k == 4:
+                store.discard(ep_id)
+    return path
+
+
+@pytest.fixture(scope="module")
+def trained(toy_store: Path, tmp_path_factory) -> Path:
+    """A finished run with one evaluation, so that it holds checkpoint.pt and best.pt."""
+    run_dir = tmp_path_factory.mktemp("trained") / "run"
+    assert main(["train", "--store", str(toy_store), "--task", "reach", "--epochs", "2", "--eval-every", "2",
+                 "--episodes", "1", "--workers", "1", "--out", str(run_dir)]) == 0
+    return run_dir
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_checkpoint_and_best_get_the_same_mode(trained: Path) -> None:
+    umask = os.umask(0)
+    os.umask(umask)
+    modes = {name: (trained / name).stat().st_mode & 0o777 for name in ("checkpoint.pt", "best.pt")}
+    assert modes == {"checkpoint.pt": 0o666 & ~umask, "best.pt": 0o666 & ~umask}
+
+
+def _damaged_copies(ckpt: Path, folder: Path) -> dict[str, Path]:
+    data = ckpt.read_bytes()
+    middle = bytearray(data)
+    middle[len(data) // 2: len(data) // 2 + 64] = bytes(64)  # torch itself loads this without a word
+    copies = {"half": data[: len(data) // 2], "head": data[:100], "empty": b"", "middle": bytes(middle),
+              "text": b"not a model\n"}
+    folder.mkdir()
+    for name, content in copies.items():
+        (folder / f"{name}.pt").write_bytes(content)
+    return {name: folder / f"{name}.pt" for name in copies}
+
+
+def test_every_damaged_checkpoint_gets_one_message_and_one_exit_status(trained: Path, tmp_path: Path,
+                                                                       capsys) -> None:
+    for name, path in _damaged_copies(trained / "checkpoint.pt", tmp_path / "bad").items():
+        rc = main(["eval", "--policy", str(path), "--task", "reach", "--episodes", "1", "--workers", "1"])
+        err = capsys.readouterr().err
+        assert rc == 1 and err.startswith(f"vrimit: error: {path} is damaged or truncated: "), (name, err)
+        assert err.count("\n") == 1 and "Traceback" not in err, (name, err)
+
+
+def test_resuming_a_truncated_checkpoint_gets_the_same_message(toy_store: Path, trained: Path, tmp_path: Path,
+                                                               capsys) -> None:
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    data = (trained / "checkpoint.pt").read_bytes()
+    (run_dir / "checkpoint.pt").write_bytes(data[: len(data) // 3])
+    rc = main(["train", "--store", str(toy_store), "--task", "reach", "--out", str(run_dir), "--resume"])
+    err = capsys.readouterr().err
+    assert rc == 1 and err == f"vrimit: error: {run_dir / 'checkpoint.pt'} is damaged or truncated: " \
+                              "it is not a whole checkpoint archive (a file `vrimit train` writes)\n"
