@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 from pathlib import Path
@@ -45,6 +46,33 @@ def _free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def test_train_says_which_demos_it_used_and_which_it_left_out_and_why(toy_store: Path, tmp_path: Path,
+                                                                      capsys) -> None:
+    run_dir = tmp_path / "run"
+    assert main(["train", "--store", str(toy_store), "--task", "reach", "--demos", "3", "--epochs", "2",
+                 "--eval-every", "0", "--out", str(run_dir), "--json"]) == 0
+    out, err = capsys.readouterr()
+    summary = json.loads(out)
+    left_out = {"failed": ["ep-00006"], "discarded": ["ep-00005"], "beyond_demos": ["ep-00004"]}
+    assert summary["demo_ids"] == ["ep-00001", "ep-00002", "ep-00003"] and summary["left_out"] == left_out
+    described = json.loads((run_dir / "run.json").read_text())
+    assert described["demos"] == 3 and described["demo_pairs"] == summary["demo_pairs"] > 0
+    assert described["left_out"] == left_out
+    assert (f"training on 3 demos ({summary['demo_pairs']} pairs)" in err and "1 failed" in err
+            and "1 discarded (ep-00005)" in err and "1 beyond --demos (ep-00004)" in err)
+    # a resumed run knows what its start left out
+    assert main(["train", "--store", str(toy_store), "--task", "reach", "--epochs", "3", "--eval-every", "0",
+                 "--out", str(run_dir), "--resume", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["left_out"] == left_out
+
+
+def test_train_refuses_zero_epochs(toy_store: Path, tmp_path: Path, capsys) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["train", "--store", str(toy_store), "--task", "reach", "--epochs", "0", "--out", str(tmp_path / "r")])
+    assert exc.value.code == 2 and "epochs must be in [1," in capsys.readouterr().err
+    assert not (tmp_path / "r").exists()
 
 
 def test_checkpoint_and_best_get_the_same_mode(trained: Path) -> None:

@@ -8,7 +8,7 @@ the number of demos never leaks pairs of a demo it left out.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +40,8 @@ class DemoSet:
     """``(N,)`` position in ``episode_ids`` of each pair's episode."""
     t_s: np.ndarray
     """``(N,)`` time of each pair within its episode [s]."""
+    left_out: dict[str, tuple[str, ...]] = field(default_factory=dict)
+    """Episodes of the task not taken, by reason (``failed``, ``discarded``, ``beyond_demos``: past ``demos``)."""
 
     @property
     def n_pairs(self) -> int:
@@ -47,7 +49,8 @@ class DemoSet:
 
     def sources(self) -> dict:
         """The provenance a checkpoint records."""
-        return {"store": self.store, "episode_ids": list(self.episode_ids), "pairs": self.n_pairs}
+        return {"store": self.store, "episode_ids": list(self.episode_ids), "pairs": self.n_pairs,
+                "left_out": {reason: list(ids) for reason, ids in self.left_out.items()}}
 
 
 def bounds_for(names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
@@ -100,15 +103,20 @@ def load_demos(store_path: str | Path, task: str, *, demos: int | None = None, i
     with DemoStore.open(store_path) as store:
         if ids is not None:
             infos = [store.info(i) for i in ids]
-        else:
-            infos = [i for i in store.episodes(task=task, status="kept")
-                     if i.source != "augmented" and (include_failed or i.success is not False)]
-            if demos is not None:
-                if len(infos) < demos:
-                    raise DataError(f"{store_path} holds {len(infos)} usable {task!r} demos, {demos} were asked for")
-                infos = infos[:demos]
+            _check_demo_seeds(store_path, infos)
+            return _read(store, infos, f"kept {task!r} demos")
+        every = [i for i in store.episodes(task=task) if i.source != "augmented"]
+        kept = [i for i in every if i.status == "kept"]
+        infos = [i for i in kept if include_failed or i.success is not False]
+        if demos is not None and len(infos) < demos:
+            raise DataError(f"{store_path} holds {len(infos)} usable {task!r} demos, {demos} were asked for")
+        left_out = {"failed": tuple(i.id for i in kept if not include_failed and i.success is False),
+                    "discarded": tuple(i.id for i in every if i.status != "kept"),
+                    "beyond_demos": tuple(i.id for i in infos[demos:]) if demos is not None else ()}
+        infos = infos[:demos]
         _check_demo_seeds(store_path, infos)
-        return _read(store, infos, f"kept {task!r} demos")
+        taken = _read(store, infos, f"kept {task!r} demos")
+    return replace(taken, left_out={reason: ids for reason, ids in left_out.items() if ids})
 
 
 def _check_demo_seeds(store_path: str | Path, infos: list) -> None:

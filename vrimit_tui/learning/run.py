@@ -16,7 +16,7 @@ import math
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -105,16 +105,20 @@ class TrainRun:
         self.epochs = c.train.epochs
         self._describe()
 
+    def data(self) -> dict[str, Any]:
+        """What the run trains on: the demos and pairs taken, and the episodes left out by reason."""
+        return {"store": self.demos.store, "demos": len(self.demos.episode_ids),
+                "demo_pairs": self.demos.n_pairs, "demo_ids": list(self.demos.episode_ids),
+                "left_out": {reason: list(ids) for reason, ids in self.demos.left_out.items()},
+                "augmented": self.augmented.store if self.augmented else None,
+                "augmented_pairs": self.augmented.n_pairs if self.augmented else 0}
+
     def _describe(self) -> None:
         """Write ``run.json``: the task, the data and the settings, readable without torch."""
         c = self.config
         record = {"task": c.task, "vrimit_version": __version__, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
-                  "store": str(c.store), "demos": len(self.demos.episode_ids), "demo_pairs": self.demos.n_pairs,
-                  "augmented": str(c.augmented) if c.augmented else None,
-                  "augmented_pairs": self.augmented.n_pairs if self.augmented else 0,
-                  "epochs": c.train.epochs, "eval_every": c.eval_every, "episodes": c.eval_episodes,
-                  "test_episodes": c.test_episodes,
-                  "train": c.train.to_dict()}
+                  **self.data(), "epochs": c.train.epochs, "eval_every": c.eval_every, "episodes": c.eval_episodes,
+                  "test_episodes": c.test_episodes, "train": c.train.to_dict()}
         self.out.mkdir(parents=True, exist_ok=True)
         atomic_write_bytes(self.out / RUN_JSON, json.dumps(record, indent=1).encode(), durable=False)
 
@@ -125,7 +129,8 @@ class TrainRun:
         if p.get("task") != c.task:
             raise CheckpointError(f"{self.checkpoint_path} is a run on task {p.get('task')!r}, not {c.task!r}")
         src = p["sources"]
-        self.demos = load_demos(src["demos"]["store"], c.task, ids=tuple(src["demos"]["episode_ids"]))
+        self.demos = replace(load_demos(src["demos"]["store"], c.task, ids=tuple(src["demos"]["episode_ids"])),
+                             left_out={k: tuple(v) for k, v in src["demos"].get("left_out", {}).items()})
         self.augmented = None
         if src.get("augmented"):
             aug = src["augmented"]
@@ -291,8 +296,6 @@ class TrainRun:
             "task": c.task, "out": str(self.out), "checkpoint": str(self.checkpoint_path),
             "best": self.best, "test": test, "epoch": self.trainer.epoch, "epochs": self.epochs,
             "interrupted": interrupted, "cut_short": cut_short,
-            "final_loss": round(loss, 8) if math.isfinite(loss) else None,
-            "demos": len(self.demos.episode_ids), "demo_pairs": self.demos.n_pairs,
-            "augmented_pairs": self.augmented.n_pairs if self.augmented else 0,
+            "final_loss": round(loss, 8) if math.isfinite(loss) else None, **self.data(),
             "evaluations": evals, "wall_s": round(time.perf_counter() - t_start, 2),
         }

@@ -21,7 +21,7 @@ def add_training_arguments(parser: argparse.ArgumentParser, epochs_default: int,
     parser.add_argument("--preset", choices=("paper", "strong"), default="paper",
                         help="paper: the paper's BC (delta joints); strong: + TCP features, state noise, "
                              "action chunks, sampled gripper, 5-member ensemble (paper)")
-    parser.add_argument("--epochs", type=int_in(0, 10_000_000, "epochs"), default=None,
+    parser.add_argument("--epochs", type=int_in(1, 10_000_000, "epochs"), default=None,
                         help=f"training epochs ({epochs_default}{epochs_help})")
     parser.set_defaults(_epochs_default=epochs_default)
     parser.add_argument("--batch-size", type=int_in(1, 1_000_000, "batch size"), default=None, help="minibatch (64)")
@@ -73,7 +73,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--demos", type=int_in(1, 1_000_000, "demos"), default=None,
                         help="use the first N kept demos (default: all)")
     parser.add_argument("--include-failed", action="store_true", help="also train on demos marked failed")
-    add_training_arguments(parser, epochs_default=10_000, epochs_help="; with --resume: the run's own")
+    add_training_arguments(parser, epochs_default=10_000, epochs_help="; with --resume: the run's own; "
+                                                                      "to evaluate without training: vrimit eval")
     parser.add_argument("--eval-every", type=int_in(0, 10_000_000, "eval every"), default=500, metavar="K",
                         help="evaluate every K epochs, 0 = never (500)")
     parser.add_argument("--episodes", type=int_in(1, 100_000, "episodes"), default=100,
@@ -119,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
     )
     session = TrainRun(config, resume=args.resume, epochs=args.epochs)
     console = Console(stderr=True)
+    console.print(describe_data(session.data(), resumed=args.resume), highlight=False, markup=False, soft_wrap=True)
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                TextColumn("loss {task.fields[loss]}  success {task.fields[success]}"), TimeElapsedColumn())
     with Progress(*columns, console=console, transient=False) as progress, deferred_interrupt() as stop:
@@ -154,6 +156,22 @@ def run(args: argparse.Namespace) -> int:
         if summary["cut_short"]:
             print(describe_cut_short(summary["cut_short"]))
     return 130 if summary["interrupted"] else 0
+
+
+def _ids(ids: list[str], most: int = 6) -> str:
+    return ", ".join(ids) if len(ids) <= most else f"{', '.join(ids[:most - 1])}, … {ids[-1]}"
+
+
+def describe_data(data: dict, resumed: bool = False) -> str:
+    """One line: the demos and pairs a run trains on, and the episodes it left out and why."""
+    text = (f"{'resuming on' if resumed else 'training on'} {data['demos']} demos ({data['demo_pairs']} pairs) "
+            f"of {data['store']}: {_ids(data['demo_ids'])}")
+    if data["augmented"]:
+        text += f"; + {data['augmented_pairs']} augmented pairs of {data['augmented']}"
+    reasons = {"failed": "failed (--include-failed takes them)", "discarded": "discarded",
+               "beyond_demos": "beyond --demos"}
+    left = [f"{len(ids)} {reasons.get(reason, reason)} ({_ids(ids)})" for reason, ids in data["left_out"].items()]
+    return text + ("; left out: " + "; ".join(left) if left else "; nothing left out")
 
 
 def describe_cut_short(record: dict) -> str:
