@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from store_helpers.episodes import make_episode
 
 from vrimit_tui.cli.main import main
 from vrimit_tui.learning.toy import ToyReach
@@ -113,3 +114,14 @@ def test_resuming_a_truncated_checkpoint_gets_the_same_message(toy_store: Path, 
     err = capsys.readouterr().err
     assert rc == 1 and err == f"vrimit: error: {run_dir / 'checkpoint.pt'} is damaged or truncated: " \
                               "it is not a whole checkpoint archive (a file `vrimit train` writes)\n"
+
+
+def test_collect_refuses_a_store_of_another_task_before_recording(tmp_path: Path, capsys) -> None:
+    path = tmp_path / "reach.zarr"
+    with DemoStore.open(path, writable=True, create=True) as store:
+        store.append_episode(make_episode(1))
+    rc = main(["collect", "--task", "pick_place", "--episodes", "1", "--store", str(path)])
+    err = capsys.readouterr().err
+    assert rc != 0 and err == f"vrimit: error: {path} holds reach demos; use another --store for pick_place\n"
+    with DemoStore.open(path) as store:
+        assert len(store.episodes()) == 1

@@ -15,7 +15,9 @@ HELP = "record scripted-operator demos of a task through the real pipeline into 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--task", required=True, choices=("reach", "pick_place"), help="task to demonstrate")
     parser.add_argument("--episodes", type=int_in(1, 100_000, "episodes"), default=10, help="demos to record (10)")
-    parser.add_argument("--store", required=True, help="demo store directory (created when absent)")
+    parser.add_argument("--store", default=None,
+                        help="demo store directory, created when absent; it holds one task's demos "
+                             "(default $VRIMIT_RUNS or runs/, then demos-TASK.zarr)")
     parser.add_argument("--seed", type=int_in(0, None, "seed"), default=0,
                         help="seed of the first demo; demo i uses seed + i, always below the evaluation seeds (0)")
     parser.add_argument("--rate", type=float_in(100, 2000, "rate"), default=500.0, help="control rate [Hz] (500)")
@@ -36,11 +38,14 @@ def run(args: argparse.Namespace) -> int:
     from vrimit_tui.evaluation.stats import wilson_interval
     from vrimit_tui.operators.collect import collect, engine_config_for
     from vrimit_tui.operators.scripted import OperatorConfig
+    from vrimit_tui.store.fit import check_store_fits, default_store_path
     from vrimit_tui.store.store import DemoStore
     from vrimit_tui.tasks import make_task
 
     seeds = demo_seeds(args.seed, args.episodes)
     task = make_task(args.task)
+    store_path = args.store or default_store_path(args.task)
+    check_store_fits(store_path, args.task, task.state_names)  # before an episode is recorded, not at its save
     base = OperatorConfig()
     noise = replace(base.noise, white_std_m=args.noise_mm / 1000.0,
                     tremor_amp_m=base.noise.tremor_amp_m if args.noise_mm > 0 else 0.0)
@@ -51,14 +56,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"{mark} seed {result.seed}: {result.pairs} pairs, {result.duration_s:.1f} s → {result.episode_id}",
               file=sys.stderr, flush=True)
 
-    with DemoStore.open(args.store, writable=True, create=True) as store, \
+    with DemoStore.open(store_path, writable=True, create=True) as store, \
             Engine(engine_config_for(task, operator=operator, rate_hz=args.rate), task=task) as engine:
         results = collect(engine, store, seeds, operator, sender_seed=args.seed, progress=report)
     wins = sum(r.success for r in results)
     lo, hi = wilson_interval(wins, len(results))
     pairs = [r.pairs for r in results]
     summary = {
-        "task": args.task, "store": str(args.store), "episodes": len(results), "successes": wins,
+        "task": args.task, "store": str(store_path), "episodes": len(results), "successes": wins,
         "success_rate": round(wins / len(results), 4), "wilson_95": [round(lo, 4), round(hi, 4)],
         "pairs": {"min": min(pairs), "max": max(pairs), "mean": round(sum(pairs) / len(pairs), 1)},
         "demos": [r.to_json() for r in results],
@@ -67,5 +72,5 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         print(f"{args.task}: {wins}/{len(results)} demos succeeded (95% CI {lo:.2f}–{hi:.2f}), "
-              f"{summary['pairs']['min']}–{summary['pairs']['max']} pairs each, saved to {args.store}")
+              f"{summary['pairs']['min']}–{summary['pairs']['max']} pairs each, saved to {store_path}")
     return 0
