@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import socket
 from pathlib import Path
 
@@ -125,3 +126,15 @@ def test_collect_refuses_a_store_of_another_task_before_recording(tmp_path: Path
     assert rc != 0 and err == f"vrimit: error: {path} holds reach demos; use another --store for pick_place\n"
     with DemoStore.open(path) as store:
         assert len(store.episodes()) == 1
+
+
+def test_send_into_nothing_says_so_once_and_keeps_sending(capsys) -> None:
+    port = _free_udp_port()
+    assert main(["send", "--to", f"127.0.0.1:{port}", "--duration", "0.4", "--rate", "60"]) == 0
+    out, err = capsys.readouterr()
+    assert err.count("nothing listens there") == 1
+    sent, samples, refused = map(int, re.search(r"sent (\d+) of (\d+) .* (\d+) refused", out).groups())
+    assert refused > 0 and sent > 1 and sent + refused == samples == 24
+    assert main(["send", "--to", f"127.0.0.1:{port}", "--duration", "0.2", "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["refused"] > 0 and summary["last_send_error"] == "Connection refused"

@@ -12,6 +12,7 @@ go out at their rate, 120 Hz at 60 Hz); over TCP each sample is its two lines, n
 
 from __future__ import annotations
 
+import contextlib
 import heapq
 import math
 import socket
@@ -137,6 +138,11 @@ class HandSender:
         except socket.gaierror as exc:
             raise ConfigError(f"cannot resolve sender target {host}:{port}: {exc.strerror}") from None
         self._sock: socket.socket | None = socket.socket(self._family, kind) if c.transport == "udp" else None
+        if self._sock is not None:
+            with contextlib.suppress(OSError):  # no route yet: sendto reports it per datagram
+                # Connected, the socket hears the ICMP "port unreachable" of a host where nothing listens:
+                # the next send fails with ECONNREFUSED (counted in ``refused``) instead of vanishing.
+                self._sock.connect(self._address)
         self.connects = 0
         """TCP connections made (1 + reconnects)."""
         self._stop = threading.Event()
@@ -149,6 +155,9 @@ class HandSender:
         self.dropped = 0
         """Samples removed by simulated dropouts."""
         self.send_errors = 0
+        """Samples the socket could not send (``refused`` among them)."""
+        self.refused = 0
+        """Sends that failed because the target said nothing listens there (ECONNREFUSED)."""
         self.last_send_error: str | None = None
         self.elapsed_s = 0.0
 
@@ -223,6 +232,7 @@ class HandSender:
                     self.sent += 1
                 except OSError as exc:  # an unreachable network should not end the stream: count it
                     self.send_errors += 1
+                    self.refused += isinstance(exc, ConnectionRefusedError)
                     self.last_send_error = exc.strerror or str(exc)
         finally:
             self.elapsed_s = time.monotonic() - t0_mono

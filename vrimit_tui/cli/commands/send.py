@@ -79,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
               f"{until}", file=sys.stderr)
     interrupted = False
     try:
-        sender.run()
+        _stream(sender, str(args.to))
     except KeyboardInterrupt:
         interrupted = True
     finally:
@@ -89,17 +89,34 @@ def run(args: argparse.Namespace) -> int:
     summary = {
         "target": str(args.to), "format": args.format, "hand": args.hand, "path": args.path,
         "samples": sender.samples, "sent": sender.sent, "dropped_by_dropout": sender.dropped,
-        "send_errors": sender.send_errors, "connects": sender.connects, "last_send_error": sender.last_send_error,
+        "send_errors": sender.send_errors, "refused": sender.refused, "connects": sender.connects,
+        "last_send_error": sender.last_send_error,
         "elapsed_s": round(sender.elapsed_s, 3), "rate_hz": round(rate_hz, 2),
         "interrupted": interrupted,
     }
     if args.json:
         print(json.dumps(summary))
     else:
-        errors = f", {sender.send_errors} send errors ({sender.last_send_error})" if sender.send_errors else ""
+        other = sender.send_errors - sender.refused
+        errors = f", {sender.refused} refused (nothing listens there)" if sender.refused else ""
+        errors += f", {other} send errors ({sender.last_send_error})" if other else ""
         print(f"sent {sender.sent} of {sender.samples} samples ({args.format}) to {args.to} in "
               f"{sender.elapsed_s:.1f} s ({summary['rate_hz']:g}/s), {sender.dropped} dropped by dropout{errors}")
     if sender.sent == 0 and sender.send_errors:
         print(f"vrimit: error: nothing could be sent to {args.to}: {sender.last_send_error}", file=sys.stderr)
         return 1
     return 0
+
+
+def _stream(sender, target: str) -> None:
+    """Run ``sender`` to its end, saying once on stderr when sends start failing (it keeps sending)."""
+    sender.start()
+    warned = False
+    while sender.running:
+        sender.join(0.1)
+        if sender.send_errors and not warned:
+            warned = True
+            why = ("nothing listens there (connection refused)" if sender.refused
+                   else f"sending fails: {sender.last_send_error}")
+            print(f"vrimit send: {target}: {why}; still sending", file=sys.stderr, flush=True)
+    sender.join()
