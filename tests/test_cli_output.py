@@ -138,3 +138,10 @@ def test_send_into_nothing_says_so_once_and_keeps_sending(capsys) -> None:
     assert main(["send", "--to", f"127.0.0.1:{port}", "--duration", "0.2", "--json"]) == 0
     summary = json.loads(capsys.readouterr().out)
     assert summary["refused"] > 0 and summary["last_send_error"] == "Connection refused"
+
+
+def test_headless_engine_summary_reads_without_python_reprs(capsys) -> None:
+    assert main(["engine", "--headless", "--duration", "0.5", "--listen", "127.0.0.1:0"]) == 0
+    out = capsys.readouterr().out
+    assert "never engaged; TCP at the end (+" in out and "dropped: none" in out
+    assert not re.search(r"None|True|False|[{}\[\]']", out), out

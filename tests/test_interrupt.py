@@ -1,4 +1,4 @@
-"""Stopping long commands: Ctrl-C during an evaluation, in `eval` and inside `train`.
+"""Stopping long commands: Ctrl-C during an evaluation (in `eval` and inside `train`), SIGTERM of the engine.
 
 Each test runs the real `vrimit` in a subprocess and signals it as a terminal or `kill` would.
 """
@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import json
 import os
+import pty
+import select
 import signal
 import subprocess
 import sys
@@ -120,3 +122,65 @@ def test_one_ctrl_c_during_a_training_evaluation_stops_it_and_keeps_the_checkpoi
     events = [json.loads(line)["event"] for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     assert "eval" not in events and not (run_dir / "best.pt").exists()
     assert load_checkpoint(run_dir / "checkpoint.pt", kind="train").epoch == 25
+
+
+@pytest.mark.parametrize("mode", ["live", "headless"])
+def test_sigterm_ends_the_engine_as_ctrl_c_does(mode: str) -> None:
+    extra = ["--headless"] if mode == "headless" else []
+    proc, lines = _start("engine", *extra, "--synthetic", "circle", "--listen", "127.0.0.1:0")
+    try:
+        if mode == "headless":
+            _wait_for(lambda: any("listening on" in line for line in lines), proc, lines)
+        else:  # the engine's own process is up once the command has a child
+            _wait_for(lambda: bool(_children(proc.pid)), proc, lines)
+        time.sleep(1.0)
+        children = _children(proc.pid)
+        proc.send_signal(signal.SIGTERM)
+    finally:
+        out = _finish(proc)
+    err = "".join(lines)
+    assert proc.returncode == 0, err
+    assert "leaked shared_memory" not in err and "Traceback" not in err
+    assert all(_ended(pid) for pid in children)
+    if mode == "headless":
+        assert out.startswith("ticks ")
+
+
+def test_ctrl_c_in_a_terminal_leaves_the_engine_panel_drawn_once() -> None:
+    """The terminal echoes "^C" after the panel; a panel as wide as the terminal made that wrap, and the
+    final redraw then left a second title line above it."""
+    import fcntl
+    import struct
+    import termios
+
+    import pyte
+
+    columns, rows = 100, 40
+    argv = [sys.executable, "-m", "vrimit_tui", "engine", "--synthetic", "circle", "--listen", "127.0.0.1:0"]
+    env = {**os.environ, "COLUMNS": str(columns), "LINES": str(rows)}
+    pid, fd = pty.fork()
+    if pid == 0:  # the child, on the pseudo-terminal: nothing but exec (the test process has threads)
+        os.chdir(REPO)
+        os.execve(sys.executable, argv, env)
+    fcntl.ioctl(fd, termios.TIOCSWINSZ, struct.pack("HHHH", rows, columns, 0, 0))
+    output, sent, deadline = b"", False, time.monotonic() + 120
+    while time.monotonic() < deadline:
+        if not sent and output.count(b"ENGAGED") >= 3:  # a few frames with the hand streaming
+            os.write(fd, b"\x03")  # Ctrl-C typed at the terminal
+            sent = True
+        if select.select([fd], [], [], 0.2)[0]:
+            try:
+                chunk = os.read(fd, 65536)
+            except OSError:  # the child closed the terminal
+                break
+            if not chunk:
+                break
+            output += chunk
+    if not sent or time.monotonic() >= deadline:
+        os.kill(pid, signal.SIGKILL)
+    _, status = os.waitpid(pid, 0)
+    screen = pyte.Screen(columns, rows)
+    pyte.ByteStream(screen).feed(output)
+    text = "\n".join(screen.display)
+    assert sent and os.waitstatus_to_exitcode(status) == 0, text
+    assert text.count("vrimit engine") == 1 and "packets" in text, text

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import signal
 import sys
+import threading
 import time
+from collections.abc import Iterator
 
 from vrimit_tui.cli.args import float_in
 from vrimit_tui.cli.engine_options import add_engine_options, engine_config_from
@@ -39,9 +43,28 @@ def _sender_args(args: argparse.Namespace, duration_s: float | None) -> list[str
 
 def run(args: argparse.Namespace) -> int:
     config = engine_config_from(args)
-    if args.headless or args.json:
-        return _run_headless(args, config)
-    return _run_live(args, config)
+    with _sigterm_as_ctrl_c():
+        if args.headless or args.json:
+            return _run_headless(args, config)
+        return _run_live(args, config)
+
+
+@contextlib.contextmanager
+def _sigterm_as_ctrl_c() -> Iterator[None]:
+    """SIGTERM (``kill``, a service manager) ends the engine as Ctrl-C does: the summary is printed and
+    the engine process and its shared memory are released (no leaked-shared_memory warning)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _run_headless(args: argparse.Namespace, config) -> int:
@@ -51,6 +74,10 @@ def _run_headless(args: argparse.Namespace, config) -> int:
 
     with Engine(config) as engine:
         engine.log = RunLog()
+        host, port = engine.receiver.address
+        until = "until Ctrl-C" if args.duration is None else f"for {args.duration:g} s"
+        print(f"vrimit engine: headless, listening on {args.listen.transport.upper()} {host}:{port} {until}",
+              file=sys.stderr, flush=True)
         source = None
         if args.synthetic:
             source = SyntheticSource(engine.receiver.address, _sender_args(args, args.duration), args.listen.transport)
@@ -73,20 +100,36 @@ def _run_headless(args: argparse.Namespace, config) -> int:
     return 0
 
 
+def _xyz(values: list[float] | None) -> str:
+    return "(" + ", ".join(f"{v:+.3f}" for v in values) + ") m" if values is not None else "-"
+
+
 def _print_summary(summary: dict) -> None:
+    """The headless summary for a person: units, no Python reprs (``--json`` has every figure)."""
     loop = summary.get("loop", {})
-    print(f"ticks {summary['ticks']} at {loop.get('achieved_rate_hz')} Hz, on time {loop.get('on_time_fraction')}")
-    print(f"engaged {summary['engaged']} (engagements {summary['engage_count']}), TCP at engage "
-          f"{summary['tcp_at_engage_m']}, final {summary['tcp_final_m']}")
+    line = f"ticks {summary['ticks']}"
+    if loop:
+        line += (f" at {loop['achieved_rate_hz']:.0f} Hz (set {summary['rate_hz']:g}), "
+                 f"{100 * loop['on_time_fraction']:.1f}% on time, {loop['skipped_slots']} slots skipped")
+    print(f"{line}, {summary['overruns']} overruns")
+    n = summary["engage_count"]
+    if n:
+        state = "engaged" if summary["engaged"] else "released"
+        print(f"{state} at the end ({n} engagement{'s' if n != 1 else ''}); TCP at the first engage "
+              f"{_xyz(summary['tcp_at_engage_m'])}, at the end {_xyz(summary['tcp_final_m'])}")
+    else:
+        print(f"never engaged; TCP at the end {_xyz(summary['tcp_final_m'])}")
     p = summary["packets"]
-    print(f"packets received {p['received']} accepted {p['accepted']} dropped "
-          f"{ {k: v for k, v in p['dropped'].items() if v} }")
+    dropped = ", ".join(f"{reason} {k}" for reason, k in p["dropped"].items() if k) or "none"
+    print(f"packets received {p['received']}, accepted {p['accepted']}, dropped: {dropped}")
     if "latency_ms" in loop:
-        print(f"receive→command latency [ms] {loop['latency_ms']}")
+        lat = loop["latency_ms"]
+        print("receive→command latency " + ", ".join(f"{k} {v:.2f} ms" for k, v in lat.items()))
 
 
 def _run_live(args: argparse.Namespace, config) -> int:
     from rich.console import Console
+    from rich.constrain import Constrain
     from rich.live import Live
 
     from vrimit_tui.cli.status import status_table
@@ -94,20 +137,28 @@ def _run_live(args: argparse.Namespace, config) -> int:
     from vrimit_tui.engine.source import SyntheticSource
 
     console = Console()
-    with EngineProcess(config) as engine:
-        source = (SyntheticSource(engine.address, _sender_args(args, args.duration), args.listen.transport)
-                  if args.synthetic else None)
-        if source:
+
+    def panel(snapshot) -> Constrain:
+        # Two columns short of the terminal: the "^C" a terminal echoes after a full-width last line
+        # wraps and scrolls, and the final redraw then repeats the title line.
+        return Constrain(status_table(snapshot), width=max(20, console.width - 2))
+
+    engine = EngineProcess(config)
+    source = None
+    try:
+        engine.start()  # inside the try: Ctrl-C or SIGTERM while it starts must still free its shared memory
+        if args.synthetic:
+            source = SyntheticSource(engine.address, _sender_args(args, args.duration), args.listen.transport)
             source.start()
         end = None if args.duration is None else time.monotonic() + args.duration
-        try:
-            with Live(status_table(engine.snapshot()), console=console, refresh_per_second=10) as live:
-                while engine.alive and (end is None or time.monotonic() < end):
-                    time.sleep(0.1)
-                    live.update(status_table(engine.snapshot()))
-        except KeyboardInterrupt:
-            pass
-        finally:
-            if source:
-                source.stop()
+        with Live(panel(engine.snapshot()), console=console, refresh_per_second=10) as live:
+            while engine.alive and (end is None or time.monotonic() < end):
+                time.sleep(0.1)
+                live.update(panel(engine.snapshot()))
+    except KeyboardInterrupt:
+        pass
+    finally:
+        if source:
+            source.stop()
+        engine.stop()
     return 0
