@@ -6,6 +6,7 @@ import json
 import os
 import re
 import socket
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -15,6 +16,7 @@ from store_helpers.episodes import make_episode
 from vrimit_tui.cli.main import main
 from vrimit_tui.learning.toy import ToyReach
 from vrimit_tui.store.episode import Episode
+from vrimit_tui.store.plot import plot_joints
 from vrimit_tui.store.store import DemoStore
 
 
@@ -145,3 +147,53 @@ def test_headless_engine_summary_reads_without_python_reprs(capsys) -> None:
     out = capsys.readouterr().out
     assert "never engaged; TCP at the end (+" in out and "dropped: none" in out
     assert not re.search(r"None|True|False|[{}\[\]']", out), out
+
+
+def test_results_say_the_same_of_an_absent_and_an_empty_runs_folder(tmp_path: Path, capsys) -> None:
+    said = []
+    for folder in (tmp_path / "absent", tmp_path / "empty"):
+        if folder.name == "empty":
+            folder.mkdir()
+        assert main(["results", "--runs", str(folder)]) == 0
+        said.append(capsys.readouterr().out.replace(str(folder), "DIR"))
+    assert said[0] == said[1] and said[0].startswith("no results under DIR")
+
+
+def test_demos_restore_says_when_an_episode_was_already_kept(tmp_path: Path, capsys) -> None:
+    path = tmp_path / "demos.zarr"
+    with DemoStore.open(path, writable=True, create=True) as store:
+        store.append_episode(make_episode(1))
+        store.append_episode(make_episode(2))
+        store.discard("ep-00002")
+    assert main(["demos", "restore", "ep-00001", "ep-00002", "--store", str(path)]) == 0
+    assert capsys.readouterr().out.splitlines() == ["ep-00001 was already kept", "restored ep-00002"]
+    assert main(["demos", "discard", "ep-00001", "--store", str(path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out) == {"discarded": ["ep-00001"], "already_discarded": []}
+
+
+def test_demos_replay_explains_its_step_count_against_the_recorded_ticks(tmp_path: Path, capsys) -> None:
+    path = tmp_path / "demos.zarr"
+    with DemoStore.open(path, writable=True, create=True) as store:
+        store.append_episode(make_episode(1))  # ticks at 200 Hz, replayed at 500 Hz
+        ticks = store.info("ep-00001").n_ticks
+    assert main(["demos", "replay", "ep-00001", "--store", str(path)]) == 0
+    first = capsys.readouterr().out.splitlines()[0]
+    steps = int(re.search(r"in (\d+) physics steps at 500 Hz", first).group(1))
+    assert steps != ticks and f"({ticks} ticks recorded over that time" in first
+
+
+def test_the_plot_legend_sits_under_the_plot_and_plain_curves_carry_their_digit() -> None:
+    ep = make_episode(3)
+    ep = replace(ep, traj_q_rad=ep.traj_q_rad + 2.0 * np.arange(6))  # six curves apart, none hides another
+    lines = plot_joints(ep, width=70, height=30).splitlines()
+    assert lines[-1].split() == ["1", "q1", "2", "q2", "3", "q3", "4", "q4", "5", "q5", "6", "q6"]
+    inside = [m.group(1) for m in (re.match(r"^\s*[-\d.]*[┤│](.*)│\s*$", line) for line in lines) if m]
+    assert inside and not any("q1" in row for row in inside)
+    assert all(any(str(j) in row for row in inside) for j in range(1, 7))
+
+
+def test_bench_says_when_it_starts_and_ends(capsys) -> None:
+    assert main(["bench", "filter", "--seconds", "3", "--other-seeds", "1"]) == 0
+    out, err = capsys.readouterr()
+    assert json.loads(out)["kalman"]
+    assert err.startswith("bench filter: running") and re.search(r"bench filter: done in [\d.]+ s\n$", err)

@@ -61,8 +61,8 @@ def test_results_command_lists_curves_and_says_where_nothing_is(tmp_path: Path, 
     assert main(["results", "--runs", str(tmp_path)]) == 0
     out = capsys.readouterr().out
     assert "run-a  [train]" in out and "final 0.91" in out and "≥0.9 at 1000" in out
-    assert main(["results", "--runs", str(tmp_path / "nowhere")]) == 2
-    assert "no results folder" in capsys.readouterr().err
+    assert main(["results", "--runs", str(tmp_path / "nowhere")]) == 0
+    assert capsys.readouterr().out.startswith(f"no results under {tmp_path / 'nowhere'}")
 
 
 def test_the_published_results_read_cleanly() -> None:

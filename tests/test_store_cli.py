@@ -62,7 +62,7 @@ def test_list_show_label_discard_restore(capsys: pytest.CaptureFixture[str], sto
     assert code == 0
     assert "label     too fast" in out and "pairs     12 at 10 Hz" in out
     assert "hand lost 0.12 s (3 pairs flagged)" in out
-    assert "measured joint angles [rad]" in out and any("\u2800" <= ch <= "\u28ff" for ch in out), "a braille plot"
+    assert "measured joint angles [rad]" in out and out.rstrip().endswith("6 q6"), "a plot, each joint its digit"
     assert "\x1b[" not in out, "no colour codes when stdout is not a terminal"
     shown = json.loads(vrimit(capsys, "demos", "show", "--store", s, "ep-00002", "--json")[1])
     assert shown["id"] == "ep-00002" and shown["state_names"] == list(STATE_NAMES)

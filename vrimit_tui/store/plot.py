@@ -1,7 +1,8 @@
 """A terminal plot of an episode's joint trajectories, for ``vrimit demos show``.
 
-Uses plotext (braille markers, one colour per joint); without a terminal the colours are
-stripped so the text stays clean in a pipe or a log.
+Uses plotext: on a terminal braille markers, one colour per joint; without one (a pipe, a log)
+no colours, and each joint's curve is drawn with its own digit. The legend is a line under the
+plot, never inside it, where it would cover the curves' start.
 """
 
 from __future__ import annotations
@@ -27,18 +28,33 @@ def joint_curves(ep: Episode, max_points: int) -> tuple[np.ndarray, np.ndarray, 
     return t, q, what
 
 
+JOINT_COLORS: tuple[str, ...] = ("red", "green", "orange", "blue", "magenta", "cyan", "white")
+"""plotext colour of joint k (cycled)."""
+
+
 def plot_joints(ep: Episode, *, width: int = 100, height: int = 22, color: bool = False) -> str:
-    """The joint trajectories of ``ep`` as a text plot ``width`` × ``height`` characters."""
+    """The joint trajectories of ``ep`` as a text plot ``width`` × ``height`` characters, then its legend."""
     import plotext as plt
 
     t, q, what = joint_curves(ep, max_points=4 * width)
     plt.clear_figure()
     plt.plotsize(width, height)
     plt.theme("pro" if color else "clear")
+    legend = []
     for j in range(q.shape[1]):
-        plt.plot(t.tolist(), q[:, j].tolist(), label=f"q{j + 1}", marker="braille")
+        name = f"q{j + 1}"
+        if color:
+            tint = JOINT_COLORS[j % len(JOINT_COLORS)]
+            plt.plot(t.tolist(), q[:, j].tolist(), marker="braille", color=tint)
+            legend.append(plt.colorize(f"━━ {name}", tint))
+        else:
+            digit = str((j + 1) % 10)
+            plt.plot(t.tolist(), q[:, j].tolist(), marker=digit)
+            legend.append(f"{digit} {name}")
     plt.title(f"{ep.id or 'episode'} {ep.task}: {what} [rad]")
     plt.xlabel("t [s]")
     text = plt.build()
     plt.clear_figure()
-    return text if color else plt.uncolorize(text)
+    if not color:
+        text = plt.uncolorize(text)
+    return f"{text}\n{' ' * 6}{'   '.join(legend)}"

@@ -3,9 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import pkgutil
+import sys
+import time
+from collections.abc import Iterator
 
 from vrimit_tui import bench
 
@@ -27,6 +31,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    result = args._bench_run(args)
+    with _running(f"bench {args.bench}"):
+        result = args._bench_run(args)
     print(json.dumps(result, indent=2, sort_keys=False))
     return 0
+
+
+@contextlib.contextmanager
+def _running(what: str) -> Iterator[None]:
+    """Say on stderr when a benchmark starts and ends: they take seconds to minutes and print only at
+    the end. A line each, no live display: a thread redrawing it would disturb what is being timed."""
+    print(f"{what}: running (the JSON result follows on stdout when it is done)", file=sys.stderr, flush=True)
+    t0 = time.monotonic()
+    yield
+    print(f"{what}: done in {time.monotonic() - t0:.1f} s", file=sys.stderr, flush=True)

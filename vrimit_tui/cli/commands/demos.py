@@ -213,13 +213,15 @@ def _label(args: argparse.Namespace) -> int:
 def _mark(args: argparse.Namespace) -> int:
     from vrimit_tui.store.store import DemoStore
 
+    target = "discarded" if args.action == "discard" else "kept"
     with DemoStore.open(args.store, writable=True) as store:
         _notices(store)
-        for episode_id in args.ids:
-            store.info(episode_id)
-        infos = [store.discard(i) if args.action == "discard" else store.restore(i) for i in args.ids]
+        already = [i for i in args.ids if store.info(i).status == target]
+        changed = [(store.discard(i) if args.action == "discard" else store.restore(i)).id
+                   for i in args.ids if i not in already]
     done = "discarded" if args.action == "discard" else "restored"
-    _emit(args, {done: [i.id for i in infos]}, "\n".join(f"{done} {i.id}" for i in infos))
+    lines = [f"{i} was already {target}" if i in already else f"{done} {i}" for i in args.ids]
+    _emit(args, {done: changed, f"already_{target}": already}, "\n".join(lines))
     return 0
 
 
@@ -273,10 +275,17 @@ def _replay(args: argparse.Namespace) -> int:
         episode = store.get_episode(args.id, with_raw=False)
     with _stdout_to_stderr():
         result = replay_episode(episode, SimConfig(rate_hz=args.sim_rate))
-    out = {"id": args.id, **result.to_json()}
+    out = {"id": args.id, **result.to_json(), "recorded_ticks": episode.n_ticks}
     tracking = "" if result.tracking_max_rad is None else (
         f"\ntracking vs recorded q: max {result.tracking_max_rad:.4f} rad, rms {result.tracking_rms_rad:.4f} rad")
-    text = (f"{args.id}: replayed {result.steps} steps ({result.duration_s:.2f} s) from its {result.source}\n"
+    # The replay steps through the recording's span of time at --sim-rate; the recorded ticks (what
+    # `demos show` counts) came at the engine's rate, less the slots it skipped when it fell behind.
+    span = ""
+    if result.source == "trajectory" and result.steps != episode.n_ticks:
+        span = (f" ({episode.n_ticks} ticks recorded over that time: the engine's rate, less the slots it "
+                "skipped when it fell behind)")
+    text = (f"{args.id}: replayed {result.duration_s:.2f} s of its {result.source} in {result.steps} physics steps "
+            f"at {args.sim_rate:g} Hz{span}\n"
             f"TCP {_fmt(result.tcp_start_m)} → {_fmt(result.tcp_final_m)} m, path {result.tcp_path_m:.3f} m\n"
             f"final q {_fmt(result.q_final_rad)} rad, gripper {result.gripper_final:.2f}" + tracking)
     _emit(args, out, text)

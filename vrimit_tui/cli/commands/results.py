@@ -30,15 +30,10 @@ def _fact(key: str, value: object) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vrimit_tui.errors import ConfigError
     from vrimit_tui.learning.results import runs_root, scan
 
     roots = args.runs or [runs_root()]
-    missing = [str(r) for r in roots if not r.is_dir()]
-    if missing and len(missing) == len(roots):
-        raise ConfigError(f"no results folder at {', '.join(missing)} (train or run `vrimit bench fig4` first, "
-                          "or pass --runs DIR)")
-    results, problems = scan(roots)
+    results, problems = scan(roots)  # an absent folder holds no results, as an empty one
     if args.json:
         print(json.dumps({"roots": [str(r) for r in roots], "results": [r.to_dict() for r in results],
                           "problems": [{"path": str(p.path), "reason": p.reason} for p in problems]}))
@@ -57,5 +52,6 @@ def run(args: argparse.Namespace) -> int:
     for p in problems:
         print(f"vrimit: warning: {p.path}: {p.reason}", file=sys.stderr)
     if not results:
-        print(f"no results under {', '.join(str(r) for r in roots)}")
+        print(f"no results under {', '.join(str(r) for r in roots)} (train a policy or run `vrimit bench fig4` "
+              "first, or pass --runs DIR)")
     return 0
