@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from pathlib import Path
 
 from vrimit_tui.cli.args import float_in, int_in
@@ -21,9 +22,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--std-scale", type=float_in(0.0, 10.0, "std scale"), default=1.0,
                         help="scale of the IBC std when sampling new states (1)")
     parser.add_argument("--out", type=Path, default=None,
-                        help="store of the augmented pairs (default: STORE-augmented beside the demo store)")
+                        help="store of the augmented pairs (default: STEM-augmented.zarr beside the demo "
+                             "store STEM.zarr)")
     parser.add_argument("--checkpoint", type=Path, default=None,
-                        help="stage-1 checkpoint of BC and IBC (default: OUT-stage1.pt)")
+                        help="stage-1 checkpoint of BC and IBC (default: OUT's stem + -stage1.pt, beside it)")
     parser.add_argument("--demos", type=int_in(1, 1_000_000, "demos"), default=None,
                         help="use the first N kept demos (default: all)")
     parser.add_argument("--include-failed", action="store_true", help="also use demos marked failed")
@@ -43,8 +45,8 @@ def run(args: argparse.Namespace) -> int:
     from vrimit_tui.learning.augment import AugmentConfig, AugmentJob, AugmentJobConfig
     from vrimit_tui.learning.train import deferred_interrupt
 
-    out = args.out or args.store.with_name(args.store.name + "-augmented")
-    checkpoint = args.checkpoint or out.with_name(out.name + "-stage1.pt")
+    out = args.out or args.store.with_name(f"{args.store.stem}-augmented.zarr")
+    checkpoint = args.checkpoint or out.with_name(f"{out.stem}-stage1.pt")
     config = AugmentJobConfig(
         store=args.store, task=args.task, out=out, checkpoint=checkpoint, demos=args.demos,
         include_failed=args.include_failed, train=training_config(args),
@@ -65,6 +67,7 @@ def run(args: argparse.Namespace) -> int:
         print(f"stopped at stage-1 epoch {job.bc.epoch}/{job.epochs}; continue with --resume "
               f"(checkpoint {checkpoint})")
         return 130
+    print(f"stage 2: drawing {args.per_state} pairs per demo state into {out}", file=sys.stderr, flush=True)
     report = job.augment()
     if args.json:
         print(json.dumps(report))
