@@ -12,10 +12,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from store_helpers.episodes import make_episode
+from store_helpers.toy import toy_demo_store
 
 from vrimit_tui.cli.main import main
-from vrimit_tui.learning.toy import ToyReach
-from vrimit_tui.store.episode import Episode
 from vrimit_tui.store.plot import plot_joints
 from vrimit_tui.store.store import DemoStore
 
@@ -23,18 +22,7 @@ from vrimit_tui.store.store import DemoStore
 @pytest.fixture(scope="module")
 def toy_store(tmp_path_factory) -> Path:
     """Four kept successful demos, then one discarded and one failed."""
-    toy = ToyReach()
-    path = tmp_path_factory.mktemp("output") / "demos.zarr"
-    with DemoStore.open(path, writable=True, create=True) as store:
-        for k, (states, actions) in enumerate(toy.demos(6, seed=2)):
-            n = len(states)
-            ep_id = store.append_episode(Episode(
-                task="reach", state_names=toy.state_names, action_names=toy.action_names,
-                state=states.astype(np.float32), action=actions.astype(np.float32), t_s=np.arange(n) * 0.1,
-                lost=np.zeros(n, bool), operator="toy", source="synthetic", success=k != 5, seed=k))
-            if k == 4:
-                store.discard(ep_id)
-    return path
+    return toy_demo_store(tmp_path_factory.mktemp("output") / "demos.zarr", 6, seed=2, failed={5}, discarded={4})
 
 
 @pytest.fixture(scope="module")

@@ -16,13 +16,10 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
+from store_helpers.toy import toy_demo_store
 
 from vrimit_tui.learning.checkpoint import load_checkpoint
-from vrimit_tui.learning.toy import ToyReach
-from vrimit_tui.store.episode import Episode
-from vrimit_tui.store.store import DemoStore
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -45,7 +42,16 @@ def _wait_for(predicate, proc: subprocess.Popen[str], lines: list[str], timeout_
 
 
 def _children(pid: int) -> list[int]:
-    return [int(p) for p in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    """The child processes of ``pid``, but multiprocessing's resource tracker, which outlives its parent
+    by design (it ends when the parent's end of its pipe closes)."""
+    found = []
+    for child in Path(f"/proc/{pid}/task/{pid}/children").read_text().split():
+        try:
+            if b"resource_tracker" not in Path(f"/proc/{child}/cmdline").read_bytes():
+                found.append(int(child))
+        except FileNotFoundError:  # it ended meanwhile
+            pass
+    return found
 
 
 def _ended(pid: int) -> bool:
@@ -68,16 +74,7 @@ def _finish(proc: subprocess.Popen[str], timeout_s: float = 60.0) -> str:
 
 @pytest.fixture(scope="module")
 def toy_store(tmp_path_factory) -> Path:
-    toy = ToyReach()
-    path = tmp_path_factory.mktemp("interrupt") / "demos.zarr"
-    with DemoStore.open(path, writable=True, create=True) as store:
-        for k, (states, actions) in enumerate(toy.demos(3, seed=1)):
-            n = len(states)
-            store.append_episode(Episode(
-                task="reach", state_names=toy.state_names, action_names=toy.action_names,
-                state=states.astype(np.float32), action=actions.astype(np.float32), t_s=np.arange(n) * 0.1,
-                lost=np.zeros(n, bool), operator="toy", source="synthetic", success=True, seed=k))
-    return path
+    return toy_demo_store(tmp_path_factory.mktemp("interrupt") / "demos.zarr", 3, seed=1)
 
 
 def test_one_ctrl_c_ends_an_evaluation_and_its_workers_with_the_partial_result() -> None:

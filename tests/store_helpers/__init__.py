@@ -1,1 +1,2 @@
-"""Helpers of the store tests: deterministic episodes and the subprocess the kill tests SIGKILL."""
+"""Helpers of the store and learning tests: deterministic episodes, a ToyReach demo store, and the subprocess
+the kill tests SIGKILL."""
