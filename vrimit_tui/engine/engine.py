@@ -37,8 +37,6 @@ if TYPE_CHECKING:
     from vrimit_tui.tasks.base import Task
 
 _NAN3 = np.full(3, np.nan)
-STALL_REANCHOR_NS = 50_000_000
-"""A gap between ticks longer than this (the smoother's longest extrapolation) re-anchors the clutch."""
 FREE_STATE_NAMES: tuple[str, ...] = (*JOINT_STATE_NAMES, "tcp_x", "tcp_y", "tcp_z")
 """State recorded without a task: 6 joint angles and the TCP position (no target exists)."""
 
@@ -87,6 +85,8 @@ class Engine:
         self.config = config or EngineConfig()
         c = self.config
         self.dt_s = 1.0 / c.rate_hz
+        self._lost_ns = round(c.smoother.lost_timeout_s * 1e9)
+        self._period_ns = round(1e9 / c.rate_hz)
         self._publish_period_ns = round(c.publish_period_s * 1e9)
         self._published_at_ns = 0
         self._publishes = 0
@@ -117,10 +117,11 @@ class Engine:
         self.overruns = 0
         self.ik_faults = 0
         self.tcp_step_max_m = 0.0
-        """Largest TCP move between two ticks since start (resets and homing excluded) [m]."""
+        """Largest TCP move between two on-schedule ticks since start (resets, homing and the ticks
+        after a stall of the loop excluded) [m]."""
         self.target_step_max_m = 0.0
-        """Largest move of the engaged IK target between two ticks since start, across releases and
-        re-engages (resets and homing excluded): a clutch that re-anchors badly shows here [m]."""
+        """Largest move of the engaged IK target between two on-schedule ticks since start, across
+        releases and re-engages (the same exclusions): a clutch that re-anchors badly shows here [m]."""
         self.late_ticks = 0
         """Ticks since start that began ≥ 0.5 ms late. These counters are never reset (an episode reset
         included), so two snapshots of them give any window of the run."""
@@ -258,11 +259,13 @@ class Engine:
         if self.retargeter.engaged and not hand.tracked:
             self.retargeter.release()
         start_ns = tick.start_ns if tick is not None else t0
-        stalled = self._prev_start_ns and start_ns - self._prev_start_ns > STALL_REANCHOR_NS
+        gap_ns = start_ns - self._prev_start_ns if self._prev_start_ns else 0
+        stalled = gap_ns > self._lost_ns
         if self.retargeter.engaged and (hand.reacquired or stalled):
             # The hand's estimate is not continuous with the last tick's (its filter restarted, or this
-            # loop stalled, as during a save): re-anchor it where the target is, so the target goes on
-            # from there instead of jumping by however far the hand moved meanwhile.
+            # loop stalled for longer than a hand may go unseen, as during a long save): re-anchor it
+            # where the target is, so the target goes on from there instead of jumping by however far
+            # the hand moved meanwhile. Shorter stalls are followed: the arm catches up within its limits.
             self.retargeter.engage(hand, self._target_pos_m, self._target_quat)
         wants = self._engage_requested or (c.auto_engage and not self._operator_released)
         if hand.tracked and not self.retargeter.engaged and wants:
@@ -293,6 +296,10 @@ class Engine:
                 self.log.add_latency(latency_ns)
         self.sim.step()
         self.q_rad = self.sim.q_rad()
+        if gap_ns > 2 * self._period_ns:
+            # After a stall the hand has moved on: a step then measures the stall (overruns and on-time
+            # say how long it was), not how the arm is driven.
+            self._continuity_break()
         self._measure_steps(target.pos_m if target.engaged else None)
         t5 = perf()
 
