@@ -272,6 +272,9 @@ class Engine:
             self.ik.reset(self.q_cmd_rad)
             tcp_pos, tcp_quat = self.ik.fk(self.q_cmd_rad)
             self.retargeter.engage(hand, tcp_pos, tcp_quat)
+            # The first engaged target must be where the arm is commanded, not where the target was
+            # at the release (the IK may have lagged it): that is what a step measures from here.
+            self._target_prev = tuple(tcp_pos)
             self._engage_requested = False
             self.engage_events.append((self.tick_count, self.sim.tcp_pose()[0]))
         target = self.retargeter.step(hand)

@@ -15,6 +15,7 @@ import multiprocessing as mp
 import os
 import signal
 import sys
+import threading
 import time
 from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
@@ -53,6 +54,7 @@ class EngineProcess:
         self._conn: Connection | None = None
         self._proc: mp.process.BaseProcess | None = None
         self._telemetry: TelemetryBuffer | None = None
+        self._telemetry_lock = threading.Lock()
         self.address: tuple[str, int] | None = None
         self.scheduling: Scheduling | None = None
         """What the engine's loop runs under (policy, priority, nice, CPU, one-line message), from its ready message."""
@@ -90,10 +92,12 @@ class EngineProcess:
         self.scheduling = payload[1]
 
     def snapshot(self) -> Telemetry:
-        """A consistent copy of the engine's latest telemetry (no round trip to the engine)."""
-        if self._telemetry is None:
-            raise RobotError("the engine is not running")
-        return self._telemetry.snapshot()
+        """A consistent copy of the engine's latest telemetry (no round trip to the engine). Safe
+        beside a ``stop`` in another thread: the shared memory is never read once it is being freed."""
+        with self._telemetry_lock:
+            if self._telemetry is None:
+                raise RobotError("the engine is not running")
+            return self._telemetry.snapshot()
 
     def command(self, name: str, timeout_s: float = 5.0, **kwargs: Any) -> Any:
         """Send one command and return its reply: ``engage``, ``release``, ``reset``, ``home``,
@@ -131,7 +135,8 @@ class EngineProcess:
                 self._proc.join()
         if self._conn is not None:
             self._conn.close()
-        self._telemetry = None
+        with self._telemetry_lock:
+            self._telemetry = None
         if self._shm is not None:
             self._shm.close()
             self._shm.unlink()

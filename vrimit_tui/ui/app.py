@@ -164,6 +164,8 @@ class VrimitApp(App[None]):
     # -- polling -------------------------------------------------------------------------------
     def poll(self) -> None:
         """Take a snapshot and hand it to the screen on top (10–20 times a second)."""
+        if self._stopping:
+            return
         try:
             t = self.session.snapshot()
         except VrimitError:
