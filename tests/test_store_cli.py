@@ -45,8 +45,10 @@ def test_list_show_label_discard_restore(capsys: pytest.CaptureFixture[str], sto
     assert lines[-1] == "4 of 4 episodes shown (4 kept, 0 discarded)"
 
     assert vrimit(capsys, "demos", "label", "--store", s, "ep-00002", "too fast", "--success", "no")[0] == 0
-    assert vrimit(capsys, "demos", "discard", "--store", s, "ep-00001", "ep-00003")[1].split() == [
-        "discarded", "ep-00001", "discarded", "ep-00003"]
+    out = vrimit(capsys, "demos", "discard", "--store", s, "ep-00001", "ep-00003")[1].splitlines()
+    assert out[:2] == ["discarded ep-00001", "discarded ep-00003"]
+    assert "a plain zarr reader (Diffusion Policy's ReplayBuffer) still sees them" in out[2]
+    assert "`vrimit demos export`" in out[2] and "until `vrimit demos compact`" in out[2]
     assert vrimit(capsys, "demos", "restore", "--store", s, "ep-00003")[0] == 0
     code, out, _ = vrimit(capsys, "demos", "list", "--store", s, "--json", "--task", "reach", "--status", "kept")
     listed = json.loads(out)

@@ -7,6 +7,7 @@ reader sees a consistent ReplayBuffer layout again.
 
 from __future__ import annotations
 
+import json
 import os
 import random
 import shutil
@@ -16,12 +17,15 @@ import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
+import numpy as np
 import pytest
 import zarr
 from store_helpers.episodes import make_episode, same_data
 
 from vrimit_tui.errors import StoreError
+from vrimit_tui.store.episode import Episode
 from vrimit_tui.store.errors import StoreLockedError, UnfinishedSaveError
 from vrimit_tui.store.store import DemoStore
 
@@ -59,6 +63,17 @@ def check_intact(store: DemoStore) -> list[str]:
     return ids
 
 
+def kept_rows(path: Path, notice: str, episode: Episode) -> dict[str, Any]:
+    """The folder ``notice`` names holds the rows of ``episode``, as cut; returns its ``info.json``."""
+    folder = Path(notice.rsplit(" kept in ", 1)[1])
+    assert folder.parent == path.parent / f"{path.name}.recovered" and folder.is_dir()
+    for name, field in (("data-state", "state"), ("traj-q_rad", "traj_q_rad"), ("raw-bytes", "raw_bytes")):
+        np.testing.assert_array_equal(np.load(folder / f"{name}.npy"), getattr(episode, field))
+    info = json.loads((folder / "info.json").read_text())
+    info.setdefault("unfinished_save", None)
+    return info
+
+
 def test_kill_at_every_step_of_a_save_and_of_a_compact(tmp_path: Path) -> None:
     template = tmp_path / "template.zarr"
     with DemoStore.create(template) as store:
@@ -68,11 +83,14 @@ def test_kill_at_every_step_of_a_save_and_of_a_compact(tmp_path: Path) -> None:
     points = {p: p for p in ("after-rows", "after-pending", "after-commit", "compact-before-swap",
                              "compact-after-swap", "compact-fallback-between", "compact-fallback-ok")}
     points["after-pending-2"] = "after-pending"
+    points["first-save-after-rows"] = "after-rows"
+    empty = tmp_path / "empty.zarr"
+    DemoStore.create(empty).close()
     runs = {}
     for name, point in points.items():
         path = tmp_path / "runs" / f"{name}.zarr"
         path.parent.mkdir(exist_ok=True)
-        shutil.copytree(template, path)
+        shutil.copytree(empty if name.startswith("first-save") else template, path)
         runs[name] = (path, spawn(f"crash-{point}", path))
     for point, (_path, proc) in runs.items():
         out, err = proc.communicate(timeout=60)
@@ -87,9 +105,16 @@ def test_kill_at_every_step_of_a_save_and_of_a_compact(tmp_path: Path) -> None:
     with DemoStore.open(runs["after-rows"][0]) as reader:
         assert [i.seed for i in reader.episodes(status=None)] == [1, 2, 3], "readers see committed episodes only"
     with reopen("after-rows") as store:
-        assert any("removed an incomplete save (12 pairs)" in n for n in store.notices)
+        (notice,) = [n for n in store.notices if "removed an incomplete save (12 pairs)" in n]
         assert check_intact(store) == ["ep-00001", "ep-00002", "ep-00003"]
         assert store.append_episode(make_episode(9)) == "ep-00004"
+    # ... but what it cut is copied first, into a dated folder beside the store that the notice names.
+    kept = kept_rows(runs["after-rows"][0], notice, make_episode(4))
+    assert kept["rows"]["data/state"] == [36, 48] and kept["unfinished_save"] is None
+    with reopen("first-save-after-rows") as store:
+        (notice,) = [n for n in store.notices if "interrupted first save" in n]
+        assert check_intact(store) == [] and store.append_episode(make_episode(9)) == "ep-00001"
+    assert kept_rows(runs["first-save-after-rows"][0], notice, make_episode(1))["rows"]["traj/q_rad"] == [0, 260]
 
     # Killed with the rows complete but not committed: offered for recovery, or discarded.
     with DemoStore.open(runs["after-pending"][0]) as reader:
@@ -101,9 +126,12 @@ def test_kill_at_every_step_of_a_save_and_of_a_compact(tmp_path: Path) -> None:
         assert store.recover_unfinished() == "ep-00004"
         assert check_intact(store)[-1] == "ep-00004"
     with reopen("after-pending-2", unfinished="discard") as store:
-        assert store.unfinished is None and any("discarded the unfinished save" in n for n in store.notices)
+        assert store.unfinished is None
+        (notice,) = [n for n in store.notices if "discarded the unfinished save" in n]
         assert check_intact(store) == ["ep-00001", "ep-00002", "ep-00003"]
         assert store.append_episode(make_episode(9)) == "ep-00004"
+    assert kept_rows(runs["after-pending-2"][0], notice, make_episode(4))["unfinished_save"]["record"]["id"] == \
+        "ep-00004"
 
     # Killed after the commit, before the episode_ends mirrors: the episode is saved, mirrors rebuilt.
     with reopen("after-commit") as store:

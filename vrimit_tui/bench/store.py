@@ -24,7 +24,7 @@ import numpy as np
 from vrimit_tui.cli.args import float_in, int_in
 
 NAME = "store"
-HELP = "demo store: recorder on_tick µs, save ms of a 78-pair demo, open+list of 1000 demos, memory"
+HELP = "demo store: recorder on_tick µs, save ms of a 78-pair demo, open+list of 1000 demos, verify, memory"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -37,6 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="hand datagrams per second in the raw stream (72)")
     parser.add_argument("--no-durable", action="store_true", help="skip the fsyncs of each save")
     parser.add_argument("--no-compact", action="store_true", help="skip timing a compaction of the full store")
+    parser.add_argument("--no-verify", action="store_true", help="skip timing `verify` of the full store")
     parser.add_argument("--dir", type=Path, default=None, help="where to build the store (a temporary directory)")
     parser.add_argument("--keep", action="store_true", help="keep the store afterwards")
 
@@ -83,6 +84,22 @@ def _record(pairs: int, tick_hz: float, packet_hz: float, seed: int) -> tuple[An
     return rec.episode(success=True), cost
 
 
+def _verify(reader: Any) -> dict[str, Any]:
+    """``verify`` of the whole store, beside the reference it is judged by: ``get_episode`` of every episode."""
+    start = time.perf_counter()
+    report = reader.verify()
+    verify_s = time.perf_counter() - start
+    start = time.perf_counter()
+    for info in reader.episodes():
+        reader.get_episode(info.id)
+    get_all_s = time.perf_counter() - start
+    return {"episodes": report.episodes, "damaged": len(report.damaged), "by_checksum": report.by_checksum,
+            "mb_decoded": round(report.bytes_decoded / 1e6, 1), "ms": round(verify_s * 1e3, 1),
+            "per_episode_ms": round(verify_s * 1e3 / max(1, report.episodes), 2),
+            "get_every_episode_ms": round(get_all_s * 1e3, 1), "ratio_to_get_every_episode":
+            round(verify_s / get_all_s, 2) if get_all_s > 0 else None}
+
+
 def run(args: argparse.Namespace) -> dict[str, Any]:
     from vrimit_tui.store.store import DemoStore, StoreOptions
 
@@ -119,6 +136,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 start = time.perf_counter()
                 reader.get_episode(episode_id)
                 get_s.append(time.perf_counter() - start)
+            verify = _verify(reader) if not args.no_verify else None
         start = time.perf_counter()
         cli = subprocess.run([sys.executable, "-m", "vrimit_tui", "demos", "list", "--store", str(path), "--json"],
                              capture_output=True, text=True, check=False)
@@ -150,6 +168,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "open_and_list": {"episodes": len(listed), "in_process_ms": round(open_list_s * 1e3, 2),
                               "cli_subprocess_ms": round(cli_s * 1e3, 1), "cli_ok": cli_ok, "budget_ms": 1000.0},
             "get_episode_ms": _stats_ms(get_s),
+            "verify": verify,
             "label_ms": round(label_s * 1e3, 2),
             "rss_mb": {"after_episodes": rss,
                        "growth_mb": round(rss[counts[-1]] - rss[counts[0]], 1) if counts else None,

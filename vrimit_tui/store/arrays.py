@@ -74,14 +74,17 @@ def init_layout(path: Path, *, generation: int, commit: dict[str, Any], created:
         fsio.fsync_tree(path)
 
 
-def create_episode_arrays(path: Path, schema: Schema, options: StoreOptions) -> None:
-    """Create (or replace) the empty episode arrays, their widths and column names taken from ``schema``."""
+def create_episode_arrays(path: Path, schema: Schema, options: StoreOptions, keys: Sequence[str] | None = None) -> None:
+    """Create (or replace) the empty episode arrays (only ``keys`` when given), their widths and column
+    names taken from ``schema``."""
     import zarr
     from zarr.storage import LocalStore
 
     zstore = LocalStore(path)
     names = {"state": list(schema.state_names), "action": list(schema.action_names)}
     for spec in ARRAYS:
+        if keys is not None and spec.key not in keys:
+            continue
         cols = column_count(spec, schema)
         rows = options.chunk_rows(spec.space)
         attributes = {"names": names[spec.cols]} if spec.cols in names else {}
@@ -120,9 +123,18 @@ async def open_arrays(path: Path, keys: Sequence[str], read_only: bool) -> dict[
 
     zstore = _array_store_class()(path, read_only=read_only)
     mode = "r" if read_only else "r+"
+
+    async def one(key: str) -> AsyncArray:
+        try:
+            return await open_array(store=zstore, path=key, zarr_format=2, mode=mode)
+        except Exception as exc:  # zarr raises many kinds on metadata it cannot parse
+            raise StoreCorruptError(f"{path}: the zarr metadata of {key} cannot be read ({type(exc).__name__}: "
+                                    f"{exc}); the store is damaged") from None
+
     # Writing every chunk, even an all-zero one, spares zarr a full compare per chunk, and keeps
-    # "a chunk file exists for every written row range" true (what the fsync after a save relies on).
-    arrays = await asyncio.gather(*(open_array(store=zstore, path=k, zarr_format=2, mode=mode) for k in keys))
+    # "a chunk file exists for every written row range" true (what the fsync after a save relies on,
+    # and what `verify` checks in episodes saved without checksums).
+    arrays = await asyncio.gather(*(one(k) for k in keys))
     return {k: a.with_config({"write_empty_chunks": True}) for k, a in zip(keys, arrays, strict=True)}
 
 
@@ -138,9 +150,64 @@ async def append_rows(arrays: dict[str, AsyncArray], writes: Sequence[tuple[str,
     await asyncio.gather(*(one(*w) for w in writes))
 
 
+class RowsUnreadable(Exception):
+    """The rows of one array could not be read: a chunk that does not decode, a file gone mid-read."""
+
+    def __init__(self, key: str, cause: BaseException | str) -> None:
+        super().__init__(f"{key}: {cause if isinstance(cause, str) else f'{type(cause).__name__}: {cause}'}")
+        self.key = key
+
+
+def chunk_files(arr: AsyncArray, a: int, b: int) -> list[tuple[int, str, Path]]:
+    """(first row, ``key/name``, file) of each chunk holding rows ``[a, b)`` of ``arr``."""
+    c = int(arr.chunks[0])
+    sep = getattr(arr.metadata, "dimension_separator", ".")
+    key = arr.store_path.path
+    folder = Path(arr.store_path.store.root) / key
+    out = []
+    for i in range(a // c, (b - 1) // c + 1) if b > a else ():
+        name = sep.join([str(i)] + ["0"] * (arr.ndim - 1))
+        out.append((i * c, f"{key}/{name}", folder / name))
+    return out
+
+
+def torn_chunks(arr: AsyncArray, a: int, b: int) -> list[str]:
+    """What is wrong with the blosc chunk files holding rows ``[a, b)`` whose size is not the one their
+    header states: an emptied or truncated file. They are never handed to blosc, which on some code
+    paths copies the size its header states and so reads past the end of a short buffer."""
+    compressor = getattr(arr.metadata, "compressor", None)
+    if getattr(compressor, "codec_id", None) != "blosc":
+        return []
+    torn = []
+    for _row, name, file in chunk_files(arr, a, b):
+        try:
+            with open(file, "rb") as f:
+                head = f.read(16)
+                size = os.fstat(f.fileno()).st_size
+        except FileNotFoundError:
+            continue  # a chunk never written reads as fill values; whether that is damage is the checksum's call
+        if size < 16:
+            torn.append(f"chunk file {name} holds {size} bytes, too few for a blosc chunk")
+        elif (stated := int.from_bytes(head[12:16], "little")) != size:
+            torn.append(f"chunk file {name} is truncated or overwritten: {size} bytes where its header states {stated}")
+    return torn
+
+
 async def read_rows(arrays: dict[str, AsyncArray], reads: Sequence[tuple[str, int, int]]) -> list[np.ndarray]:
-    """Rows ``[start, end)`` of each ``(key, start, end)``, read concurrently."""
-    return list(await asyncio.gather(*(arrays[k].getitem(slice(a, b)) for k, a, b in reads)))
+    """Rows ``[start, end)`` of each ``(key, start, end)``, read concurrently; RowsUnreadable names the
+    array that failed."""
+
+    async def one(key: str, a: int, b: int) -> np.ndarray:
+        arr = arrays[key]
+        torn = torn_chunks(arr, a, b)
+        if torn:
+            raise RowsUnreadable(key, "; ".join(torn))
+        try:
+            return await arr.getitem(slice(a, b))
+        except Exception as exc:  # codecs raise anything on bytes they did not write (blosc: RuntimeError)
+            raise RowsUnreadable(key, exc) from exc
+
+    return list(await asyncio.gather(*(one(*r) for r in reads)))
 
 
 async def resize(arrays: dict[str, AsyncArray], rows: dict[str, int]) -> None:

@@ -14,14 +14,17 @@ from typing import Any
 
 from vrimit_tui.errors import StoreError
 from vrimit_tui.store import fsio
-from vrimit_tui.store.episode import EpisodeInfo, Quality, Spans
+from vrimit_tui.store.episode import SOURCES, STATUSES, EpisodeInfo, Quality, Spans
 from vrimit_tui.store.errors import ForeignDirectoryError, StoreCorruptError
-from vrimit_tui.store.layout import COMMIT_KEY, FORMAT_NAME, FORMAT_VERSION, MARKER_KEY, SPACES, WRITER_KEY
+from vrimit_tui.store.layout import ARRAYS, COMMIT_KEY, FORMAT_NAME, FORMAT_VERSION, MARKER_KEY, SPACES, WRITER_KEY
 
 Ends = tuple[int, int, int, int]
 """Exclusive row ends in the four spaces (data, traj, raw_packets, raw_bytes)."""
 ZERO_ENDS: Ends = (0, 0, 0, 0)
 SPACE_INDEX: dict[str, int] = {s: i for i, s in enumerate(SPACES)}
+CRC_KEY = "crc32"
+"""An episode record's checksums: array key → CRC-32 of the episode's rows (see ``integrity``)."""
+_ARRAY_KEYS = frozenset(s.key for s in ARRAYS)
 
 
 @dataclass(frozen=True, slots=True)
@@ -100,17 +103,46 @@ def parse_commit(meta: Any, path: Path) -> dict[str, Any]:
               and isinstance(commit["next_serial"], int) and isinstance(commit["episodes"], list))
     except KeyError:
         ok = False
-    if not ok:
+    if not ok or not _valid_schema(commit.get("schema")):
         raise StoreCorruptError(f"{path}/meta/.zattrs has a malformed commit record; the store is damaged")
     return commit
+
+
+def _valid_schema(schema: Any) -> bool:
+    """None or empty (no episode yet), else lists of at least 1 state and 2 action names."""
+    if not schema:
+        return schema is None or schema == {}
+    if not isinstance(schema, dict):
+        return False
+    names = [schema.get("state_names"), schema.get("action_names")]
+    return all(isinstance(n, list) and len(n) >= least and all(isinstance(x, str) for x in n)
+               for n, least in zip(names, (1, 2), strict=True))
+
+
+def parse_crc32(value: Any) -> dict[str, int] | None:
+    """The checksums of a record's ``crc32`` entry (None when it has none); ValueError if malformed."""
+    if value is None:
+        return None
+    if not isinstance(value, dict) or not all(
+            k in _ARRAY_KEYS and type(v) is int and 0 <= v < 1 << 32 for k, v in value.items()):
+        raise ValueError("crc32 must map array keys to 32-bit checksums")
+    return value
 
 
 def info_from_record(rec: dict[str, Any], index: int, prev: Ends, path: Path) -> EpisodeInfo:
     """The metadata of episode ``index`` from its commit record; ``prev``: the previous episode's ends."""
     try:
-        ends = tuple(int(e) for e in rec["ends"])
-        if len(ends) != 4 or any(e < p for e, p in zip(ends, prev, strict=True)):
-            raise ValueError("ends go backwards")
+        if not isinstance(rec, dict):
+            raise TypeError("not an object")
+        ends = tuple(rec["ends"])
+        if len(ends) != 4 or not all(type(e) is int for e in ends) or any(
+                e < p for e, p in zip(ends, prev, strict=True)):
+            raise ValueError("ends must be 4 integers that never go backwards")
+        if rec["status"] not in STATUSES or rec["source"] not in SOURCES or rec["success"] not in (True, False, None):
+            raise ValueError("status, source or success has a value vrimit never writes")
+        if rec["seed"] is not None and type(rec["seed"]) is not int:
+            raise ValueError("seed must be an integer or null")
+        parse_crc32(rec.get(CRC_KEY))
         return EpisodeInfo(
             id=str(rec["id"]), index=index, task=str(rec["task"]), operator=str(rec["operator"]),
             label=str(rec["label"]), status=rec["status"], success=rec["success"], source=rec["source"],
@@ -119,5 +151,5 @@ def info_from_record(rec: dict[str, Any], index: int, prev: Ends, path: Path) ->
             demo_rate_hz=float(rec["demo_rate_hz"]), seed=rec["seed"], quality=Quality.from_json(rec["quality"]),
             spans=Spans(*((p, e) for p, e in zip(prev, ends, strict=True))),
         )
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
         raise StoreCorruptError(f"{path}: episode record {index} is malformed ({exc}); the store is damaged") from None

@@ -19,6 +19,7 @@ import numpy as np
 from vrimit_tui.errors import StoreError
 from vrimit_tui.store import fsio
 from vrimit_tui.store.arrays import (
+    RowsUnreadable,
     append_rows,
     column_count,
     create_episode_arrays,
@@ -29,6 +30,8 @@ from vrimit_tui.store.arrays import (
 )
 from vrimit_tui.store.commit import SPACE_INDEX, ZERO_ENDS, Schema, read_holder, read_marker
 from vrimit_tui.store.episode import EpisodeInfo
+from vrimit_tui.store.errors import StoreCorruptError
+from vrimit_tui.store.integrity import damaged_error, inspect_episode, mismatched
 from vrimit_tui.store.layout import ARRAYS, COMMIT_KEY, MIRRORS, SPACES, ArraySpec
 
 if TYPE_CHECKING:
@@ -130,6 +133,30 @@ def _batches(infos: Sequence[EpisodeInfo], schema: Schema, budget: int) -> list[
     return out
 
 
+def _check_batch(src: DemoStore, batch: Sequence[EpisodeInfo], lo: Sequence[int],
+                 got: dict[str, np.ndarray] | None) -> None:
+    """EpisodeDamagedError for the first episode of ``batch`` whose rows (``got``, read from ``lo``) did not
+    decode or differ from their checksums: a copy never carries damage on silently."""
+    records = src._commit["episodes"]
+    for info in batch:
+        rec = records[info.index]
+        if got is not None:
+            part = {}
+            for spec in ARRAYS:
+                a, b = getattr(info.spans, spec.space)
+                if b > a and spec.key in got:
+                    offset = lo[SPACE_INDEX[spec.space]]
+                    part[spec.key] = got[spec.key][a - offset: b - offset]
+            if not mismatched(rec, info, part):
+                continue
+        damage, _n = zsync(inspect_episode(src._zarrays(), info, rec))
+        if damage:
+            raise damaged_error(src.path, info.id, damage)
+    if got is None:
+        raise StoreCorruptError(f"{src.path}: cannot read the rows of {batch[0].id} … {batch[-1].id}; "
+                                "the store is damaged")
+
+
 def build_copy(src: DemoStore, infos: Sequence[EpisodeInfo], dest: Path, *, generation: int, next_serial: int,
                created: str) -> None:
     """Write a complete store at ``dest`` holding ``infos`` of ``src``; its commit is written last."""
@@ -151,7 +178,12 @@ def build_copy(src: DemoStore, infos: Sequence[EpisodeInfo], dest: Path, *, gene
         hi = [last.data[1], last.traj[1], last.raw_packets[1], last.raw_bytes[1]]
         reads = [(s.key, lo[SPACE_INDEX[s.space]], hi[SPACE_INDEX[s.space]]) for s in ARRAYS]
         nonempty = [r for r in reads if r[2] > r[1]]
-        got = dict(zip([r[0] for r in nonempty], zsync(read_rows(src_arrays, nonempty)), strict=True))
+        try:
+            got = dict(zip([r[0] for r in nonempty], zsync(read_rows(src_arrays, nonempty)), strict=True))
+        except RowsUnreadable:
+            got = None
+        _check_batch(src, batch, lo, got)
+        assert got is not None  # _check_batch raised otherwise
         if "raw/packet_ends" in got:
             got["raw/packet_ends"] = got["raw/packet_ends"] - lo[3] + offset[3]
         writes = [(s.key, offset[SPACE_INDEX[s.space]], got[s.key]) for s in ARRAYS if s.key in got]

@@ -15,9 +15,11 @@ import numpy as np
 
 from vrimit_tui.store.errors import EpisodeError
 
-Source = Literal["operator", "synthetic", "augmented"]
+Source = Literal["operator", "synthetic", "augmented", "external"]
+"""Who made a demo: a person through the engine, a scripted operator, augmentation, or another tool
+that appended it to the store (taken in by ``vrimit demos adopt``)."""
 Status = Literal["kept", "discarded"]
-SOURCES: tuple[str, ...] = ("operator", "synthetic", "augmented")
+SOURCES: tuple[str, ...] = ("operator", "synthetic", "augmented", "external")
 STATUSES: tuple[str, ...] = ("kept", "discarded")
 
 JOINT_LIMIT_RAD = 2.0 * math.pi

@@ -17,6 +17,23 @@ class StoreCorruptError(StoreError):
     title = "Demo store is damaged"
 
 
+class EpisodeDamagedError(StoreCorruptError):
+    """An episode's rows do not read back as saved: a chunk fails to decode, is missing or holds other values."""
+
+    title = "Demo episode is damaged"
+
+    def __init__(self, message: str, *, episode_id: str, array: str, title: str | None = None) -> None:
+        super().__init__(message, title=title)
+        self.episode_id = episode_id
+        self.array = array
+
+
+class ForeignEpisodesError(StoreError):
+    """Another tool appended whole episodes to the store (``meta/episode_ends`` lists more than the commit)."""
+
+    title = "Episodes written by another tool"
+
+
 class ForeignDirectoryError(StoreError):
     """The path exists but is not a vrimit demo store; it is never written to."""
 

@@ -18,7 +18,7 @@ from __future__ import annotations
 import contextlib
 import os
 import time
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING, Any, Literal
@@ -28,6 +28,7 @@ import numpy as np
 from vrimit_tui.errors import ConfigError, StoreError
 from vrimit_tui.store import fsio
 from vrimit_tui.store.arrays import (
+    RowsUnreadable,
     append_rows,
     assemble_episode,
     create_episode_arrays,
@@ -65,21 +66,35 @@ from vrimit_tui.store.compaction import (
 from vrimit_tui.store.episode import SOURCES, STATUSES, Episode, EpisodeInfo, check_text, normalized
 from vrimit_tui.store.errors import (
     ForeignDirectoryError,
+    ForeignEpisodesError,
     SchemaMismatchError,
     StoreCorruptError,
     UnfinishedSaveError,
     UnknownEpisodeError,
 )
+from vrimit_tui.store.foreign import ForeignEpisodes, adoption_details, find_foreign, pending_hint, read_foreign
+from vrimit_tui.store.integrity import (
+    CRC_KEY,
+    DamagedEpisode,
+    VerifyReport,
+    damaged_error,
+    episode_crc32,
+    inspect_episode,
+    mismatched,
+)
 from vrimit_tui.store.layout import ARRAYS, COMMIT_KEY, MIRRORS, PENDING_KEY, WRITER_KEY
 from vrimit_tui.store.options import StoreOptions
 from vrimit_tui.store.quality import compute_quality
+from vrimit_tui.store.salvage import keep_cut_rows
 
 if TYPE_CHECKING:
     from zarr import AsyncArray
 
-__all__ = ["CompactReport", "DemoStore", "Schema", "StoreOptions", "SuccessFilter", "Unfinished", "UnfinishedSave"]
+__all__ = ["CompactReport", "DemoStore", "Foreign", "ForeignEpisodes", "Schema", "StoreOptions", "SuccessFilter",
+           "Unfinished", "UnfinishedSave", "VerifyReport"]
 
 Unfinished = Literal["keep", "recover", "discard"]
+Foreign = Literal["refuse", "keep"]
 SuccessFilter = Literal["yes", "no", "unknown"]
 
 
@@ -125,6 +140,9 @@ class DemoStore:
         """Things an operator should know about this store (recoveries, removed partial saves)."""
         self.unfinished: UnfinishedSave | None = None
         """A complete but uncommitted save, waiting for ``recover_unfinished``/``discard_unfinished``."""
+        self.foreign: ForeignEpisodes | None = None
+        """Whole episodes another tool appended, waiting for ``adopt_foreign`` (writers opened with
+        ``foreign="keep"``)."""
         self._pending: dict[str, Any] | None = None
         self._commit: dict[str, Any] = {}
         self._commit_stat: tuple[int, int, int] | None = None
@@ -170,16 +188,21 @@ class DemoStore:
     @classmethod
     def open(
         cls, path: str | os.PathLike[str], *, writable: bool = False, create: bool = False,
-        unfinished: Unfinished = "keep", options: StoreOptions | None = None,
+        unfinished: Unfinished = "keep", foreign: Foreign = "refuse", options: StoreOptions | None = None,
     ) -> DemoStore:
         """Open the store at ``path``. ``create`` (writers only) makes it when absent.
 
         ``unfinished`` says what a writer does with a complete save a crashed writer left
         uncommitted: keep it waiting (``unfinished`` is set; saving is refused until resolved),
-        ``recover`` it, or ``discard`` it. Incomplete leftovers are always removed, with a notice.
+        ``recover`` it, or ``discard`` it. Incomplete leftovers are cut, after a copy into
+        ``<store>.recovered/`` that the notice names. ``foreign``: what a writer does when another
+        tool appended whole episodes: ``refuse`` to open (ForeignEpisodesError, nothing changed), or
+        ``keep`` them waiting (``foreign`` is set; saving is refused until ``adopt_foreign``).
         """
         if unfinished not in ("keep", "recover", "discard"):
             raise ConfigError(f"unfinished must be keep, recover or discard, got {unfinished!r}")
+        if foreign not in ("refuse", "keep"):
+            raise ConfigError(f"foreign must be refuse or keep, got {foreign!r}")
         if create and not writable:
             raise ConfigError("create=True needs writable=True")
         path = Path(path)
@@ -211,10 +234,11 @@ class DemoStore:
         try:
             store._load()
             if writable:
-                store._repair(unfinished)
+                store._repair(unfinished, foreign)
                 store._take_over()
             else:
                 store._inspect_pending()
+                store._hint_foreign()
         except BaseException:
             store.close()
             raise
@@ -372,6 +396,8 @@ class DemoStore:
                 f"{self.path}: an interrupted save of {self.unfinished.describe()} is complete but not committed: "
                 "recover it (`vrimit demos recover`) or discard it (`vrimit demos recover --discard`) first"
             )
+        if self.foreign is not None:
+            raise ForeignEpisodesError(self.foreign.refusal(self.path))
 
     def _zarrays(self) -> dict[str, AsyncArray]:
         key = (self.generation, int(self._commit["seq"]))
@@ -388,32 +414,45 @@ class DemoStore:
         pending = attrs.get(PENDING_KEY) if isinstance(attrs, dict) else None
         try:
             rec = pending["record"]  # type: ignore[index]
-            ends = [int(e) for e in rec["ends"]]
-            starts = tuple(int(e) for e in pending["starts"])  # type: ignore[index]
-            episode_id = str(rec["id"])
-        except (KeyError, TypeError, ValueError):
+            starts = tuple(pending["starts"])  # type: ignore[index]
+            if not all(type(e) is int for e in starts):
+                raise ValueError("starts must be integers")
+            # The record becomes a commit record if recovered: it must parse as one now.
+            info = info_from_record(rec, len(self._infos), self._ends(), self.path)
+            int(info.id.removeprefix("ep-"))
+        except (KeyError, TypeError, ValueError, StoreError):
             # No marker, or one too damaged to recover from: its rows are truncated like any tail.
             self._pending = {} if pending is not None else None
             return
         self._pending = pending
-        if episode_id in self._by_id or starts != self._ends() or len(ends) != 4:
+        episode_id = info.id
+        if episode_id in self._by_id or starts != self._ends():
             return
         if not self.writable and fsio.is_locked(self.path):
             return  # a live writer is between its rows and its commit: not a crash
-        self.unfinished = UnfinishedSave(episode_id, str(rec.get("task")), ends[0] - starts[0], str(rec.get("created")))
+        self.unfinished = UnfinishedSave(episode_id, info.task, info.n_pairs, info.created)
         if not self.writable:
             self.notices.append(f"{self.path}: an interrupted save of {self.unfinished.describe()} waits to be "
                                 "recovered or discarded by a writer")
 
-    def _repair(self, unfinished: Unfinished) -> None:
+    def _hint_foreign(self) -> None:
+        """Tell a reader about episodes another tool appended (JSON only: listing loads no zarr)."""
+        extra = pending_hint(self.path, len(self._infos))
+        if extra:
+            self.notices.append(f"{self.path}: meta/episode_ends lists {extra} episode(s) more than vrimit saved "
+                                f"(another tool appended them); `vrimit demos adopt --store {self.path}` takes them in")
+
+    def _repair(self, unfinished: Unfinished, foreign: Foreign) -> None:
         """Make the directory match the commit after whatever a killed writer left behind.
 
-        The integrity check comes first and only reads, so a damaged store is left as it is.
+        The checks come first and only read, so a damaged store, or one another tool appended whole
+        episodes to, is left as it is. Rows past the commit are cut only once copied aside.
         """
         self._inspect_pending()
         committed = self._ends()
+        arrays = self._zarrays()
+        rows = {k: a.shape[0] for k, a in arrays.items()}
         if self._infos:
-            rows = {k: a.shape[0] for k, a in self._zarrays().items()}
             for spec in ARRAYS:
                 need = committed[SPACE_INDEX[spec.space]]
                 if rows.get(spec.key, 0) < need:
@@ -421,6 +460,11 @@ class DemoStore:
                         f"{self.path}: {spec.key} holds {rows.get(spec.key, 0)} rows but the saved episodes need "
                         f"{need}; data was removed outside vrimit. The store was not modified"
                     )
+        self.foreign = find_foreign(self.path, arrays, [i.spans.data[1] for i in self._infos])
+        if self.foreign is not None:
+            if foreign == "refuse":
+                raise ForeignEpisodesError(self.foreign.refusal(self.path))
+            self.unfinished = None  # the other tool wrote its rows where the unfinished save's were
         for tag in (COMPACT_TAG, COMPACT_OLD_TAG):
             leftover = sibling(self.path, tag)
             if leftover.is_dir():
@@ -430,8 +474,13 @@ class DemoStore:
         temp = remove_temp_files(self.path)
         if temp:
             self.notices.append(f"{self.path}: removed {temp} temporary file(s) of an interrupted write")
-        if not self._infos and self.unfinished is None:
+        if not self._infos and self.unfinished is None and self.foreign is None:
             # No episode yet: any arrays are leftovers of a killed first save; the next save makes them.
+            leftover = {k: 0 for k, n in rows.items() if n and any(s.key == k for s in ARRAYS)}
+            if leftover:
+                where = self._cut(arrays, leftover, rows, "the first save into this store was interrupted")
+                self.notices.append(f"{self.path}: removed the rows of an interrupted first save; they are kept in "
+                                    f"{where}")
             for spec in ARRAYS:
                 if (self.path / spec.key).exists():
                     fsio.remove_tree(self.path / spec.key)
@@ -453,14 +502,30 @@ class DemoStore:
                 self.notices.append(f"{self.path}: an interrupted save of {self.unfinished.describe()} is complete; "
                                     "recover it or discard it")
                 return
-        tail = {s.key: committed[SPACE_INDEX[s.space]] for s in ARRAYS
-                if rows.get(s.key, 0) > committed[SPACE_INDEX[s.space]]}
+        keep = {s.key: committed[SPACE_INDEX[s.space]] for s in ARRAYS}
+        if self.foreign is not None:
+            # The other tool's rows stay; an optional array it wrote only part of is cut back like any tail.
+            keep.update({s.key: self.foreign.end for s in ARRAYS
+                         if s.space == "data" and rows.get(s.key, 0) >= self.foreign.end})
+        tail = {k: n for k, n in keep.items() if rows.get(k, 0) > n}
         if tail:
-            pairs = rows.get("data/state", 0) - committed[0]
-            zsync(resize(arrays, tail))
+            pairs = rows.get("data/state", 0) - keep["data/state"]
+            where = self._cut(arrays, tail, rows, "an interrupted save: rows past the committed ends")
             self.notices.append(f"{self.path}: removed an incomplete save ({pairs} pairs) left by an interrupted "
-                                "writer; every saved episode is intact")
-        self._sync_mirrors(check=True)
+                                f"writer; every saved episode is intact, and the rows cut are kept in {where}")
+        if self.foreign is None:
+            self._sync_mirrors(check=True)
+
+    def _cut(self, arrays: dict[str, AsyncArray], tail: dict[str, int], rows: dict[str, int], reason: str) -> Path:
+        """Cut each array ``key`` back to ``tail[key]`` rows, once the rows cut are copied into
+        ``<store>.recovered/``; returns the folder that holds them."""
+        details: dict[str, Any] = {"committed_ends": list(self._ends()), "commit_seq": int(self._commit["seq"])}
+        if self._pending:
+            details["unfinished_save"] = self._pending
+        folder = keep_cut_rows(self.path, arrays, {k: (n, rows[k]) for k, n in tail.items()}, reason=reason,
+                               details=details, durable=self.options.durable)
+        zsync(resize(arrays, tail))
+        return folder
 
     def _sync_mirrors(self, *, check: bool = False) -> None:
         """Rewrite the ``episode_ends`` arrays from the commit and drop the pending marker."""
@@ -468,12 +533,15 @@ class DemoStore:
         ends = np.array([[s.data[1], s.traj[1], s.raw_packets[1]] for s in (i.spans for i in self._infos)],
                         dtype=np.int64).reshape(-1, 3)
         if check:
-            current = zsync(read_rows(arrays, [(k, 0, arrays[k].shape[0]) for k, _s in MIRRORS]))
-            if all(np.array_equal(c, ends[:, i]) for i, c in enumerate(current)):
+            try:
+                current = zsync(read_rows(arrays, [(k, 0, arrays[k].shape[0]) for k, _s in MIRRORS]))
+            except RowsUnreadable:
+                current = None  # a damaged mirror: rebuilt from the commit like a stale one
+            if current is not None and all(np.array_equal(c, ends[:, i]) for i, c in enumerate(current)):
                 self._clear_pending()
                 return
             self.notices.append(f"{self.path}: rebuilt the episode_ends arrays from the commit record (a writer "
-                                "was interrupted after committing)")
+                                "was interrupted after committing, or they were damaged)")
         if len(ends):
             zsync(append_rows(arrays, [(k, 0, ends[:, i].copy()) for i, (k, _s) in enumerate(MIRRORS)]))
         else:
@@ -499,7 +567,7 @@ class DemoStore:
             raise StoreError(f"{self.path} has no unfinished save to recover")
         record = dict(self._pending["record"])
         episodes = [*self._commit["episodes"], record]
-        serial = max(int(self._commit["next_serial"]), int(str(record["id"]).rsplit("-", 1)[-1]) + 1)
+        serial = max(int(self._commit["next_serial"]), int(str(record["id"]).removeprefix("ep-")) + 1)
         self._write_commit(self._next_commit(episodes, next_serial=serial))
         self.notices.append(f"{self.path}: recovered {self.unfinished.describe()} from an interrupted save")
         self.unfinished = None
@@ -507,23 +575,30 @@ class DemoStore:
         return str(record["id"])
 
     def discard_unfinished(self) -> None:
-        """Drop the rows of an unfinished save and its marker."""
+        """Drop the rows of an unfinished save (copied into ``<store>.recovered/`` first) and its marker."""
         self._need_writer()
         if self.unfinished is None:
             raise StoreError(f"{self.path} has no unfinished save to discard")
         description = self.unfinished.describe()
         self.unfinished = None
-        self._truncate_to_commit()
-        self.notices.append(f"{self.path}: discarded the unfinished save of {description}")
+        where = self._truncate_to_commit(keep_copy=True)
+        kept = f"; its rows are kept in {where}" if where is not None else ""
+        self.notices.append(f"{self.path}: discarded the unfinished save of {description}{kept}")
 
-    def _truncate_to_commit(self) -> None:
+    def _truncate_to_commit(self, *, keep_copy: bool) -> Path | None:
+        """Cut every array back to the committed ends; with ``keep_copy``, copy the rows cut aside first."""
         arrays = self._zarrays()
         committed = self._ends()
+        rows = {k: a.shape[0] for k, a in arrays.items()}
         tail = {s.key: committed[SPACE_INDEX[s.space]] for s in ARRAYS
-                if s.key in arrays and arrays[s.key].shape[0] > committed[SPACE_INDEX[s.space]]}
-        if tail:
+                if s.key in arrays and rows[s.key] > committed[SPACE_INDEX[s.space]]}
+        where = None
+        if tail and keep_copy:
+            where = self._cut(arrays, tail, rows, "an unfinished save was discarded")
+        elif tail:
             zsync(resize(arrays, tail))
         self._sync_mirrors()
+        return where
 
     # -- saving --------------------------------------------------------------------------------
     def append_episode(self, episode: Episode) -> str:
@@ -546,20 +621,11 @@ class DemoStore:
             self._arrays = None
             if current != schema:
                 self._write_commit(self._next_commit(list(self._commit["episodes"]), schema=schema.to_json()))
-        quality = compute_quality(ep, self.options.quality)
         starts = self._ends()
         serial = int(self._commit["next_serial"])
         episode_id = f"ep-{serial:05d}"
-        created = ep.created_unix_s or time.time()  # 0 = not set: the episode is from now
         blocks = episode_blocks(ep, starts)
-        ends: Ends = (starts[0] + ep.n_pairs, starts[1] + ep.n_ticks, starts[2] + ep.n_packets,
-                      starts[3] + int(ep.raw_bytes.shape[0]))
-        record = {
-            "id": episode_id, "task": ep.task, "operator": ep.operator, "label": ep.label, "status": ep.status,
-            "success": ep.success, "source": ep.source, "created": iso_utc(created), "created_unix_s": created,
-            "duration_s": ep.duration_s(), "demo_rate_hz": ep.demo_rate_hz,
-            "seed": ep.seed, "quality": quality.to_json(), "ends": list(ends),
-        }
+        record = self._record(ep, episode_id, starts, blocks)
         try:
             writes = self._write_rows(starts, blocks)
             self._write_pending(record, starts)
@@ -568,12 +634,87 @@ class DemoStore:
                 flush_rows(self.path, self.options, writes)
         except OSError as exc:
             with contextlib.suppress(Exception):
-                self._truncate_to_commit()
+                self._truncate_to_commit(keep_copy=False)  # the episode is still in the caller's hands
             raise StoreError(f"saving to {self.path} failed ({exc}); the store keeps its previous episodes") from None
         episodes = [*self._commit["episodes"], record]
         self._write_commit(self._next_commit(episodes, next_serial=serial + 1), changed=len(episodes) - 1)
         self._sync_mirrors()
         return episode_id
+
+    def _record(self, ep: Episode, episode_id: str, starts: Ends, blocks: dict[str, np.ndarray]) -> dict[str, Any]:
+        """The commit record of normalized ``ep`` saved as ``episode_id`` with its rows (``blocks``) at ``starts``."""
+        quality = compute_quality(ep, self.options.quality)
+        created = ep.created_unix_s or time.time()  # 0 = not set: the episode is from now
+        ends: Ends = (starts[0] + ep.n_pairs, starts[1] + ep.n_ticks, starts[2] + ep.n_packets,
+                      starts[3] + int(ep.raw_bytes.shape[0]))
+        return {
+            "id": episode_id, "task": ep.task, "operator": ep.operator, "label": ep.label, "status": ep.status,
+            "success": ep.success, "source": ep.source, "created": iso_utc(created), "created_unix_s": created,
+            "duration_s": ep.duration_s(), "demo_rate_hz": ep.demo_rate_hz,
+            "seed": ep.seed, "quality": quality.to_json(), "ends": list(ends),
+            CRC_KEY: episode_crc32(blocks, starts[3]),
+        }
+
+    def adopt_foreign(self, *, task: str | None = None, schema: Schema | None = None,
+                      demo_rate_hz: float | None = None, operator: str = "") -> list[str]:
+        """Commit the whole episodes another tool appended (``foreign``) as episodes of source
+        ``external``, with their quality figures and checksums; returns their ids.
+
+        ``task`` and ``demo_rate_hz`` default to the store's last episode's; ``schema`` (the state and
+        action fields) is needed only when the store has no episode of its own to take it from.
+        """
+        self._need_writer()
+        found = self.foreign
+        if found is None:
+            raise StoreError(f"{self.path} holds no episodes another tool appended; nothing to take in")
+        last = self._infos[-1] if self._infos else None
+        task = task or (last.task if last else None)
+        if not task:
+            raise ConfigError(f"{self.path} has no episode of its own to take the task from: name it (--task)")
+        current = self.schema
+        if current is not None and schema is not None and schema != current:
+            raise SchemaMismatchError(f"{self.path} holds episodes with state {list(current.state_names)}; "
+                                      f"{task!r} has state {list(schema.state_names)}")
+        schema = current or schema
+        if schema is None:
+            raise ConfigError(f"{self.path} has no episode of its own to take the state and action fields from: "
+                              "name the task (--task) whose fields they are")
+        rate = demo_rate_hz or (last.demo_rate_hz if last else 10.0)
+        arrays = self._zarrays()
+        episodes, filled = read_foreign(self.path, arrays, found, schema, task=task, demo_rate_hz=rate,
+                                        operator=operator, created_unix_s=time.time())
+        missing = [spec.key for spec in ARRAYS if spec.key not in arrays]
+        if missing:
+            # A store the other tool wrote first: the arrays it did not make (trajectory, raw stream) start empty.
+            create_episode_arrays(self.path, schema, self.options, keys=missing)
+            self._arrays = None
+            arrays = self._zarrays()
+        starts = self._ends()
+        serial = int(self._commit["next_serial"])
+        records = []
+        for ep in episodes:
+            record = self._record(ep, f"ep-{serial:05d}", starts, episode_blocks(ep, starts))
+            records.append(record)
+            starts = tuple(record["ends"])  # type: ignore[assignment]
+            serial += 1
+        fields = {"data/t_s": "t_s", "data/lost": "lost"}
+        writes = [(k, found.start, np.concatenate([getattr(ep, fields[k]) for ep in episodes])) for k in filled]
+        try:
+            zsync(append_rows(arrays, writes))
+            if self.options.durable and writes:
+                flush_rows(self.path, self.options, writes)
+        except OSError as exc:
+            raise StoreError(f"taking in the episodes another tool appended failed ({exc}); nothing was taken in, "
+                             "and a later `vrimit demos adopt` finds them again") from None
+        changes: dict[str, Any] = {"next_serial": serial}
+        if current is None:
+            changes["schema"] = schema.to_json()
+        self._write_commit(self._next_commit([*self._commit["episodes"], *records], **changes))
+        self.foreign = None
+        self._sync_mirrors()
+        ids = [str(r["id"]) for r in records]
+        self.notices.append(f"{self.path}: {adoption_details(found, ids, filled)}")
+        return ids
 
     def _write_rows(self, starts: Ends, blocks: dict[str, np.ndarray]) -> list[tuple[str, int, np.ndarray]]:
         arrays = self._zarrays()
@@ -668,18 +809,50 @@ class DemoStore:
             reads = [(s.key, *getattr(info.spans, s.space)) for s in ARRAYS
                      if (with_traj or s.space != "traj") and (with_raw or not s.space.startswith("raw"))]
             arrays = self._zarrays()
+            nonempty = [r for r in reads if r[2] > r[1]]
             try:
-                got = zsync(read_rows(arrays, [r for r in reads if r[2] > r[1]]))
-            except (KeyError, FileNotFoundError, ValueError, IndexError):
-                got = None
+                got = zsync(read_rows(arrays, nonempty))
+            except (RowsUnreadable, KeyError):
+                got = None  # a chunk that does not decode, or a compaction swapped the arrays meanwhile
             if self.writable or read_marker(self.path)["generation"] == generation:
-                if got is None:
+                rec = self._commit["episodes"][info.index]
+                if got is None or mismatched(rec, info, {r[0]: g for r, g in zip(nonempty, got, strict=True)}):
+                    damage, _n = zsync(inspect_episode(arrays, info, rec, [r[0] for r in nonempty]))
+                    if damage:
+                        raise damaged_error(self.path, episode_id, damage)
                     raise StoreCorruptError(f"{self.path}: cannot read the rows of {episode_id}; the store is damaged")
                 schema = self.schema
                 assert schema is not None  # an episode exists, so the schema does
                 return assemble_episode(info, self._commit["episodes"][info.index], schema, self.path, reads, got)
             self._arrays = None
         raise StoreError(f"{self.path} kept being compacted while {episode_id} was read; try again")
+
+    def verify(self, progress: Callable[[int, int], None] | None = None) -> VerifyReport:
+        """Read every chunk of every episode, kept or discarded, and compare its rows with the checksums
+        saved with it (episodes saved before checksums existed: decoding and chunk files only).
+
+        ``progress(done, total)`` follows each episode. Changes nothing; a reader may run it beside a writer.
+        """
+        t0 = time.perf_counter()
+        for _ in range(3):
+            self.refresh()
+            generation = self.generation
+            infos, records = list(self._infos), self._commit["episodes"]
+            arrays = self._zarrays()
+            damaged, by_checksum, decoded = [], 0, 0
+            for done, info in enumerate(infos, 1):
+                rec = records[info.index]
+                by_checksum += rec.get(CRC_KEY) is not None
+                damage, n = zsync(inspect_episode(arrays, info, rec))
+                decoded += n
+                if damage:
+                    damaged.append(DamagedEpisode(info.id, info.index, info.status, tuple(damage)))
+                if progress is not None:
+                    progress(done, len(infos))
+            if self.writable or read_marker(self.path)["generation"] == generation:
+                return VerifyReport(len(infos), by_checksum, decoded, tuple(damaged), time.perf_counter() - t0)
+            self._arrays = None
+        raise StoreError(f"{self.path} kept being compacted while it was verified; try again")
 
     # -- compact and export --------------------------------------------------------------------
     def compact(self) -> CompactReport:
@@ -701,6 +874,9 @@ class DemoStore:
         except OSError as exc:
             fsio.remove_tree(tmp)
             raise StoreError(f"compacting {self.path} failed ({exc}); the store is unchanged") from None
+        except BaseException:
+            fsio.remove_tree(tmp)
+            raise
         new_lock = fsio.DirLock.try_acquire(tmp, wait_s=0.0)
         if new_lock is None:
             raise StoreError(f"cannot lock the new copy {tmp}")
@@ -741,8 +917,12 @@ class DemoStore:
                 raise StoreError(f"{self.path}: no episode matches the selection; nothing exported")
             generation = self.generation
             fsio.remove_tree(tmp)
-            build_copy(self, selected, tmp, generation=0, next_serial=int(self._commit["next_serial"]),
-                       created=iso_utc(time.time()))
+            try:
+                build_copy(self, selected, tmp, generation=0, next_serial=int(self._commit["next_serial"]),
+                           created=iso_utc(time.time()))
+            except BaseException:
+                fsio.remove_tree(tmp)
+                raise
             if self.writable or read_marker(self.path)["generation"] == generation:
                 break
             self._arrays = None

@@ -1,7 +1,7 @@
-"""``vrimit demos``: list, show, label, discard, restore, compact, export, replay and recover demos.
+"""``vrimit demos``: list, show, label, discard, restore, compact, export, replay, recover, verify and adopt demos.
 
-Read-only actions (list, show, replay) take no lock and run beside a recording engine; the
-others take the store's writer lock and say who holds it when they cannot.
+Read-only actions (list, show, replay, verify) take no lock and run beside a recording engine;
+the others take the store's writer lock and say who holds it when they cannot.
 """
 
 from __future__ import annotations
@@ -17,10 +17,11 @@ from pathlib import Path
 from typing import Any
 
 from vrimit_tui.cli.args import float_in, int_in
+from vrimit_tui.store.episode import SOURCES
 from vrimit_tui.store.layout import DEFAULT_STORE_PATH
 
 NAME = "demos"
-HELP = "list, show, label, discard, restore, compact, export or replay recorded demos"
+HELP = "list, show, label, discard, restore, compact, export, replay, verify or adopt recorded demos"
 
 _SUCCESS = ("yes", "no", "unknown")
 
@@ -36,7 +37,7 @@ def _filter_args(parser: argparse.ArgumentParser, status_default: str | None) ->
                         help=f"only kept or discarded episodes (default {status_default or 'all'})")
     parser.add_argument("--label", help="only episodes with exactly this label")
     parser.add_argument("--success", choices=_SUCCESS, help="only successful / failed / unjudged episodes")
-    parser.add_argument("--source", choices=("operator", "synthetic", "augmented"), help="only this source")
+    parser.add_argument("--source", choices=SOURCES, help="only this source")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -102,6 +103,23 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                        description="Commit the complete save a killed writer left, or drop it with --discard.")
     _store_arg(p)
     p.add_argument("--discard", action="store_true", help="drop the unfinished save instead")
+    p.add_argument("--json", action="store_true")
+
+    p = sub.add_parser("verify", help="read every chunk of every episode; list the damaged ones",
+                       description="Read every chunk of every episode, compare its rows with the checksums saved "
+                                   "with it, and list the damaged episodes (exit status 1 if there is one).")
+    _store_arg(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+
+    p = sub.add_parser("adopt", help="take in episodes another tool appended (Diffusion Policy's add_episode)",
+                       description="Commit the whole episodes another tool appended to data/ and "
+                                   "meta/episode_ends as episodes of source external (no trajectory, no raw stream).")
+    _store_arg(p)
+    p.add_argument("--task", help="their task (default: the store's; a store with no episode of its own takes "
+                                  "the state and action fields of this task)")
+    p.add_argument("--demo-rate", type=float_in(0.1, 10_000, "demo rate"), default=None, metavar="HZ",
+                   help="rate of their state-action pairs [Hz] (default: the store's, else 10)")
+    p.add_argument("--operator", default="", help="who recorded them (default: none)")
     p.add_argument("--json", action="store_true")
 
 
@@ -221,8 +239,17 @@ def _mark(args: argparse.Namespace) -> int:
                    for i in args.ids if i not in already]
     done = "discarded" if args.action == "discard" else "restored"
     lines = [f"{i} was already {target}" if i in already else f"{done} {i}" for i in args.ids]
-    _emit(args, {done: changed, f"already_{target}": already}, "\n".join(lines))
+    out: dict[str, Any] = {done: changed, f"already_{target}": already}
+    if args.action == "discard":
+        out["note"] = _DISCARD_NOTE
+        lines.append(f"note: {_DISCARD_NOTE}")
+    _emit(args, out, "\n".join(lines))
     return 0
+
+
+_DISCARD_NOTE = ("vrimit leaves discarded episodes out, but their rows stay in data/ until `vrimit demos compact`: "
+                 "a plain zarr reader (Diffusion Policy's ReplayBuffer) still sees them. To hand a training set to "
+                 "another tool, `vrimit demos export` it (kept episodes only)")
 
 
 def _compact(args: argparse.Namespace) -> int:
@@ -315,8 +342,61 @@ def _recover(args: argparse.Namespace) -> int:
     return 0
 
 
+def _verify(args: argparse.Namespace) -> int:
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn
+
+    from vrimit_tui.store.store import DemoStore
+
+    with DemoStore.open(args.store) as store:
+        _notices(store)
+        with Progress(TextColumn("verify"), BarColumn(), MofNCompleteColumn(), console=Console(stderr=True),
+                      transient=True) as progress:
+            bar = progress.add_task("verify", total=None)
+            report = store.verify(lambda done, total: progress.update(bar, completed=done, total=total))
+    if args.json:
+        print(json.dumps({"store": str(args.store), **report.to_json()}))
+    else:
+        for episode in report.damaged:
+            for damage in episode.damage:
+                print(f"{episode.id}  {episode.status:<9}  {damage.describe()}")
+        checked = (f"{report.by_checksum} against the checksums saved with them, "
+                   f"{report.episodes - report.by_checksum} (saved before checksums) by decoding only")
+        print(f"{len(report.damaged)} of {report.episodes} episodes damaged; every chunk read ({checked}; "
+              f"{report.bytes_decoded / 1e6:.1f} MB in {report.wall_s:.2f} s)")
+        if report.damaged:
+            ids = " ".join(e.id for e in report.damaged if e.status == "kept")
+            if ids:
+                print(f"leave them out of training and export with `vrimit demos discard --store {args.store} {ids}`"
+                      "; `vrimit train --skip-damaged` skips them without discarding")
+    return 1 if report.damaged else 0
+
+
+def _adopt(args: argparse.Namespace) -> int:
+    from vrimit_tui.store.commit import Schema
+    from vrimit_tui.store.store import DemoStore
+
+    with DemoStore.open(args.store, writable=True, foreign="keep") as store:
+        found = store.foreign
+        if found is None:
+            _notices(store)
+            _emit(args, {"adopted": [], "found": None}, "no episodes another tool appended: nothing to take in")
+            return 0
+        schema = None
+        if store.schema is None and args.task is not None:
+            from vrimit_tui.tasks.registry import make_task
+
+            task = make_task(args.task)
+            schema = Schema(tuple(task.state_names), tuple(task.action_names))
+        ids = store.adopt_foreign(task=args.task, schema=schema, demo_rate_hz=args.demo_rate, operator=args.operator)
+        _notices(store)
+    _emit(args, {"adopted": ids, "found": found.to_json()}, f"took in {len(ids)} episode(s): {', '.join(ids)}")
+    return 0
+
+
 _ACTIONS = {"list": _list, "show": _show, "label": _label, "discard": _mark, "restore": _mark,
-            "compact": _compact, "export": _export, "replay": _replay, "recover": _recover}
+            "compact": _compact, "export": _export, "replay": _replay, "recover": _recover, "verify": _verify,
+            "adopt": _adopt}
 
 
 def run(args: argparse.Namespace) -> int:
