@@ -176,6 +176,8 @@ class AugmentJobConfig:
     augment: AugmentConfig = field(default_factory=AugmentConfig)
     checkpoint_every: int = 500
     replace: bool = False
+    skip_damaged: bool = False
+    """Leave out demos that do not read back as saved (``vrimit demos verify``) instead of refusing."""
 
     def __post_init__(self) -> None:
         if Path(self.out).resolve() == Path(self.store).resolve():
@@ -210,7 +212,7 @@ class AugmentJob:
             self.epochs = max(int(ckpt.payload["epochs"]) if epochs is None else epochs, self.bc.epoch)
         else:
             self.demos = load_demos(config.store, config.task, demos=config.demos,
-                                    include_failed=config.include_failed)
+                                    include_failed=config.include_failed, skip_damaged=config.skip_damaged)
             self.bc, self.ibc = train_stage1(
                 self.demos.states, self.demos.actions, self.demos.state_names, self.demos.action_names,
                 config.train, bounds_for(self.demos.state_names), bounds_for(self.demos.action_names),
@@ -256,5 +258,6 @@ class AugmentJob:
         return {
             "task": self.config.task, "demo_store": self.demos.store, "augmented_store": str(self.config.out),
             "stage1_checkpoint": str(self.config.checkpoint), "stage1_epochs": self.bc.epoch,
-            "demos": len(self.demos.episode_ids), "augmented_episode_ids": ids, **result.report,
+            "demos": len(self.demos.episode_ids), "augmented_episode_ids": ids,
+            "skipped_damaged": list(self.demos.skipped_damaged), **result.report,
         }

@@ -3,7 +3,9 @@
 Augmented pairs live in a store of their own (``source = augmented``), one episode per demo it was
 drawn from, whose label names that demo (``from ep-00003``); training on demos + augmentation
 takes only the augmented episodes whose source demo is among the demos in use, so a sweep over
-the number of demos never leaks pairs of a demo it left out.
+the number of demos never leaks pairs of a demo it left out. A damaged episode (a chunk that does
+not read back as saved) stops loading with a message naming it, unless ``skip_damaged`` leaves it
+out (``left_out["damaged"]``).
 """
 
 from __future__ import annotations
@@ -44,6 +46,11 @@ class DemoSet:
     """Episodes of the task not taken, by reason (``failed``, ``discarded``, ``beyond_demos``: past ``demos``)."""
 
     @property
+    def skipped_damaged(self) -> tuple[str, ...]:
+        """Damaged episodes left out (``skip_damaged``)."""
+        return self.left_out.get("damaged", ())
+
+    @property
     def n_pairs(self) -> int:
         return int(self.states.shape[0])
 
@@ -71,30 +78,50 @@ def bounds_for(names: tuple[str, ...]) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def _read(store, infos, what: str) -> DemoSet:
+def _read(store, infos, what: str, *, skip_damaged: bool | None = False, want: int | None = None) -> DemoSet:
+    """The pairs of ``infos`` (the first ``want`` readable ones when given), in order. ``skip_damaged``
+    None: these exact episodes are needed (a resumed run), so none may be skipped."""
+    from vrimit_tui.store.errors import EpisodeDamagedError
+
     if not infos:
         raise DataError(f"{store.path} holds no {what}")
     schema = store.schema
-    states, actions, index, t_s = [], [], [], []
-    for k, info in enumerate(infos):
-        ep = store.get_episode(info.id, with_traj=False, with_raw=False)
+    used, skipped, states, actions, index, t_s = [], [], [], [], [], []
+    for info in infos:
+        if want is not None and len(used) == want:
+            break
+        try:
+            ep = store.get_episode(info.id, with_traj=False, with_raw=False)
+        except EpisodeDamagedError as exc:
+            if not skip_damaged:
+                hint = "" if skip_damaged is None else "; or leave damaged episodes out with --skip-damaged"
+                raise EpisodeDamagedError(exc.message + hint, episode_id=exc.episode_id, array=exc.array) from None
+            skipped.append(info.id)
+            continue
         states.append(ep.state.astype(np.float64))
         actions.append(ep.action.astype(np.float64))
-        index.append(np.full(ep.n_pairs, k, dtype=np.int64))
+        index.append(np.full(ep.n_pairs, len(used), dtype=np.int64))
         t_s.append(ep.t_s.astype(np.float64))
+        used.append(info)
+    if not used or (want is not None and len(used) < want):
+        have = f"{len(used)} readable" if used else "none readable"
+        raise DataError(f"{store.path}: of its {what}, {have} ({len(skipped)} damaged and left out: "
+                        f"{', '.join(skipped)}){f', {want} were asked for' if want is not None else ''}")
     return DemoSet(
-        str(Path(store.path).resolve()), infos[0].task, tuple(i.id for i in infos),
+        str(Path(store.path).resolve()), infos[0].task, tuple(i.id for i in used),
         tuple(schema.state_names), tuple(schema.action_names),
         np.vstack(states), np.vstack(actions), np.concatenate(index), np.concatenate(t_s),
+        {"damaged": tuple(skipped)} if skipped else {},
     )
 
 
 def load_demos(store_path: str | Path, task: str, *, demos: int | None = None, include_failed: bool = False,
-               ids: tuple[str, ...] | None = None) -> DemoSet:
+               ids: tuple[str, ...] | None = None, skip_damaged: bool = False) -> DemoSet:
     """The kept human or scripted demos of ``task`` (never augmented ones), in store order.
 
-    ``demos`` takes the first that many; demos known to have failed their task are left out unless
-    ``include_failed``; ``ids`` (from a checkpoint) names exactly the episodes to take.
+    ``demos`` takes the first that many (readable ones, with ``skip_damaged``); demos known to have
+    failed their task are left out unless ``include_failed``; ``ids`` (from a checkpoint) names
+    exactly the episodes to take, so none of them is ever skipped.
     """
     from vrimit_tui.store.store import DemoStore
 
@@ -104,18 +131,19 @@ def load_demos(store_path: str | Path, task: str, *, demos: int | None = None, i
         if ids is not None:
             infos = [store.info(i) for i in ids]
             _check_demo_seeds(store_path, infos)
-            return _read(store, infos, f"kept {task!r} demos")
+            return _read(store, infos, f"kept {task!r} demos", skip_damaged=None)
         every = [i for i in store.episodes(task=task) if i.source != "augmented"]
         kept = [i for i in every if i.status == "kept"]
         infos = [i for i in kept if include_failed or i.success is not False]
         if demos is not None and len(infos) < demos:
             raise DataError(f"{store_path} holds {len(infos)} usable {task!r} demos, {demos} were asked for")
-        left_out = {"failed": tuple(i.id for i in kept if not include_failed and i.success is False),
-                    "discarded": tuple(i.id for i in every if i.status != "kept"),
-                    "beyond_demos": tuple(i.id for i in infos[demos:]) if demos is not None else ()}
-        infos = infos[:demos]
-        _check_demo_seeds(store_path, infos)
-        taken = _read(store, infos, f"kept {task!r} demos")
+        taken = _read(store, infos, f"kept {task!r} demos", skip_damaged=skip_damaged, want=demos)
+    used, damaged = set(taken.episode_ids), set(taken.skipped_damaged)
+    _check_demo_seeds(store_path, [i for i in infos if i.id in used])
+    left_out = {"failed": tuple(i.id for i in kept if not include_failed and i.success is False),
+                "discarded": tuple(i.id for i in every if i.status != "kept"),
+                "damaged": taken.skipped_damaged,
+                "beyond_demos": tuple(i.id for i in infos if i.id not in used and i.id not in damaged)}
     return replace(taken, left_out={reason: ids for reason, ids in left_out.items() if ids})
 
 
@@ -129,7 +157,8 @@ def _check_demo_seeds(store_path: str | Path, infos: list) -> None:
                         f"evaluation or held-out seed range (>= {EVAL_SEED_BASE}); discard those demos before training")
 
 
-def load_augmented(store_path: str | Path, task: str, demo_ids: tuple[str, ...]) -> DemoSet:
+def load_augmented(store_path: str | Path, task: str, demo_ids: tuple[str, ...], *,
+                   skip_damaged: bool = False) -> DemoSet:
     """The kept augmented pairs of ``task`` drawn from the demos ``demo_ids``."""
     from vrimit_tui.store.store import DemoStore
 
@@ -137,7 +166,8 @@ def load_augmented(store_path: str | Path, task: str, demo_ids: tuple[str, ...])
     with DemoStore.open(store_path) as store:
         infos = [i for i in store.episodes(task=task, status="kept", source="augmented")
                  if i.label.removeprefix(AUGMENTED_LABEL_PREFIX) in wanted]
-        return _read(store, infos, f"augmented {task!r} pairs drawn from the {len(wanted)} demos in use")
+        return _read(store, infos, f"augmented {task!r} pairs drawn from the {len(wanted)} demos in use",
+                     skip_damaged=skip_damaged)
 
 
 def combine(demos: DemoSet, augmented: DemoSet | None) -> tuple[np.ndarray, np.ndarray]:

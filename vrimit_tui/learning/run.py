@@ -47,6 +47,8 @@ class RunConfig:
     demos: int | None = None
     """Use the first this many kept demos (None: all)."""
     include_failed: bool = False
+    skip_damaged: bool = False
+    """Leave out episodes that do not read back as saved (``vrimit demos verify``) instead of refusing."""
     eval_every: int = 500
     """Evaluate every this many epochs (0: never)."""
     eval_episodes: int = 100
@@ -96,8 +98,10 @@ class TrainRun:
 
     def _start(self) -> None:
         c = self.config
-        self.demos = load_demos(c.store, c.task, demos=c.demos, include_failed=c.include_failed)
-        self.augmented = load_augmented(c.augmented, c.task, self.demos.episode_ids) if c.augmented else None
+        self.demos = load_demos(c.store, c.task, demos=c.demos, include_failed=c.include_failed,
+                                skip_damaged=c.skip_damaged)
+        self.augmented = load_augmented(c.augmented, c.task, self.demos.episode_ids,
+                                        skip_damaged=c.skip_damaged) if c.augmented else None
         states, actions = combine(self.demos, self.augmented)
         self.trainer = ModelTrainer.create("bc", states, actions, self.demos.state_names, self.demos.action_names,
                                            c.train, *bounds_for(self.demos.action_names),
@@ -106,10 +110,14 @@ class TrainRun:
         self._describe()
 
     def data(self) -> dict[str, Any]:
-        """What the run trains on: the demos and pairs taken, and the episodes left out by reason."""
+        """What the run trains on: the demos and pairs taken, and the episodes left out by reason (damaged
+        augmented episodes, ``skip_damaged``, as ``damaged_augmented``)."""
+        left_out = {reason: list(ids) for reason, ids in self.demos.left_out.items()}
+        if self.augmented is not None and self.augmented.skipped_damaged:
+            left_out["damaged_augmented"] = list(self.augmented.skipped_damaged)
         return {"store": self.demos.store, "demos": len(self.demos.episode_ids),
                 "demo_pairs": self.demos.n_pairs, "demo_ids": list(self.demos.episode_ids),
-                "left_out": {reason: list(ids) for reason, ids in self.demos.left_out.items()},
+                "left_out": left_out,
                 "augmented": self.augmented.store if self.augmented else None,
                 "augmented_pairs": self.augmented.n_pairs if self.augmented else 0}
 
@@ -134,7 +142,8 @@ class TrainRun:
         self.augmented = None
         if src.get("augmented"):
             aug = src["augmented"]
-            self.augmented = load_augmented(aug["store"], c.task, self.demos.episode_ids)
+            self.augmented = load_augmented(aug["store"], c.task, self.demos.episode_ids,
+                                            skip_damaged=c.skip_damaged)
             if self.augmented.episode_ids != tuple(aug["episode_ids"]):
                 raise CheckpointError(f"the augmented store {aug['store']} changed since this run began")
         states, actions = combine(self.demos, self.augmented)

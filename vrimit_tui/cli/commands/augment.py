@@ -8,10 +8,17 @@ import sys
 from pathlib import Path
 
 from vrimit_tui.cli.args import float_in, int_in
-from vrimit_tui.cli.commands.train import add_training_arguments, training_config
+from vrimit_tui.cli.commands.train import add_skip_damaged_argument, add_training_arguments, training_config
 
 NAME = "augment"
 HELP = "train BC and IBC on the demos of a task, then draw new state-action pairs into an augmented store"
+
+
+def note_skipped(skipped: list[str]) -> None:
+    """Say on stderr how many damaged demos were left out, and which."""
+    if skipped:
+        print(f"vrimit: note: skipped {len(skipped)} damaged episode(s): {', '.join(skipped)} "
+              "(`vrimit demos verify` says what is wrong with them)", file=sys.stderr)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -29,6 +36,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--demos", type=int_in(1, 1_000_000, "demos"), default=None,
                         help="use the first N kept demos (default: all)")
     parser.add_argument("--include-failed", action="store_true", help="also use demos marked failed")
+    add_skip_damaged_argument(parser)
     add_training_arguments(parser, epochs_default=10_000, epochs_help="; with --resume: the stage-1 run's own")
     parser.add_argument("--checkpoint-every", type=int_in(1, 10_000_000, "checkpoint every"), default=500,
                         metavar="K", help="write the stage-1 checkpoint every K epochs (500)")
@@ -51,9 +59,10 @@ def run(args: argparse.Namespace) -> int:
         store=args.store, task=args.task, out=out, checkpoint=checkpoint, demos=args.demos,
         include_failed=args.include_failed, train=training_config(args),
         augment=AugmentConfig(per_state=args.per_state, std_scale=args.std_scale, seed=args.seed),
-        checkpoint_every=args.checkpoint_every, replace=args.replace,
+        checkpoint_every=args.checkpoint_every, replace=args.replace, skip_damaged=args.skip_damaged,
     )
     job = AugmentJob(config, resume=args.resume, epochs=args.epochs)
+    note_skipped(list(job.demos.skipped_damaged))
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                TextColumn("BC {task.fields[bc]}  IBC {task.fields[ibc]}"), TimeElapsedColumn())
     with Progress(*columns, console=Console(stderr=True)) as progress, deferred_interrupt() as stop:

@@ -48,6 +48,13 @@ def add_training_arguments(parser: argparse.ArgumentParser, epochs_default: int,
     parser.add_argument("--threads", type=int_in(1, 64, "threads"), default=1, help="torch threads (1)")
 
 
+def add_skip_damaged_argument(parser: argparse.ArgumentParser) -> None:
+    """``--skip-damaged``, which ``train`` and ``augment`` share."""
+    parser.add_argument("--skip-damaged", action="store_true",
+                        help="leave out episodes that do not read back as saved (see `vrimit demos verify`) "
+                             "instead of refusing to start")
+
+
 _OVERRIDES = {"batch_size": "batch_size", "lr": "lr", "hidden": "hidden", "members": "members",
               "parametrisation": "parametrisation", "features": "features", "state_noise": "state_noise_rad",
               "chunk": "chunk", "chunk_exec": "chunk_exec", "gripper": "gripper"}
@@ -73,6 +80,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--demos", type=int_in(1, 1_000_000, "demos"), default=None,
                         help="use the first N kept demos (default: all)")
     parser.add_argument("--include-failed", action="store_true", help="also train on demos marked failed")
+    add_skip_damaged_argument(parser)
     add_training_arguments(parser, epochs_default=10_000, epochs_help="; with --resume: the run's own; "
                                                                       "to evaluate without training: vrimit eval")
     parser.add_argument("--eval-every", type=int_in(0, 10_000_000, "eval every"), default=500, metavar="K",
@@ -114,7 +122,8 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or runs_root() / f"train-{args.task}-{time.strftime('%Y%m%d-%H%M%S')}"
     config = RunConfig(
         store=args.store, task=args.task, out=out, augmented=args.augmented, demos=args.demos,
-        include_failed=args.include_failed, eval_every=args.eval_every, eval_episodes=args.episodes,
+        include_failed=args.include_failed, skip_damaged=args.skip_damaged, eval_every=args.eval_every,
+        eval_episodes=args.episodes,
         eval_seed=args.eval_seed, test_episodes=args.test_episodes, workers=args.workers or default_workers(),
         checkpoint_every=args.checkpoint_every, train=training_config(args),
     )
@@ -169,7 +178,8 @@ def describe_data(data: dict, resumed: bool = False) -> str:
     if data["augmented"]:
         text += f"; + {data['augmented_pairs']} augmented pairs of {data['augmented']}"
     reasons = {"failed": "failed (--include-failed takes them)", "discarded": "discarded",
-               "beyond_demos": "beyond --demos"}
+               "beyond_demos": "beyond --demos", "damaged": "damaged, skipped (--skip-damaged)",
+               "damaged_augmented": "damaged augmented, skipped (--skip-damaged)"}
     left = [f"{len(ids)} {reasons.get(reason, reason)} ({_ids(ids)})" for reason, ids in data["left_out"].items()]
     return text + ("; left out: " + "; ".join(left) if left else "; nothing left out")
 
