@@ -100,11 +100,31 @@ class ResultError(ValueError):
     """A result file is malformed; ``scan`` turns it into a ``Problem``."""
 
 
+_GARBLED = (KeyError, TypeError, ValueError, AttributeError, IndexError, OverflowError)
+"""What reading values out of a parsed JSON document of the wrong shape raises."""
+
+
+def _parse(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except RecursionError:  # nested deeper than the parser goes
+        raise ValueError("nested too deeply") from None
+
+
 def _read_json(path: Path) -> Any:
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        return _parse(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:  # JSONDecodeError and UnicodeDecodeError are ValueErrors
         raise ResultError(f"{path.name}: {exc}") from None
+
+
+def _curve(label: str, x_name: str, x: Any, success: Any, low: Any = (), high: Any = ()) -> Curve:
+    """A Curve from JSON values, its series of equal lengths (ResultError otherwise)."""
+    curve = Curve(label, x_name, tuple(int(v) for v in x), tuple(float(v) for v in success),
+                  tuple(float(v) for v in low), tuple(float(v) for v in high))
+    if len(curve.x) != len(curve.success) or any(len(b) not in (0, len(curve.x)) for b in (curve.low, curve.high)):
+        raise ResultError(f"{label}: its series differ in length")
+    return curve
 
 
 def read_metrics(folder: Path) -> tuple[list[dict[str, Any]], dict[str, Any] | None]:
@@ -122,12 +142,12 @@ def read_metrics(folder: Path) -> tuple[list[dict[str, Any]], dict[str, Any] | N
     test: dict[str, Any] | None = None
     for number, line in enumerate(lines, 1):
         try:
-            record = json.loads(line)
+            record = _parse(line)
             if record.get("event") == "eval":
                 by_epoch[int(record["epoch"])] = record
             elif record.get("event") == "test":
                 test = record
-        except (json.JSONDecodeError, KeyError, TypeError, ValueError, AttributeError):
+        except _GARBLED:
             if number != len(lines):
                 raise ResultError(f"{METRICS_JSONL} line {number} is not a metrics record") from None
     return [by_epoch[e] for e in sorted(by_epoch)], test
@@ -142,20 +162,21 @@ def load_fig4(folder: Path) -> Result:
         for n, conditions in summary.items():
             for cond, s in conditions.items():
                 label = f"{FIG4_LABELS.get(cond, cond)}, {n} demos"
-                success = tuple(float(v) for v in s["mean_success"])
                 if cond == "bc_equal_steps":
-                    curves.append(Curve(label, "gradient steps", tuple(int(v) for v in s["steps"]), success))
+                    curves.append(_curve(label, "gradient steps", s["steps"], s["mean_success"]))
                 else:
-                    curves.append(Curve(label, "epoch", tuple(int(v) for v in s["epochs"]), success))
+                    curves.append(_curve(label, "epoch", s["epochs"], s["mean_success"]))
                 if cond == "bc_aug" and "bc_equal_steps" in conditions:
-                    curves.append(Curve(label, "gradient steps", tuple(int(v) for v in s["steps"]), success))
+                    curves.append(_curve(label, "gradient steps", s["steps"], s["mean_success"]))
         facts = {"demos": list(config["demos"]), "seeds": list(config["seeds"]), "epochs": config["epochs"],
                  "episodes": config["episodes"], "per_state": config["per_state"]}
         if data.get("complete") is False:
             facts["cells_done"] = f"{data['cells_done']}/{data['cells_planned']}"
         threshold = float(config.get("threshold", 0.9))
         task = str(config["task"])
-    except (KeyError, TypeError, ValueError, AttributeError) as exc:
+    except ResultError as exc:
+        raise ResultError(f"{FIG4_JSON}: {exc}") from None
+    except _GARBLED as exc:
         raise ResultError(f"{FIG4_JSON} lacks or garbles {exc}") from None
     png = folder / FIG4_PNG
     return Result("fig4", folder.name, folder, task, f"Figure 4 on {task}", tuple(curves),
@@ -165,21 +186,25 @@ def load_fig4(folder: Path) -> Result:
 def load_train(folder: Path) -> Result:
     """The evaluation curve of a ``vrimit train`` folder (one run, with Wilson bounds)."""
     meta = _read_json(folder / RUN_JSON) if (folder / RUN_JSON).exists() else {}
+    if not isinstance(meta, dict):
+        raise ResultError(f"{RUN_JSON} is not a JSON object")
     evals, test = read_metrics(folder)
     try:
-        curve = Curve("success", "epoch", tuple(int(e["epoch"]) for e in evals),
-                      tuple(float(e["success_rate"]) for e in evals),
-                      tuple(float(e["wilson_95"][0]) for e in evals), tuple(float(e["wilson_95"][1]) for e in evals))
+        curve = _curve("success", "epoch", [e["epoch"] for e in evals], [e["success_rate"] for e in evals],
+                       [e["wilson_95"][0] for e in evals], [e["wilson_95"][1] for e in evals])
         held_out = None if test is None else {
             "epoch": int(test["epoch"]), "success_rate": float(test["success_rate"]),
             "episodes": int(test["episodes"]), "wilson_95": list(test["wilson_95"])}
-    except (KeyError, TypeError, ValueError, IndexError) as exc:
+    except _GARBLED as exc:
         raise ResultError(f"{METRICS_JSONL} holds an evaluation without {exc}") from None
-    task = meta.get("task") if isinstance(meta, dict) else None
+    task = meta.get("task") if isinstance(meta.get("task"), str) else None
     facts = {k: meta[k] for k in ("demos", "demo_pairs", "augmented_pairs", "episodes") if k in meta}
-    train = meta.get("train") if isinstance(meta, dict) else None
+    train = meta.get("train")
     if isinstance(train, dict):
-        facts["model"] = _describe_training(train)
+        try:
+            facts["model"] = _describe_training(train)
+        except _GARBLED as exc:
+            raise ResultError(f"{RUN_JSON} garbles its training settings ({exc})") from None
     if held_out is not None:
         facts["held_out_test"] = held_out
     return Result("train", folder.name, folder, task, f"vrimit train on {task or 'an unknown task'}", (curve,),
@@ -226,6 +251,9 @@ def scan(roots: Iterable[Path]) -> tuple[list[Result], list[Problem]]:
                 problems.append(Problem(folder, str(exc)))
                 continue
             if result is not None:
-                found.append((folder.stat().st_mtime, result))
+                try:
+                    found.append((folder.stat().st_mtime, result))
+                except OSError:
+                    continue  # removed meanwhile
     found.sort(key=lambda item: (-item[0], item[1].name))
     return [r for _, r in found], problems
