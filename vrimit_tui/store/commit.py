@@ -23,8 +23,7 @@ Ends = tuple[int, int, int, int]
 ZERO_ENDS: Ends = (0, 0, 0, 0)
 SPACE_INDEX: dict[str, int] = {s: i for i, s in enumerate(SPACES)}
 CRC_KEY = "crc32"
-"""An episode record's checksums: array key → CRC-32 of the episode's rows (see ``integrity``)."""
-_ARRAY_KEYS = frozenset(s.key for s in ARRAYS)
+"""An episode record's checksums: the CRC-32 of its rows in each array of ``ARRAYS`` (see ``integrity``)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,13 +118,13 @@ def _valid_schema(schema: Any) -> bool:
                for n, least in zip(names, (1, 2), strict=True))
 
 
-def parse_crc32(value: Any) -> dict[str, int] | None:
+def parse_crc32(value: Any) -> list[int] | None:
     """The checksums of a record's ``crc32`` entry (None when it has none); ValueError if malformed."""
     if value is None:
         return None
-    if not isinstance(value, dict) or not all(
-            k in _ARRAY_KEYS and type(v) is int and 0 <= v < 1 << 32 for k, v in value.items()):
-        raise ValueError("crc32 must map array keys to 32-bit checksums")
+    if not isinstance(value, list) or len(value) != len(ARRAYS) or not all(
+            type(v) is int and 0 <= v < 1 << 32 for v in value):
+        raise ValueError(f"crc32 must list {len(ARRAYS)} 32-bit checksums")
     return value
 
 

@@ -1,8 +1,8 @@
 """Per-episode checksums, and finding out exactly what is wrong with an episode that does not read back.
 
 A save writes into the episode's commit record the CRC-32 of the rows it added to each array
-(``crc32``: array key → checksum, arrays without rows left out), computed from the rows as
-written. A store on a real disk goes wrong in three ways: a chunk no longer decodes (emptied,
+(``crc32``: one per array of ``layout.ARRAYS``, in that order; 0 for no rows), computed from the
+rows as written. A store on a real disk goes wrong in three ways: a chunk no longer decodes (emptied,
 truncated, a damaged header), a chunk file is gone (zarr reads it back as fill values without a
 word), or a chunk decodes into other values (a flipped byte in the compressed stream). Decoding
 catches the first; the checksum the other two. Stores saved before checksums existed are checked
@@ -41,14 +41,20 @@ def rows_crc32(key: str, rows: np.ndarray, raw_bytes_start: int) -> int:
     return zlib.crc32(arr)
 
 
-def episode_crc32(blocks: Mapping[str, np.ndarray], raw_bytes_start: int) -> dict[str, int]:
+def episode_crc32(blocks: Mapping[str, np.ndarray], raw_bytes_start: int) -> list[int]:
     """The ``crc32`` entry of a record, from the rows the episode adds to each array."""
-    return {k: rows_crc32(k, v, raw_bytes_start) for k, v in blocks.items() if len(v)}
+    return [rows_crc32(s.key, blocks[s.key], raw_bytes_start) if len(blocks[s.key]) else 0 for s in ARRAYS]
+
+
+def record_crc32(rec: Mapping[str, Any]) -> dict[str, int]:
+    """A record's checksums by array key; empty for a record saved before checksums existed."""
+    crcs = rec.get(CRC_KEY)
+    return {} if crcs is None else {s.key: c for s, c in zip(ARRAYS, crcs, strict=True)}
 
 
 def mismatched(rec: Mapping[str, Any], info: EpisodeInfo, got: Mapping[str, np.ndarray]) -> list[str]:
     """Keys of ``got`` (one episode's rows) whose checksum differs from the record's."""
-    crcs = rec.get(CRC_KEY) or {}
+    crcs = record_crc32(rec)
     start = info.spans.raw_bytes[0]
     return [k for k, rows in got.items() if k in crcs and rows_crc32(k, rows, start) != crcs[k]]
 
@@ -131,7 +137,7 @@ async def _inspect_rows(arr: AsyncArray, key: str, a: int, b: int, crc: int | No
 async def inspect_episode(arrays: Mapping[str, AsyncArray], info: EpisodeInfo, rec: Mapping[str, Any],
                           keys: Sequence[str] | None = None) -> tuple[list[Damage], int]:
     """Read every chunk of one episode (the arrays ``keys``, default all); its damage and the bytes decoded."""
-    crcs = rec.get(CRC_KEY) or {}
+    crcs = record_crc32(rec)
     jobs, damage = [], []
     for spec in ARRAYS:
         a, b = getattr(info.spans, spec.space)

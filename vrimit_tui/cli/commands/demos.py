@@ -360,8 +360,9 @@ def _verify(args: argparse.Namespace) -> int:
         for episode in report.damaged:
             for damage in episode.damage:
                 print(f"{episode.id}  {episode.status:<9}  {damage.describe()}")
-        checked = (f"{report.by_checksum} against the checksums saved with them, "
-                   f"{report.episodes - report.by_checksum} (saved before checksums) by decoding only")
+        old = report.episodes - report.by_checksum
+        checked = f"{report.by_checksum} compared with the checksums saved with them" + (
+            f", {old} saved before checksums by decoding only" if old else "")
         print(f"{len(report.damaged)} of {report.episodes} episodes damaged; every chunk read ({checked}; "
               f"{report.bytes_decoded / 1e6:.1f} MB in {report.wall_s:.2f} s)")
         if report.damaged:
