@@ -249,7 +249,8 @@ def _mark(args: argparse.Namespace) -> int:
 
 _DISCARD_NOTE = ("vrimit leaves discarded episodes out, but their rows stay in data/ until `vrimit demos compact`: "
                  "a plain zarr reader (Diffusion Policy's ReplayBuffer) still sees them. To hand a training set to "
-                 "another tool, `vrimit demos export` it (kept episodes only)")
+                 "another tool, `vrimit demos export` it (kept episodes only; --format lerobot|robomimic for "
+                 "those tools)")
 
 
 def _compact(args: argparse.Namespace) -> int:
