@@ -204,3 +204,52 @@ def test_a_torn_chunk_is_never_handed_to_blosc(damaged: tuple[Path, dict[str, se
         for _ in range(20):  # decoding a torn chunk fails only most of the time
             with pytest.raises(RowsUnreadable, match=words):
                 zsync(read_rows(arrays, [(key, *rows)]))
+
+
+def reached(path: Path, key: str, chunk: int, before: bytes, after: bytes | None, kind: str) -> set[str]:
+    """The episodes whose rows of ``key`` a damaged chunk changes, judged by decoding it with numcodecs: a
+    chunk that is gone reads as zeros, a torn one (emptied, truncated) or one that no longer decodes
+    reaches every episode with rows in it."""
+    spec = next(s for s in ARRAYS if s.key == key)
+    c = OPTIONS.chunk_rows(spec.space)
+    plain = np.frombuffer(numcodecs.Blosc().decode(before), np.dtype(spec.dtype)).reshape(c, -1)
+    rows = set(range(chunk * c, (chunk + 1) * c))
+    if kind == "removed" or "flipped" in kind:
+        try:
+            got = np.zeros_like(plain) if after is None else \
+                np.frombuffer(numcodecs.Blosc().decode(after), plain.dtype).reshape(plain.shape)
+            rows = set((np.flatnonzero((plain != got).any(axis=1)) + chunk * c).tolist())
+        except (RuntimeError, ValueError):
+            pass
+    with DemoStore.open(path) as store:
+        return {i.id for i in store.episodes() if any(getattr(i.spans, spec.space)[0] <= r
+                                                      < getattr(i.spans, spec.space)[1] for r in rows)}
+
+
+def test_every_array_and_every_kind_of_damage_is_found_exactly(pristine: Path, tmp_path: Path) -> None:
+    """12 arrays x 5 kinds of damage to a chunk: verify names exactly the episodes it reaches, and the array."""
+    path = tmp_path / "demos.zarr"
+    shutil.copytree(pristine, path)
+    cases, chunk = 0, 1
+    for spec in ARRAYS:
+        file = next((path / spec.key).glob(f"{chunk}*"))
+        before = file.read_bytes()
+        for kind in ("emptied", "truncated", "flipped", "header flipped", "removed"):
+            after: bytes | None = None
+            if kind == "removed":
+                file.unlink()
+            else:
+                after = {"emptied": b"", "truncated": before[: len(before) // 2]}.get(kind)
+                if after is None:
+                    bad = bytearray(before)
+                    bad[3 if kind == "header flipped" else len(bad) // 2] ^= 0x5A
+                    after = bytes(bad)
+                file.write_bytes(after)
+            with DemoStore.open(path) as store:  # verify changes nothing: the chunk is put back after each case
+                report = store.verify()
+            file.write_bytes(before)
+            expected = reached(path, spec.key, chunk, before, after, kind)
+            assert {e.id for e in report.damaged} == expected, (spec.key, kind)
+            assert {d.array for e in report.damaged for d in e.damage} <= {spec.key}, (spec.key, kind)
+            cases += bool(expected)
+    assert cases >= 50, "most kinds of damage reach some episode"
