@@ -149,3 +149,23 @@ def test_an_empty_store_another_tool_wrote_first(tmp_path: Path, capsys: pytest.
     add_episode(other, {k: v.astype(np.float64) for k, v in foreign_rows(5, 5).items()})
     code, _, err = vrimit(capsys, "demos", "adopt", "--store", str(other), "--task", "reach")
     assert code == 1 and "data/state holds float64 rows" in err
+
+
+def test_ends_that_are_not_whole_episodes_are_refused_even_by_adopt(tmp_path: Path,
+                                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "demos.zarr"
+    with DemoStore.create(path) as store:
+        store.append_episode(make_episode(1))
+        store.append_episode(make_episode(2))
+    add_episode(path, {"action": foreign_rows(5, 1)["action"]})  # no state: not an episode vrimit can hold
+    before = tree_digest(path)
+    for argv in (("label", "--store", str(path), "ep-00001", "x"), ("adopt", "--store", str(path))):
+        code, _, err = vrimit(capsys, "demos", *argv)
+        assert code == 1 and "Nothing was changed" in err and \
+            "cannot take it in: data/state holds 24 rows, short of the 29 they end at" in err
+    assert tree_digest(path) == before
+
+    ends = zarr.open_group(str(path), mode="a")["meta/episode_ends"]
+    ends[0] = 10  # the other tool rewrote rows vrimit saved
+    code, _, err = vrimit(capsys, "demos", "adopt", "--store", str(path))
+    assert code == 1 and "disagree with the episodes vrimit saved" in err

@@ -134,9 +134,6 @@ def read_foreign(path: Path, arrays: dict[str, AsyncArray], found: ForeignEpisod
                  demo_rate_hz: float, operator: str, created_unix_s: float) -> tuple[list[Episode], list[str]]:
     """The foreign episodes as normalized ``Episode``s of source ``external``, and the optional arrays
     (``t_s``, ``lost``) whose rows must be written: the other tool wrote none, or no times that advance."""
-    if found.unadoptable is not None:
-        raise ForeignEpisodesError(f"{path}: the episodes another tool appended cannot be taken in: "
-                                   f"{found.unadoptable}; nothing was changed")
     _check_layout(path, arrays, schema)
     a, b = found.start, found.end
     present = [k for k in (*REQUIRED, *OPTIONAL) if k in arrays and arrays[k].shape[0] >= b]

@@ -31,6 +31,7 @@ from vrimit_tui.store.layout import ARRAYS
 if TYPE_CHECKING:
     from zarr import AsyncArray
 
+
 def rows_crc32(key: str, rows: np.ndarray, raw_bytes_start: int) -> int:
     """CRC-32 of one episode's rows of array ``key`` (little-endian bytes, C order)."""
     if key == "raw/packet_ends":

@@ -462,7 +462,7 @@ class DemoStore:
                     )
         self.foreign = find_foreign(self.path, arrays, [i.spans.data[1] for i in self._infos])
         if self.foreign is not None:
-            if foreign == "refuse":
+            if foreign == "refuse" or self.foreign.unadoptable is not None:
                 raise ForeignEpisodesError(self.foreign.refusal(self.path))
             self.unfinished = None  # the other tool wrote its rows where the unfinished save's were
         for tag in (COMPACT_TAG, COMPACT_OLD_TAG):
