@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import shutil
 import tempfile
 from collections.abc import Iterator
@@ -27,7 +28,15 @@ from vrimit_tui.learning.results import ResultError, load, scan
 from vrimit_tui.store.commit import info_from_record
 from vrimit_tui.store.store import DemoStore
 
-SETTINGS = settings(max_examples=80, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+SCALE = float(os.environ.get("VRIMIT_FUZZ_SCALE", "1"))
+"""Examples per test times this; at 1 (CI) the examples are fixed, so a run never fails by chance. A
+longer campaign: ``VRIMIT_FUZZ_SCALE=20 python -m pytest tests/test_fuzz_store_files.py``."""
+
+
+def fuzz(examples: int) -> settings:
+    return settings(max_examples=round(examples * SCALE), derandomize=SCALE == 1, deadline=None,
+                    suppress_health_check=[HealthCheck.too_slow])
+
 
 scalars = (st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats(allow_nan=True)
            | st.text(max_size=12))
@@ -118,7 +127,7 @@ def commit_of(template: Path) -> dict[str, Any]:
     return json.loads((template / "meta" / ".zattrs").read_text())
 
 
-@settings(SETTINGS, max_examples=400)
+@fuzz(400)
 @given(data=st.data())
 def test_an_episode_record_parses_or_raises_a_store_error(template: Path, data: st.DataObject) -> None:
     first, second = commit_of(template)["vrimit_commit"]["episodes"]
@@ -126,7 +135,7 @@ def test_an_episode_record_parses_or_raises_a_store_error(template: Path, data: 
         info_from_record(data.draw(mutated(second)), 1, tuple(first["ends"]), template).to_json()
 
 
-@SETTINGS
+@fuzz(80)
 @given(data=st.data())
 def test_the_commit_record_parser_raises_only_store_errors(template: Path, data: st.DataObject) -> None:
     doc = data.draw(mutated(commit_of(template)) | json_values.map(lambda v: {"vrimit_commit": v}))
@@ -134,13 +143,13 @@ def test_the_commit_record_parser_raises_only_store_errors(template: Path, data:
     with_file(template, "meta/.zattrs", raw, writable=False)
 
 
-@settings(SETTINGS, max_examples=25)
+@fuzz(25)
 @given(data=st.data())
 def test_a_writer_opening_a_mutated_commit_raises_only_store_errors(template: Path, data: st.DataObject) -> None:
     with_file(template, "meta/.zattrs", encoded(data.draw(mutated(commit_of(template)))), writable=True)
 
 
-@settings(SETTINGS, max_examples=25)
+@fuzz(25)
 @given(data=st.data())
 def test_a_mutated_pending_save_marker_raises_only_store_errors(template: Path, data: st.DataObject) -> None:
     record = commit_of(template)["vrimit_commit"]["episodes"][-1]
@@ -148,7 +157,7 @@ def test_a_mutated_pending_save_marker_raises_only_store_errors(template: Path, 
     with_file(template, "data/.zattrs", encoded(data.draw(mutated(pending))), writable=data.draw(st.booleans()))
 
 
-@settings(SETTINGS, max_examples=25)
+@fuzz(25)
 @given(data=st.data())
 def test_a_mutated_root_marker_raises_only_store_errors(template: Path, data: st.DataObject) -> None:
     attrs = json.loads((template / ".zattrs").read_text())
@@ -183,7 +192,7 @@ def check_results(files: dict[str, bytes]) -> None:
             r.to_dict()
 
 
-@SETTINGS
+@fuzz(80)
 @given(data=st.data())
 def test_learning_results_never_raise_on_a_training_run(data: st.DataObject) -> None:
     run = data.draw(st.just(encoded(TRAIN)) | mutated(TRAIN).map(encoded) | garbage)
@@ -191,7 +200,7 @@ def test_learning_results_never_raise_on_a_training_run(data: st.DataObject) -> 
     check_results({"run.json": run, "metrics.jsonl": "\n".join(lines).encode()})
 
 
-@SETTINGS
+@fuzz(80)
 @given(data=st.data())
 def test_learning_results_never_raise_on_a_fig4_bench(data: st.DataObject) -> None:
     check_results({"fig4.json": data.draw(mutated(FIG4).map(encoded) | garbage)})

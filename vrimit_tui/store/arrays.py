@@ -215,6 +215,16 @@ async def resize(arrays: dict[str, AsyncArray], rows: dict[str, int]) -> None:
     await asyncio.gather(*(arrays[k].resize((n, *arrays[k].shape[1:])) for k, n in rows.items()))
 
 
+def check_widths(path: Path, arrays: dict[str, AsyncArray], schema: Schema) -> None:
+    """StoreCorruptError unless every array is as wide as the commit's schema says."""
+    for spec in ARRAYS:
+        cols = column_count(spec, schema)
+        want = () if cols is None else (cols,)
+        if spec.key in arrays and tuple(arrays[spec.key].shape[1:]) != want:
+            raise StoreCorruptError(f"{path}: {spec.key} has rows of shape {tuple(arrays[spec.key].shape[1:])} "
+                                    f"where the commit's schema says {want}; the store is damaged")
+
+
 def episode_blocks(ep: Episode, starts: Ends) -> dict[str, np.ndarray]:
     """The rows ``ep`` adds to each array, for a save whose rows start at ``starts``."""
     return {

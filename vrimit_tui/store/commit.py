@@ -102,7 +102,7 @@ def parse_commit(meta: Any, path: Path) -> dict[str, Any]:
               and isinstance(commit["next_serial"], int) and isinstance(commit["episodes"], list))
     except KeyError:
         ok = False
-    if not ok or not _valid_schema(commit.get("schema")):
+    if not ok or not _valid_schema(commit.get("schema")) or (commit["episodes"] and not commit.get("schema")):
         raise StoreCorruptError(f"{path}/meta/.zattrs has a malformed commit record; the store is damaged")
     return commit
 

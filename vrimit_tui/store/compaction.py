@@ -21,6 +21,7 @@ from vrimit_tui.store import fsio
 from vrimit_tui.store.arrays import (
     RowsUnreadable,
     append_rows,
+    check_widths,
     column_count,
     create_episode_arrays,
     init_layout,
@@ -165,11 +166,12 @@ def build_copy(src: DemoStore, infos: Sequence[EpisodeInfo], dest: Path, *, gene
     opts = src.options
     commit = {"generation": generation, "seq": 0, "next_serial": next_serial, "building": True,
               "schema": schema.to_json(), "episodes": []}
+    src_arrays = src._zarrays()
+    check_widths(src.path, src_arrays, schema)
     init_layout(dest, generation=generation, commit=commit, created=created, durable=False, options=opts)
     create_episode_arrays(dest, schema, opts)
     keys = [k for k, _s in MIRRORS] + [s.key for s in ARRAYS]
     dst_arrays = zsync(open_arrays(dest, keys, read_only=False))
-    src_arrays = src._zarrays()
     records = []
     offset = list(ZERO_ENDS)
     for batch in _batches(infos, schema, opts.copy_batch_bytes):

@@ -31,6 +31,7 @@ from vrimit_tui.store.arrays import (
     RowsUnreadable,
     append_rows,
     assemble_episode,
+    check_widths,
     create_episode_arrays,
     episode_blocks,
     flush_rows,
@@ -809,6 +810,9 @@ class DemoStore:
             reads = [(s.key, *getattr(info.spans, s.space)) for s in ARRAYS
                      if (with_traj or s.space != "traj") and (with_raw or not s.space.startswith("raw"))]
             arrays = self._zarrays()
+            schema = self.schema
+            assert schema is not None  # an episode exists, so the schema does (parse_commit checks it)
+            check_widths(self.path, arrays, schema)
             nonempty = [r for r in reads if r[2] > r[1]]
             try:
                 got = zsync(read_rows(arrays, nonempty))
@@ -821,8 +825,6 @@ class DemoStore:
                     if damage:
                         raise damaged_error(self.path, episode_id, damage)
                     raise StoreCorruptError(f"{self.path}: cannot read the rows of {episode_id}; the store is damaged")
-                schema = self.schema
-                assert schema is not None  # an episode exists, so the schema does
                 return assemble_episode(info, self._commit["episodes"][info.index], schema, self.path, reads, got)
             self._arrays = None
         raise StoreError(f"{self.path} kept being compacted while {episode_id} was read; try again")
