@@ -239,11 +239,9 @@ def _mark(args: argparse.Namespace) -> int:
                    for i in args.ids if i not in already]
     done = "discarded" if args.action == "discard" else "restored"
     lines = [f"{i} was already {target}" if i in already else f"{done} {i}" for i in args.ids]
-    out: dict[str, Any] = {done: changed, f"already_{target}": already}
     if args.action == "discard":
-        out["note"] = _DISCARD_NOTE
         lines.append(f"note: {_DISCARD_NOTE}")
-    _emit(args, out, "\n".join(lines))
+    _emit(args, {done: changed, f"already_{target}": already}, "\n".join(lines))
     return 0
 
 
