@@ -95,7 +95,9 @@ def test_augment_writes_linked_pairs_into_a_store_of_their_own(store: Path, tmp_
 
 
 def test_train_evaluates_logs_and_resumes(store: Path, tmp_path: Path, capsys) -> None:
+    from vrimit_tui.evaluation.parallel import run_episodes
     from vrimit_tui.evaluation.policies import load_policy
+    from vrimit_tui.evaluation.seeds import holdout_seeds
     from vrimit_tui.tasks import make_task
 
     run_dir = tmp_path / "run"
@@ -120,8 +122,21 @@ def test_train_evaluates_logs_and_resumes(store: Path, tmp_path: Path, capsys) -
     resumed = [*argv[:-1], "--epochs", "60", "--eval-every", "0", "--test-episodes", "2", "--resume", "--json"]
     code, summary, _ = _run(resumed, capsys)
     assert code == 0 and summary["epoch"] == 60
-    # best.pt, picked by its evaluation score, is scored again on held-out seeds
-    assert summary["test"]["epoch"] == summary["best"]["epoch"] and summary["test"]["episodes"] == 2
+    # best.pt, picked by its evaluation score, is scored again on held-out seeds, and the file says so
+    test = summary["test"]
+    assert test["epoch"] == summary["best"]["epoch"] < 60 and test["episodes"] == 2
+    logged = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()][-1]
+    assert logged == test and logged["event"] == "test"
+    held_out = holdout_seeds(0, 2)
+    assert logged["checkpoint"] == str(run_dir / "best.pt") and logged["seeds"] == [held_out[0], held_out[-1]]
+    assert [o["seed"] for o in logged["outcomes"]] == held_out
+
+    def rollouts(checkpoint: str, seeds: list[int]) -> list[dict]:
+        return [o.to_json() for o in run_episodes("reach", str(run_dir / checkpoint), seeds)[0]]
+
+    # what the test logged is what best.pt does on those scenes, and not what the last checkpoint does
+    assert logged["outcomes"] == rollouts("best.pt", held_out)
+    assert logged["outcomes"] != rollouts("checkpoint.pt", held_out)
 
     code, listed, _ = _run(["results", "--runs", str(tmp_path), "--json"], capsys)
     assert code == 0 and listed["problems"] == []

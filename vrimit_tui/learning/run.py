@@ -171,8 +171,10 @@ class TrainRun:
             f.write(json.dumps(record) + "\n")
 
     def _rollouts(self, event: str, epoch: int, path: Path, seeds: list[int],
-                  progress: Callable[[int, int], None] | None, stop: StopFlag | None) -> dict[str, Any]:
-        """Closed-loop rollouts of the checkpoint file ``path`` on ``seeds``, logged as one ``event`` record.
+                  progress: Callable[[int, int], None] | None, stop: StopFlag | None,
+                  held_out: bool = False) -> dict[str, Any]:
+        """Closed-loop rollouts of the checkpoint file ``path`` on ``seeds``, logged as one ``event`` record
+        with the seed range (first, last); a ``held_out`` test also names the file and keeps every outcome.
 
         A stop request (Ctrl-C) ends them at once: the record of the episodes that finished comes back
         with ``partial`` set and is not logged, so no curve or best checkpoint rests on it.
@@ -191,19 +193,29 @@ class TrainRun:
         record = {"event": event, "epoch": epoch, "success_rate": summary["success_rate"],
                   "successes": summary["successes"], "episodes": summary["episodes"],
                   "wilson_95": summary["wilson_95"], "mean_length_s": summary["mean_length_s"],
-                  "wall_s": round(time.perf_counter() - t0, 2)}
+                  "seeds": [seeds[0], seeds[-1]], "wall_s": round(time.perf_counter() - t0, 2)}
+        if held_out:
+            record |= {"checkpoint": str(path), "outcomes": summary["outcomes"]}
         if partial:
             return record | {"partial": True, "planned": len(seeds)}
         self._log(record)
         return record
 
-    def test(self, progress: Callable[[int, int], None] | None = None, stop: StopFlag | None = None) -> dict[str, Any]:
-        """Roll out ``best.pt`` (the latest checkpoint if nothing was evaluated) on the held-out seeds."""
+    def test(self, progress: Callable[[int, int], None] | None = None, stop: StopFlag | None = None,
+             episodes: int | None = None) -> dict[str, Any]:
+        """Roll out ``best.pt`` (the latest checkpoint if nothing was evaluated) on ``episodes`` (default: the
+        run's ``test_episodes``) held-out seeds.
+
+        The ``test`` record names the checkpoint file and holds every episode's outcome, so the run
+        folder itself shows which policy met which held-out scenes."""
         from vrimit_tui.evaluation.seeds import holdout_seeds
 
         c = self.config
+        n = c.test_episodes if episodes is None else episodes
+        if n < 1:
+            raise ConfigError(f"a held-out test needs at least 1 episode, got {n}")
         path, epoch = (self.best_path, self.best["epoch"]) if self.best else (self.checkpoint_path, self.trainer.epoch)
-        return self._rollouts("test", epoch, path, holdout_seeds(c.eval_seed, c.test_episodes), progress, stop)
+        return self._rollouts("test", epoch, path, holdout_seeds(c.eval_seed, n), progress, stop, held_out=True)
 
     def evaluate(self, progress: Callable[[int, int], None] | None = None,
                  stop: StopFlag | None = None) -> dict[str, Any]:
