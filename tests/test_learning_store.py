@@ -186,15 +186,23 @@ def test_ctrl_c_stops_training_with_a_valid_resumable_checkpoint(store: Path, tm
 
 
 def test_fig4_runs_all_three_conditions_and_writes_curves_and_plot(store: Path, tmp_path: Path) -> None:
+    from vrimit_tui.evaluation.seeds import holdout_seeds
     from vrimit_tui.learning.fig4 import CONDITIONS, Fig4Config, run_fig4
     from vrimit_tui.learning.results import scan
     from vrimit_tui.learning.train import TrainConfig
 
     config = Fig4Config(task="reach", out=tmp_path / "fig4", store=store, demos=(2,), seeds=(0,), epochs=4,
-                        eval_every=2, episodes=1, per_state=2, stage1_epochs=4, train=TrainConfig())
+                        eval_every=2, episodes=1, per_state=2, stage1_epochs=4, test_episodes=2, train=TrainConfig())
     result = run_fig4(config)
     cell = result["cells"][0]
     assert set(CONDITIONS) <= set(cell)
+    for cond in CONDITIONS:  # each arm's chosen checkpoint (its first best evaluation) met the held-out seeds
+        curve, held_out = cell[cond]["curve"], cell[cond]["held_out"]
+        best = max(curve, key=lambda p: p["success_rate"])
+        assert held_out["epoch"] == best["epoch"] and held_out["episodes"] == 2
+        assert held_out["seeds"] == [holdout_seeds(0, 2)[0], holdout_seeds(0, 2)[-1]]
+        assert result["summary"]["2"][cond]["held_out_success"] == [held_out["success_rate"]]
+    assert "selection-biased" in result["notes"]["best_mean_success"]
     assert [p["epoch"] for p in cell["bc"]["curve"]] == [2, 4] == [p["epoch"] for p in cell["bc_aug"]["curve"]]
     # An augmented epoch holds 3x the pairs here; equal-steps pure BC is evaluated at bc_aug's step counts.
     assert [p["steps"] for p in cell["bc_equal_steps"]["curve"]] == [p["steps"] for p in cell["bc_aug"]["curve"]]
@@ -203,14 +211,19 @@ def test_fig4_runs_all_three_conditions_and_writes_curves_and_plot(store: Path, 
     saved = json.loads((tmp_path / "fig4" / "fig4.json").read_text())
     assert saved["verdict"]["2"].keys() >= {"bc_reached", "aug_faster_in_epochs", "aug_faster_in_steps"}
     assert (tmp_path / "fig4" / "fig4.png").stat().st_size > 1000
-    again = run_fig4(config)  # finished runs are picked up, not trained again
+    again = run_fig4(config)  # finished runs are picked up, neither trained nor tested again
     assert again["cells"][0]["bc"]["curve"] == cell["bc"]["curve"]
+    for cond in CONDITIONS:
+        events = [json.loads(line)["event"] for line in (tmp_path / "fig4" / "n2-seed0" / cond / "metrics.jsonl")
+                  .read_text().splitlines()]
+        assert events.count("test") == 1 and again["cells"][0][cond]["held_out"] == cell[cond]["held_out"]
 
     (shown,), problems = scan([tmp_path])  # what the evaluation screen and `vrimit results` read
     assert problems == [] and shown.kind == "fig4" and shown.task == "reach" and shown.plot is not None
     by_label = {(c.label, c.x_name): c for c in shown.curves}
     bc = by_label[("pure BC, 2 demos", "epoch")]
     assert bc.x == (2, 4) and list(bc.success) == [p["success_rate"] for p in cell["bc"]["curve"]]
+    assert bc.held_out == cell["bc"]["held_out"]["success_rate"]
     equal = by_label[("pure BC, equal steps, 2 demos", "gradient steps")]
     assert equal.x == tuple(p["steps"] for p in cell["bc_aug"]["curve"])
 

@@ -6,7 +6,7 @@ import json
 from pathlib import Path
 
 from vrimit_tui.cli.main import main
-from vrimit_tui.learning.results import RUNS_ENV, load, runs_root, scan
+from vrimit_tui.learning.results import BEST_NOTE, RUNS_ENV, load, runs_root, scan
 
 
 def _eval(epoch: int, rate: float) -> str:
@@ -73,3 +73,23 @@ def test_the_published_results_read_cleanly() -> None:
         assert r.task in ("reach", "pick_place") and r.curves and all(c.x and len(c.x) == len(c.success)
                                                                        for c in r.curves)
         assert r.kind == "train" or (r.plot is not None and r.plot.stat().st_size > 1000)
+
+
+def test_best_is_marked_selection_biased_and_shown_beside_the_held_out_test(tmp_path: Path, capsys) -> None:
+    test = json.dumps({"event": "test", "epoch": 1000, "success_rate": 0.84, "successes": 84, "episodes": 100,
+                       "wilson_95": [0.76, 0.9], "seeds": [2000000, 2000099], "checkpoint": "run-a/best.pt"})
+    _train_run(tmp_path / "run-a", [_eval(500, 0.73), _eval(1000, 0.91), test])
+    (result,), _ = scan([tmp_path])
+    (curve,) = result.curves
+    assert curve.best == (1000, 0.91) and curve.held_out == 0.84
+    assert result.facts["held_out_test"]["seeds"] == [2000000, 2000099]
+
+    assert main(["results", "--runs", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "held-out 0.84  best* 0.91 @ 1000" in out and f"* {BEST_NOTE}" in out
+    assert "seeds 2000000–2000099" in out
+    assert main(["results", "--runs", str(tmp_path), "--json"]) == 0
+    listed = json.loads(capsys.readouterr().out)
+    shown = listed["results"][0]["curves"][0]
+    assert shown["best"] == [1000, 0.91] and shown["best_selection_biased"] is True and shown["held_out"] == 0.84
+    assert listed["notes"]["best"] == BEST_NOTE and "selection-biased" in BEST_NOTE

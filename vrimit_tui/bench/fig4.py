@@ -1,8 +1,9 @@
 """``vrimit bench fig4``: the paper's Figure 4 — pure BC vs BC + augmentation — with the controls it lacks.
 
 Same demos (default: 10 collected by the scripted operator), same seeds, closed-loop evaluation
-every K epochs; plus pure BC at equal gradient steps, several seeds and a sweep over the number
-of demos. Curves go to OUT/fig4.json and OUT/fig4.png; a killed bench resumes where it stopped.
+every K epochs; plus pure BC at equal gradient steps, several seeds, a sweep over the number of
+demos, and a held-out test of each run's chosen checkpoint. Curves go to OUT/fig4.json and
+OUT/fig4.png; a killed bench resumes where it stopped.
 """
 
 from __future__ import annotations
@@ -30,6 +31,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="evaluate every K epochs (250)")
     parser.add_argument("--episodes", type=int_in(1, 100_000, "episodes"), default=100,
                         help="rollouts per evaluation (100)")
+    parser.add_argument("--test-episodes", type=int_in(0, 100_000, "test episodes"), default=None, metavar="N",
+                        help="held-out rollouts of each run's chosen checkpoint (best.pt) once trained, on seeds no "
+                             "evaluation uses (default: --episodes; 0 = none)")
     parser.add_argument("--per-state", type=int_in(1, 1000, "per state"), default=4, metavar="K",
                         help="augmented pairs per demo state (4)")
     parser.add_argument("--std-scale", type=float_in(0.0, 10.0, "std scale"), default=1.0)
@@ -55,6 +59,7 @@ def run(args: argparse.Namespace) -> dict:
         seeds=args.seeds, epochs=args.epochs, eval_every=args.eval_every, episodes=args.episodes,
         per_state=args.per_state, std_scale=args.std_scale, stage1_epochs=args.stage1_epochs,
         equal_steps=not args.no_equal_steps, threshold=args.threshold,
-        workers=args.workers or default_workers(), train=training_config(args),
+        workers=args.workers or default_workers(),
+        test_episodes=args.episodes if args.test_episodes is None else args.test_episodes, train=training_config(args),
     )
     return run_fig4(config, log=lambda message: print(f"fig4: {message}", file=sys.stderr, flush=True))

@@ -10,6 +10,9 @@ evaluated by closed-loop rollouts every K epochs:
   evaluations. An augmented epoch holds (1 + k)× the pairs, hence (1 + k)× the Adam steps, so
   "fewer epochs" alone cannot tell a real effect from a bigger epoch; this run can.
 
+Each run's chosen checkpoint (``best.pt``, its highest evaluation) is then rolled out on held-out
+seeds: the highest of several evaluations on the same seeds flatters what it picked.
+
 Everything lives in the output folder (one sub-folder per run, resumable: a killed bench picks
 up where it stopped), with ``fig4.json`` (curves and summary, rewritten after every cell with
 ``complete`` false until the last) and ``fig4.png`` (the plot, drawn at the end).
@@ -67,6 +70,9 @@ class Fig4Config:
     threshold: float = 0.9
     """Success rate whose first crossing is reported as "epochs to reach"."""
     workers: int = 1
+    test_episodes: int = 100
+    """Held-out rollouts of each run's chosen checkpoint (``best.pt``) once it is trained (0: none). Its
+    evaluations picked it, so their maximum flatters it; the held-out seeds did not."""
     train: TrainConfig = field(default_factory=TrainConfig)
     """Network and optimiser of every BC (and stage-1) run; epochs and seed are set per run."""
 
@@ -79,6 +85,8 @@ class Fig4Config:
             value = getattr(self, name)
             if not isinstance(value, int) or value < 1:
                 raise ConfigError(f"fig4 {name} must be an integer >= 1, got {value}")
+        if not isinstance(self.test_episodes, int) or self.test_episodes < 0:
+            raise ConfigError(f"fig4 test episodes must be an integer >= 0, got {self.test_episodes}")
         if not 0 < self.threshold <= 1:
             raise ConfigError(f"threshold must be in (0, 1], got {self.threshold}")
         if self.train.chunk > 1:
@@ -107,11 +115,20 @@ def ensure_demos(store: Path, task: str, n: int, seed: int = 0) -> None:
                         "(some demos failed their task)")
 
 
-def _train(run_dir: Path, config: RunConfig) -> tuple[TrainRun, list[dict[str, Any]]]:
+def _train(run_dir: Path, config: RunConfig, test_episodes: int) -> tuple[TrainRun, dict[str, Any]]:
+    """Train (or finish) one run and give its chosen checkpoint a held-out test, unless the run folder
+    already holds that test; returns the run and its part of the cell: the curve comes later."""
     session = TrainRun(replace(config, out=run_dir), resume=(run_dir / CHECKPOINT_NAME).exists(),
                        epochs=config.train.epochs)
     session.run()
-    return session, read_metrics(run_dir)[0]
+    evals, test = read_metrics(run_dir)
+    chosen = session.best["epoch"] if session.best else session.trainer.epoch
+    if test_episodes and (test is None or test["epoch"] != chosen or test["episodes"] != test_episodes):
+        test = session.test(episodes=test_episodes)
+    arm: dict[str, Any] = {"pairs": session.trainer.fitter.n_pairs, "evals": evals}
+    if test_episodes:
+        arm["held_out"] = {k: test[k] for k in ("epoch", "success_rate", "wilson_95", "episodes", "seeds")}
+    return session, arm
 
 
 def first_crossing(curve: list[dict[str, Any]], threshold: float, key: str = "epoch") -> int | None:
@@ -122,9 +139,14 @@ def first_crossing(curve: list[dict[str, Any]], threshold: float, key: str = "ep
     return None
 
 
-def _curve(evals: list[dict[str, Any]], steps_per_epoch: int) -> list[dict[str, Any]]:
-    return [{"epoch": e["epoch"], "steps": e["epoch"] * steps_per_epoch, "success_rate": e["success_rate"],
-             "wilson_95": e["wilson_95"]} for e in evals]
+def _arm(arm: dict[str, Any], steps_per_epoch: int) -> dict[str, Any]:
+    """One condition's entry of a cell: pairs, steps per epoch, the evaluation curve and the held-out test."""
+    curve = [{"epoch": e["epoch"], "steps": e["epoch"] * steps_per_epoch, "success_rate": e["success_rate"],
+              "wilson_95": e["wilson_95"]} for e in arm["evals"]]
+    out = {"pairs": arm["pairs"], "steps_per_epoch": steps_per_epoch, "curve": curve}
+    if "held_out" in arm:
+        out["held_out"] = arm["held_out"] | {"steps": arm["held_out"]["epoch"] * steps_per_epoch}
+    return out
 
 
 def run_cell(config: Fig4Config, store: Path, n: int, seed: int,
@@ -138,9 +160,9 @@ def run_cell(config: Fig4Config, store: Path, n: int, seed: int,
     result: dict[str, Any] = {"demos": n, "seed": seed}
 
     log(f"n={n} seed={seed}: pure BC")
-    bc, evals = _train(cell / "bc", run)
+    bc, arm = _train(cell / "bc", run, config.test_episodes)
     spe_bc = bc.trainer.fitter.steps_per_epoch
-    result["bc"] = {"pairs": bc.trainer.fitter.n_pairs, "steps_per_epoch": spe_bc, "curve": _curve(evals, spe_bc)}
+    result["bc"] = _arm(arm, spe_bc)
 
     log(f"n={n} seed={seed}: stage 1 + 2 (augmentation)")
     report_path = cell / "augment_report.json"
@@ -158,10 +180,9 @@ def run_cell(config: Fig4Config, store: Path, n: int, seed: int,
     result["augmentation"] = json.loads(report_path.read_text(encoding="utf-8"))
 
     log(f"n={n} seed={seed}: BC on demos + augmented pairs")
-    aug, evals = _train(cell / "bc_aug", replace(run, augmented=cell / "augmented"))
+    aug, arm = _train(cell / "bc_aug", replace(run, augmented=cell / "augmented"), config.test_episodes)
     spe_aug = aug.trainer.fitter.steps_per_epoch
-    result["bc_aug"] = {"pairs": aug.trainer.fitter.n_pairs, "steps_per_epoch": spe_aug,
-                        "curve": _curve(evals, spe_aug)}
+    result["bc_aug"] = _arm(arm, spe_aug)
 
     if config.equal_steps:
         ratio = spe_aug / spe_bc
@@ -169,9 +190,8 @@ def run_cell(config: Fig4Config, store: Path, n: int, seed: int,
         log(f"n={n} seed={seed}: pure BC at equal gradient steps ({ratio:.2f}x the epochs)")
         equal_run = replace(run, eval_every=every, checkpoint_every=every,
                             train=replace(run.train, epochs=every * (config.epochs // config.eval_every)))
-        _, evals = _train(cell / "bc_equal_steps", equal_run)
-        result["bc_equal_steps"] = {"pairs": bc.trainer.fitter.n_pairs, "steps_per_epoch": spe_bc,
-                                    "epoch_ratio": round(ratio, 4), "curve": _curve(evals, spe_bc)}
+        _, arm = _train(cell / "bc_equal_steps", equal_run, config.test_episodes)
+        result["bc_equal_steps"] = _arm(arm, spe_bc) | {"epoch_ratio": round(ratio, 4)}
     return result
 
 
@@ -188,12 +208,17 @@ def summarize_cells(cells: list[dict[str, Any]], threshold: float) -> dict[str, 
             length = min(len(r["curve"]) for r in runs)
             mean = [round(float(np.mean([r["curve"][i]["success_rate"] for r in runs])), 4) for i in range(length)]
             key = "steps" if cond == "bc_equal_steps" else "epoch"
+            tested = [r["held_out"] for r in runs if "held_out" in r]
             per_condition[cond] = {
                 "epochs": [runs[0]["curve"][i]["epoch"] for i in range(length)],
                 "steps": [runs[0]["curve"][i]["steps"] for i in range(length)],
                 "mean_success": mean,
                 "final_mean_success": mean[-1] if mean else None,
                 "best_mean_success": max(mean) if mean else None,
+                "held_out_mean_success": (round(float(np.mean([t["success_rate"] for t in tested])), 4)
+                                          if tested and len(tested) == len(runs) else None),
+                "held_out_success": [t["success_rate"] for t in tested],
+                "held_out_epochs": [t["epoch"] for t in tested],
                 f"epochs_to_{threshold:g}": [first_crossing(r["curve"], threshold) for r in runs],
                 f"steps_to_{threshold:g}": [first_crossing(r["curve"], threshold, "steps") for r in runs],
                 "reached": sum(first_crossing(r["curve"], threshold, key) is not None for r in runs),
@@ -211,6 +236,15 @@ def _median_or_none(values: list[int | None]) -> float | None:
     median = float(np.median([math.inf if v is None else v for v in values]))
     return None if math.isinf(median) else median
 
+
+NOTES = {
+    "best_mean_success": "selection-biased: the highest of the mean curve's points, chosen on the very evaluations "
+                         "it reports, so it flatters; quote held_out_mean_success or final_mean_success",
+    "held_out_mean_success": "each run's chosen checkpoint (best.pt, its highest evaluation) rolled out on held-out "
+                             "seeds no evaluation used, averaged over the seeds of training",
+    "final_mean_success": "the last evaluation, averaged over the seeds of training",
+}
+"""What the summary's success figures mean; ``fig4.json`` carries them beside the numbers."""
 
 SAME_POINT = 0.01
 """Relative gap below which two step counts are the same evaluation point (equal-steps evaluations sit at
@@ -241,13 +275,16 @@ def verdict(summary: dict[str, Any], threshold: float) -> dict[str, Any]:
                 "aug_faster_in_epochs": _faster(e_aug, e_bc),
                 "final_mean_success_bc": bc["final_mean_success"],
                 "final_mean_success_bc_aug": aug["final_mean_success"],
+                "held_out_mean_success_bc": bc.get("held_out_mean_success"),
+                "held_out_mean_success_bc_aug": aug.get("held_out_mean_success"),
             }
         if aug and eq:
             s_eq, s_aug = _median_or_none(eq[key_s]), _median_or_none(aug[key_s])
             row |= {"median_steps_bc_equal_steps": s_eq, "median_steps_bc_aug": s_aug,
                     "bc_equal_steps_reached": f"{eq['reached']}/{eq['runs']}",
                     "aug_faster_in_steps": _faster(s_aug, s_eq),
-                    "final_mean_success_bc_equal_steps": eq["final_mean_success"]}
+                    "final_mean_success_bc_equal_steps": eq["final_mean_success"],
+                    "held_out_mean_success_bc_equal_steps": eq.get("held_out_mean_success")}
         answers[n] = row
     return answers
 
@@ -311,7 +348,7 @@ def run_fig4(config: Fig4Config, log: Callable[[str], None] | None = None) -> di
         summary = summarize_cells(cells, config.threshold)
         result = {
             "config": settings, "paper_claim": PAPER_CLAIMS.get(config.task), "complete": len(cells) == len(plan),
-            "cells_done": len(cells), "cells_planned": len(plan), "summary": summary,
+            "cells_done": len(cells), "cells_planned": len(plan), "notes": NOTES, "summary": summary,
             "verdict": verdict(summary, config.threshold), "cells": cells,
             "wall_s": round(time.perf_counter() - t0, 1),
         }

@@ -23,6 +23,12 @@ RUN_JSON = "run.json"
 METRICS_JSONL = "metrics.jsonl"
 """The files of a result folder; the writers (``learning.run``, ``learning.fig4``) take the names from here."""
 FIG4_LABELS = {"bc": "pure BC", "bc_aug": "BC + augmentation", "bc_equal_steps": "pure BC, equal steps"}
+BEST_NOTE = ("best is selection-biased: the highest of several evaluations on the same seeds, the ones that "
+             "picked it; quote the held-out test (or the final point)")
+"""What a curve's ``best`` is worth: ``vrimit results`` and the results screen show it wherever ``best`` is shown."""
+HELD_OUT_NOTE = ("held-out: the checkpoint each run's best evaluation picked (best.pt), rolled out on seeds no "
+                 "evaluation used; for Figure 4 the mean over its training seeds")
+"""What a curve's ``held_out`` is, shown beside ``BEST_NOTE``."""
 
 
 def runs_root(environ: Mapping[str, str] | None = None) -> Path:
@@ -43,6 +49,8 @@ class Curve:
     success: tuple[float, ...]
     low: tuple[float, ...] = ()
     high: tuple[float, ...] = ()
+    held_out: float | None = None
+    """Success of the chosen checkpoint (the best evaluation's) on held-out seeds, if it was tested."""
 
     @property
     def final(self) -> float | None:
@@ -50,7 +58,7 @@ class Curve:
 
     @property
     def best(self) -> tuple[int, float] | None:
-        """(x, success) of the best point, the earliest on a tie."""
+        """(x, success) of the best point, the earliest on a tie: selection-biased (``BEST_NOTE``)."""
         if not self.success:
             return None
         i = max(range(len(self.success)), key=lambda k: (self.success[k], -k))
@@ -63,7 +71,8 @@ class Curve:
     def to_dict(self) -> dict[str, Any]:
         return {"label": self.label, "x_name": self.x_name, "x": list(self.x), "success": list(self.success),
                 "low": list(self.low), "high": list(self.high), "final": self.final,
-                "best": list(self.best) if self.best else None}
+                "best": list(self.best) if self.best else None, "best_selection_biased": True,
+                "held_out": self.held_out}
 
 
 @dataclass(frozen=True)
@@ -143,12 +152,14 @@ def load_fig4(folder: Path) -> Result:
             for cond, s in conditions.items():
                 label = f"{FIG4_LABELS.get(cond, cond)}, {n} demos"
                 success = tuple(float(v) for v in s["mean_success"])
+                held_out = None if s.get("held_out_mean_success") is None else float(s["held_out_mean_success"])
+                steps, epochs = tuple(int(v) for v in s["steps"]), tuple(int(v) for v in s["epochs"])
                 if cond == "bc_equal_steps":
-                    curves.append(Curve(label, "gradient steps", tuple(int(v) for v in s["steps"]), success))
+                    curves.append(Curve(label, "gradient steps", steps, success, held_out=held_out))
                 else:
-                    curves.append(Curve(label, "epoch", tuple(int(v) for v in s["epochs"]), success))
+                    curves.append(Curve(label, "epoch", epochs, success, held_out=held_out))
                 if cond == "bc_aug" and "bc_equal_steps" in conditions:
-                    curves.append(Curve(label, "gradient steps", tuple(int(v) for v in s["steps"]), success))
+                    curves.append(Curve(label, "gradient steps", steps, success, held_out=held_out))
         facts = {"demos": list(config["demos"]), "seeds": list(config["seeds"]), "epochs": config["epochs"],
                  "episodes": config["episodes"], "per_state": config["per_state"]}
         if data.get("complete") is False:
@@ -167,12 +178,15 @@ def load_train(folder: Path) -> Result:
     meta = _read_json(folder / RUN_JSON) if (folder / RUN_JSON).exists() else {}
     evals, test = read_metrics(folder)
     try:
-        curve = Curve("success", "epoch", tuple(int(e["epoch"]) for e in evals),
-                      tuple(float(e["success_rate"]) for e in evals),
-                      tuple(float(e["wilson_95"][0]) for e in evals), tuple(float(e["wilson_95"][1]) for e in evals))
         held_out = None if test is None else {
             "epoch": int(test["epoch"]), "success_rate": float(test["success_rate"]),
             "episodes": int(test["episodes"]), "wilson_95": list(test["wilson_95"])}
+        if held_out is not None and "seeds" in test:
+            held_out["seeds"] = [int(v) for v in test["seeds"]]
+        curve = Curve("success", "epoch", tuple(int(e["epoch"]) for e in evals),
+                      tuple(float(e["success_rate"]) for e in evals),
+                      tuple(float(e["wilson_95"][0]) for e in evals), tuple(float(e["wilson_95"][1]) for e in evals),
+                      held_out=None if held_out is None else held_out["success_rate"])
     except (KeyError, TypeError, ValueError, IndexError) as exc:
         raise ResultError(f"{METRICS_JSONL} holds an evaluation without {exc}") from None
     task = meta.get("task") if isinstance(meta, dict) else None
