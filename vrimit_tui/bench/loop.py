@@ -195,7 +195,7 @@ def run(args: argparse.Namespace) -> dict:
 def _engine_window(engine, mode: _Mode, args: argparse.Namespace, timer: _GcTimer) -> None:
     """One engine window under ``mode``: its RunLog, page faults, preemptions and GC pauses."""
     engine.receiver.flush()  # the backlog of the other windows is not this window's latency
-    engine.log = RunLog(capacity=int(args.window * args.rate * 1.2) + 16)
+    engine.log = RunLog()
     before = resource.getrusage(resource.RUSAGE_THREAD)
     timer.into = mode.gc_pauses_ns
     try:
@@ -210,40 +210,34 @@ def _engine_window(engine, mode: _Mode, args: argparse.Namespace, timer: _GcTime
 
 
 def _mode_result(mode: _Mode, period_ns: int) -> dict:
-    from vrimit_tui.engine.telemetry import STAGES
-
     logs = mode.engine
-    late = np.concatenate([lg.late_ns[: lg.n] for lg in logs])
-    skipped = int(sum(int(lg.skipped[1 : lg.n].sum()) for lg in logs))
-    total = np.concatenate([lg.total_ns[: lg.n] for lg in logs])
-    stages = np.concatenate([lg.stage_ns[: lg.n] for lg in logs])
-    latency = np.concatenate([lg.latency_ns[: lg.n_latency] for lg in logs])
-    periods = np.concatenate([np.diff(lg.due_ns[: lg.n] + lg.late_ns[: lg.n]) for lg in logs])
+    merged = RunLog()
+    for lg in logs:
+        merged.merge(lg)
+    eng = merged.summary(period_ns)
     ref_late = np.concatenate([r[0] for r in mode.reference])
     ref_skipped = sum(r[2] for r in mode.reference)
     ref_periods = np.concatenate([np.diff(r[1]) for r in mode.reference])
 
-    eng_on = _on_time(late, skipped)
-    ref_on = _on_time(ref_late, ref_skipped)
-    compute = {"total": percentiles(total, (50, 99), 1e3)} | {
-        name: percentiles(stages[:, k], (50, 99), 1e3) for k, name in enumerate(STAGES)
-    }
-    overrun = float(np.mean(total > period_ns))
-    lat_ms = percentiles(latency, (50, 90, 99), 1e6, with_max=True)
+    eng_on = round(merged.on_time / max(1, merged.n + merged.skipped), 4)
+    ref_on = round(_on_time(ref_late, ref_skipped), 4)
+    # A window too short for two ticks has no figures: its targets fail.
+    compute = eng.get("compute_us", {"total": {}})
+    overrun = eng.get("overrun_fraction")
+    lat_ms = eng.get("latency_ms", {})
     gc_pauses = np.asarray(mode.gc_pauses_ns, dtype=np.int64)
     return {
         "scheduling": mode.scheduling,
         "engine": {
-            "ticks": int(late.size),
-            "skipped_slots": skipped,
-            "on_time_fraction": round(eng_on, 4),
-            "on_time_per_window": [round(_on_time(lg.late_ns[: lg.n], int(lg.skipped[1 : lg.n].sum())), 4)
-                                   for lg in logs],
-            "overrun_fraction": round(overrun, 6),
-            "period_ms": percentiles(periods, (50, 99), 1e6, with_max=True),
+            "ticks": merged.n,
+            "skipped_slots": merged.skipped,
+            "on_time_fraction": eng_on,
+            "on_time_per_window": [round(lg.on_time / max(1, lg.n + lg.skipped), 4) for lg in logs],
+            "overrun_fraction": overrun,
+            "period_ms": eng.get("period_ms", {}),
             "compute_us": compute,
             "latency_ms": lat_ms,
-            "latency_samples": int(latency.size),
+            "latency_samples": merged.n_latency,
             "page_faults": {"minor": mode.minor_faults, "major": mode.major_faults},
             "involuntary_switches": mode.involuntary_switches,
             "gc": {"collections": int(gc_pauses.size), **percentiles(gc_pauses, (50,), 1e3, with_max=True)},
@@ -251,14 +245,14 @@ def _mode_result(mode: _Mode, period_ns: int) -> dict:
         "reference": {
             "ticks": int(ref_late.size),
             "skipped_slots": int(ref_skipped),
-            "on_time_fraction": round(ref_on, 4),
+            "on_time_fraction": ref_on,
             "on_time_per_window": [round(_on_time(r[0], r[2]), 4) for r in mode.reference],
             "period_ms": percentiles(ref_periods, (50, 99), 1e6, with_max=True),
         },
         "targets": {
             "on_time_at_least_99.5_percent": eng_on >= 0.995,
             "on_time_at_least_reference": eng_on >= ref_on,
-            "overrun_below_0.1_percent": overrun < 0.001,
+            "overrun_below_0.1_percent": overrun is not None and overrun < 0.001,
             "latency_p99_below_2_ms": lat_ms.get("p99", 1e9) < 2.0,
             "compute_p50_below_0.4_ms": compute["total"].get("p50", 1e9) < 400,
             "compute_p99_below_1_ms": compute["total"].get("p99", 1e9) < 1000,
