@@ -29,7 +29,10 @@ from vrimit_tui.hand.synthetic import (
     SyntheticHand,
     Waypoint,
     WaypointPath,
+    min_jerk,
 )
+from vrimit_tui.robot.model import quat_angle_rad
+from vrimit_tui.transforms import quat_mul
 
 START = np.array(DEFAULT_CENTER_M["right"])
 FORWARD_10CM = START + [0.0, 0.0, -0.10]  # headset −Z is the robot's +X
@@ -54,11 +57,14 @@ class TcpTrace:
         self.tcp: list[np.ndarray] = []
         self.target: list[np.ndarray] = []
         self.engaged: list[bool] = []
+        self.wrist: list[np.ndarray] = []
+        """The smoothed wrist (headset frame), as the retargeter saw it."""
 
     def __call__(self) -> bool:
         self.tcp.append(self.engine.sim.tcp_pose()[0])
         self.target.append(np.array(self.engine._target_pos_m))
         self.engaged.append(self.engine.engaged)
+        self.wrist.append(np.array(self.engine._hand.wrist_m))
         return False
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -83,30 +89,108 @@ def test_tcp_follows_a_10cm_hand_motion_within_1cm() -> None:
 
 
 def test_engage_and_reengage_never_jump() -> None:
-    # The hand rests, moves 6 cm while the clutch is released, then comes back to the middle.
+    # The hand rests, moves 6 cm up while the clutch is released, then comes back to the middle engaged.
     mid = START + [0.0, 0.03, 0.0]
     path = WaypointPath([Waypoint(tuple(START), duration_s=0.0, hold_s=1.0),
                          Waypoint(tuple(START + [0, 0.06, 0]), duration_s=0.8, hold_s=0.4),
                          Waypoint(tuple(mid), duration_s=0.6, hold_s=2.0)], start_pos_m=START)
     with make_engine(auto_engage=False) as engine, sender_for(engine.receiver.address, path):
         trace = TcpTrace(engine)
-        schedule = {250: engine.engage, 550: engine.release, 1000: engine.engage, 1400: engine.release}
-        k = [0]
+        schedule = [(0.5, engine.engage), (1.1, engine.release), (2.0, engine.engage), (2.85, engine.release)]
+        t0 = time.monotonic()
+        times: list[float] = []
 
         def step() -> bool:
+            t = time.monotonic() - t0
+            while schedule and t >= schedule[0][0]:
+                schedule.pop(0)[1]()
             trace()
-            k[0] += 1
-            if k[0] in schedule:
-                schedule[k[0]]()
+            times.append(t)
             return False
 
         engine.run(duration_s=3.2, between_ticks=step)
-    tcp, _, engaged = trace.arrays()
-    assert engaged[300:540].all() and not engaged[600:990].any() and engaged[1050:1390].all()
+    tcp, target, engaged = trace.arrays()
+    t, wrist = np.array(times), np.array(trace.wrist)
+
+    def during(a: float, b: float) -> np.ndarray:
+        return (t > a) & (t < b)
+
+    assert engaged[during(0.6, 1.05)].all() and not engaged[during(1.2, 1.95)].any()
+    assert engaged[during(2.1, 2.8)].all()
     jumps = np.linalg.norm(np.diff(tcp, axis=0), axis=1)
     assert jumps.max() < 0.005, f"largest TCP step between ticks {1000 * jumps.max():.2f} mm"
-    # While engaged the second time the hand went up 3 cm → the TCP follows; released, it held still.
-    assert np.ptp(tcp[650:990, 2]) < 0.002
+    # Released, the TCP held still while the hand went up 6 cm.
+    assert np.ptp(tcp[during(1.3, 1.95), 2]) < 0.002
+    # Engaged the second time, the hand came back down towards the middle and the TCP followed it:
+    # headset +Y is the robot's +Z, so the TCP fell as far as the wrist did (scale 1), tracking its target.
+    second = np.flatnonzero(during(2.05, 2.8))
+    hand_dy = wrist[second[-1], 1] - wrist[second[0], 1]
+    tcp_moved = tcp[second[-1]] - tcp[second[0]]
+    assert hand_dy < -0.015, f"the hand moved only {1000 * hand_dy:.1f} mm while engaged: the test saw no motion"
+    assert tcp_moved[2] == pytest.approx(hand_dy, abs=0.005)
+    assert abs(tcp_moved[0]) < 0.005 and abs(tcp_moved[1]) < 0.005
+    assert np.linalg.norm(tcp[second] - target[second], axis=1).max() < 0.01
+
+
+class TurningWrist:
+    """The hand resting at START while its wrist turns about the headset's up axis (the robot's +Z):
+    ``turns`` are (start s, end s, to degrees), each a smooth turn from where the last one ended."""
+
+    duration_s = math.inf
+
+    def __init__(self, turns: list[tuple[float, float, float]]) -> None:
+        self.turns = turns
+
+    def yaw_deg(self, t_s: float) -> float:
+        deg = 0.0
+        for start, end, to in self.turns:
+            if t_s >= start:
+                deg += (to - deg) * min_jerk((t_s - start) / (end - start))
+        return deg
+
+    def sample(self, t_s: float) -> tuple[np.ndarray, np.ndarray, float]:
+        a = np.deg2rad(self.yaw_deg(t_s))
+        return START.copy(), quat_mul(np.array([0.0, np.sin(a / 2), 0.0, np.cos(a / 2)]), QUAT), 0.0
+
+
+def test_follow_wrist_reengaged_with_the_wrist_turned_holds_then_follows_the_new_turn() -> None:
+    # Engaged, the wrist turns 30°; released, it turns on to 60°; re-engaged there, it turns to 75°.
+    wrist = TurningWrist([(1.0, 1.6, 30.0), (2.3, 2.9, 60.0), (3.9, 4.4, 75.0)])
+    retarget = replace(EngineConfig().retarget, orientation="follow_wrist")
+    with make_engine(auto_engage=False, retarget=retarget) as engine, \
+            sender_for(engine.receiver.address, wrist, fmt="hts"):
+        top = engine.sim.tcp_pose()[1]
+        t0 = time.monotonic()
+        schedule = [(0.5, engine.engage), (2.0, engine.release), (3.3, engine.engage)]
+        trace: list[tuple[float, np.ndarray, bool]] = []
+
+        def step() -> bool:
+            t = time.monotonic() - t0
+            while schedule and t >= schedule[0][0]:
+                schedule.pop(0)[1]()
+            trace.append((t, engine.sim.tcp_pose()[1], engine.engaged))
+            return t > 5.0
+
+        engine.run(duration_s=8.0, between_ticks=step)
+    t = np.array([s[0] for s in trace])
+    engaged = np.array([s[2] for s in trace])
+
+    def quat_at(after_s: float) -> np.ndarray:
+        return trace[int(np.searchsorted(t, after_s))][1]
+
+    def yaw_at(after_s: float) -> float:
+        """The TCP's turn from top-down [deg] at the first tick after ``after_s``."""
+        return float(np.degrees(quat_angle_rad(quat_at(after_s), top)))
+
+    assert engaged[(t > 0.7) & (t < 1.9)].all() and not engaged[(t > 2.1) & (t < 3.2)].any()
+    assert engaged[t > 3.5].all()
+    assert yaw_at(1.95) == pytest.approx(30.0, abs=2.0)  # followed the first turn
+    assert yaw_at(3.25) == pytest.approx(yaw_at(2.1), abs=0.5)  # released: held while the wrist turned on
+    # re-engaged with the wrist 30° further round: no jump, the orientation stays where it was held ...
+    held = [quat_angle_rad(q, quat_at(3.25)) for tt, q, _ in trace if 3.3 <= tt < 3.85]
+    assert np.degrees(max(held)) < 1.0, f"the gripper turned {np.degrees(max(held)):.1f}° on re-engaging"
+    # ... and from there follows the wrist's turn since the second engage (15° more)
+    assert yaw_at(4.95) == pytest.approx(45.0, abs=2.0)
 
 
 def _garbage_flood(address, stop: threading.Event, counts: dict[str, int]) -> None:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from vrimit_tui.errors import ConfigError
+from vrimit_tui.robot.model import quat_angle_rad
 from vrimit_tui.teleop.retarget import TOP_DOWN_QUAT_XYZW, RetargetConfig, Retargeter
 from vrimit_tui.transforms import R_BASE_XR, matrix_to_quat, quat_mul, quat_normalize, quat_to_matrix
 from vrimit_tui.types import HandState
@@ -92,6 +93,34 @@ def test_follow_wrist_rotates_with_the_hand() -> None:
     out = r.step(hand([0, 1, 0], quat=q_yaw)).quat_xyzw
     expected = quat_normalize(quat_mul(matrix_to_quat(quat_to_matrix([0, 0, np.sin(a / 2), np.cos(a / 2)])), TOP))
     np.testing.assert_allclose(np.abs(out @ expected), 1.0, atol=1e-9)
+
+
+def _yaw_xr(deg: float) -> np.ndarray:
+    """A turn of the hand about the headset's up axis (+Y), which is the robot's +Z."""
+    a = np.deg2rad(deg)
+    return np.array([0, np.sin(a / 2), 0, np.cos(a / 2)])
+
+
+def test_follow_wrist_reengaged_with_the_wrist_turned_reanchors_the_orientation() -> None:
+    r = Retargeter(RetargetConfig(orientation="follow_wrist"))
+    natural = quat_normalize(np.array([0.2, -0.1, 0.05, 0.97]))  # any wrist orientation will do as the rest pose
+    r.engage(hand([0, 1, 0], quat=natural), TCP, TOP)
+    turned = r.step(hand([0, 1, 0], quat=quat_mul(_yaw_xr(30), natural)))
+    assert quat_angle_rad(turned.quat_xyzw, TOP) == pytest.approx(np.deg2rad(30), abs=1e-9)
+    r.release()
+    r.hold_at(turned.pos_m, turned.quat_xyzw, turned.gripper_open)
+    # Released, the wrist turns a further 40°: the gripper holds its orientation ...
+    wrist = quat_mul(_yaw_xr(70), natural)
+    held = r.step(hand([0, 1, 0], quat=wrist))
+    np.testing.assert_allclose(held.quat_xyzw, turned.quat_xyzw)
+    # ... and re-engaging with the wrist turned does not jump: the new anchor is the wrist as it is now.
+    r.engage(hand([0, 1, 0], quat=wrist), held.pos_m, held.quat_xyzw)
+    again = r.step(hand([0, 1, 0], quat=wrist))
+    assert quat_angle_rad(again.quat_xyzw, turned.quat_xyzw) < 1e-9
+    # From there the gripper follows the wrist's turn since the second engage, 10° more.
+    later = r.step(hand([0, 1, 0], quat=quat_mul(_yaw_xr(80), natural)))
+    assert quat_angle_rad(later.quat_xyzw, turned.quat_xyzw) == pytest.approx(np.deg2rad(10), abs=1e-9)
+    assert quat_angle_rad(later.quat_xyzw, TOP) == pytest.approx(np.deg2rad(40), abs=1e-9)
 
 
 def test_lost_hand_holds() -> None:
