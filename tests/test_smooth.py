@@ -63,8 +63,17 @@ def test_config_rejects_bad_values(field: str, value: float) -> None:
         SmootherConfig(**{field: value})
 
 
-def test_config_allows_disabling_the_gate() -> None:
-    assert SmootherConfig(gate_chi2=float("inf")).gate_chi2 == float("inf")
+def test_a_disabled_gate_fuses_the_jump_the_default_gate_rejects() -> None:
+    still, jump = np.array([0.05, -0.3, -0.4]), np.array([0.05, 0.0, 0.0])
+    moved = {}
+    for name, config in (("gated", SmootherConfig()), ("ungated", SmootherConfig(gate_chi2=float("inf")))):
+        sm = HandSmoother(config)
+        t_ns = run_still(sm, still, 0, 1.0)
+        before = sm.step(t_ns, None).wrist_m
+        state = sm.step(t_ns, hand_frame(t_ns, still + jump))
+        moved[name] = (state.new_sample, float(np.linalg.norm(state.wrist_m - before)), sm.stats.gated)
+    assert moved["gated"][0] is False and moved["gated"][1] < 0.005 and moved["gated"][2] > 0
+    assert moved["ungated"][0] is True and moved["ungated"][1] > 0.015 and moved["ungated"][2] == 0  # part-way to it
 
 
 # -- the Kalman smoother ----------------------------------------------------------------------------
