@@ -343,13 +343,29 @@ def test_bench_ik_reports_accuracy_tracking_and_costs() -> None:
     result = bench_ik.run(parser.parse_args(argv))
     json.dumps(result)
     acc = result["accuracy"]
-    assert acc["targets"] == 5 and acc["success_rate"] == 1.0
-    assert acc["converged"]["pos_err_um"]["max"] < 1000.0
+    assert acc["targets"] == 5 and acc["converged_rate"] == 1.0
+    assert acc["all_targets"]["reached"] == 5 and acc["all_targets"]["failures"] == 0
+    assert acc["all_targets"]["pos_err_um"]["max"] < 1000.0 and acc["converged"]["pos_err_um"]["max"] < 1000.0
     for run in result["tracking"].values():
         assert run["tcp_vs_target_mm"]["max"] < 10.0
         assert run["cost_us"]["ik_solve"]["p50"] > 0
     assert result["grasp"]["held"] and result["grasp"]["lifted_m"] > 0.2
     assert result["placo_solve_update_us"]["p50"] > 0
+
+
+def test_bench_ik_counts_a_target_it_never_settled_on_as_a_failure_with_its_error() -> None:
+    from vrimit_tui.bench import ik as bench_ik
+
+    parser = argparse.ArgumentParser()
+    bench_ik.add_arguments(parser)
+    # 10 IK ticks from HOME settle on no target: every one is a failure, and its error is in the figures.
+    acc = bench_ik._accuracy(parser.parse_args(["--targets", "4", "--seed", "3", "--max-iters", "10"]))
+    everything = acc["all_targets"]
+    assert acc["converged_rate"] == 0.0 and acc["converged"] is None and len(acc["not_converged"]) == 4
+    stalled_mm = sorted(t["pos_err_mm"] for t in acc["not_converged"])
+    assert min(stalled_mm) > 1.0  # far off: none within the 1 mm tolerance
+    assert everything["failures"] == 4 and everything["reached"] == 0 and everything["reached_rate"] == 0.0
+    assert everything["pos_err_um"]["max"] == pytest.approx(stalled_mm[-1] * 1e3, rel=1e-3)
 
 
 def test_ik_holds_the_last_command_when_the_qp_fails(ik: IKSolver) -> None:

@@ -1,7 +1,8 @@
 """``vrimit bench ik``: IK accuracy on random reachable targets, IK + simulator tracking of a moving
 target, a grasp-and-lift of a 4 cm cube, and the cost of one IK solve and one physics step.
 
-Accuracy is judged by PyBullet's forward kinematics, independent of placo's model of the arm.
+Accuracy is judged by PyBullet's forward kinematics, independent of placo's model of the arm, over
+every target: one the solver never settled on counts as a failure with the error it was left at.
 """
 
 from __future__ import annotations
@@ -75,14 +76,21 @@ def _sample_targets(ik, rng: np.random.Generator, n: int) -> tuple[list, int]:
     return targets, tried
 
 
+POS_TOL_M = 1e-3
+ROT_TOL_RAD = 1e-3
+"""A target counts as reached when PyBullet puts the TCP within 1 mm and 1 mrad of it."""
+
+
 def _accuracy(args: argparse.Namespace) -> dict:
+    """Solve every target from HOME; errors over all targets (a solve that never settled counts with the
+    pose it reached after ``max_iters``), and over the converged ones."""
     from vrimit_tui.robot.ik import IKSolver
     from vrimit_tui.robot.model import HOME_Q_RAD, quat_angle_rad
     from vrimit_tui.robot.sim import Sim, SimConfig
 
     ik = IKSolver()
     targets, tried = _sample_targets(ik, np.random.default_rng(args.seed), args.targets)
-    pos_err, ang_err, iters = [], [], []
+    pos_err, ang_err, converged_at = [], [], []
     stalled = []
     with Sim(SimConfig(with_table=False)) as sim:
         for pos, quat in targets:
@@ -99,31 +107,42 @@ def _accuracy(args: argparse.Namespace) -> dict:
                 q_prev = q
             sim.reset(q)
             p_pb, quat_pb = sim.tcp_pose()
-            if converged:
-                iters.append(ticks)
-                pos_err.append(float(np.linalg.norm(p_pb - pos)))
-                ang_err.append(quat_angle_rad(quat_pb, quat))
-            else:
+            pos_err.append(float(np.linalg.norm(p_pb - pos)))
+            ang_err.append(quat_angle_rad(quat_pb, quat))
+            converged_at.append(ticks if converged else None)
+            if not converged:
                 stalled.append({"target_m": np.round(pos, 4).tolist(), "quat_xyzw": np.round(quat, 4).tolist(),
-                                "pos_err_mm": round(float(np.linalg.norm(p_pb - pos)) * 1e3, 2)})
-    if not iters:
-        return {"targets": len(targets), "success_rate": 0.0, "not_converged": stalled[:10]}
-    return {
-        "targets": len(targets),
+                                "pos_err_mm": round(pos_err[-1] * 1e3, 2)})
+    pos_all, ang_all = np.array(pos_err), np.array(ang_err)
+    reached = (pos_all < POS_TOL_M) & (ang_all < ROT_TOL_RAD)
+    done = np.array([c is not None for c in converged_at])
+    n = len(targets)
+    out = {
+        "targets": n,
         "samples_drawn": tried,
         "workspace_m": {"lo": WORKSPACE_LO_M.tolist(), "hi": WORKSPACE_HI_M.tolist()},
         "max_tilt_deg": round(float(np.degrees(_MAX_TILT_RAD)), 1),
         "max_yaw_deg": round(float(np.degrees(_MAX_YAW_RAD)), 1),
         "max_iters": args.max_iters,
-        "success_rate": round(len(iters) / len(targets), 4),
-        "converged": {
-            "iters": _pct(iters, digits=0),
-            "pos_err_um": _pct(pos_err, 1e6, 3),
-            "rot_err_urad": _pct(ang_err, 1e6, 3),
-            "all_below_1mm": bool(max(pos_err) < 1e-3),
+        "tolerance": {"pos_mm": POS_TOL_M * 1e3, "rot_mrad": ROT_TOL_RAD * 1e3},
+        "all_targets": {
+            "reached": int(reached.sum()),
+            "failures": int(n - reached.sum()),
+            "reached_rate": round(float(reached.mean()), 4),
+            "pos_err_um": _pct(pos_all, 1e6, 3),
+            "rot_err_urad": _pct(ang_all, 1e6, 3),
         },
+        "converged_rate": round(float(done.mean()), 4),
+        "converged": None,
         "not_converged": stalled[:10],
     }
+    if done.any():
+        out["converged"] = {
+            "iters": _pct([c for c in converged_at if c is not None], digits=0),
+            "pos_err_um": _pct(pos_all[done], 1e6, 3),
+            "rot_err_urad": _pct(ang_all[done], 1e6, 3),
+        }
+    return out
 
 
 def _trajectory(kind: str, t_s: float, speed_mps: float) -> np.ndarray:
