@@ -1,9 +1,10 @@
 """``vrimit bench eval``: 100-episode evaluations of each task, timed, against a plain one-env loop.
 
-For each task the bench runs the plain loop (one world, one process) on the first episodes and
-the parallel runner (one process per core) on all of them, in the same run, and reports wall time,
-per-physics-step cost and the speed-up. It also times one PyBullet world holding several robots,
-the other way to batch rollouts, to show whether it pays on this machine.
+For each task the bench runs the plain loop (one world, one process) and the parallel runner (one
+process per core) on the same seeds, one after the other in the same run, and reports each one's
+measured wall time, per-physics-step cost, the speed-up and whether every outcome agreed. It also
+times one PyBullet world holding several robots, the other way to batch rollouts, to show whether
+it pays on this machine.
 """
 
 from __future__ import annotations
@@ -22,8 +23,6 @@ BUDGET_S = {"reach": 30.0, "pick_place": 90.0}
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int_in(1, 10_000, "episodes"), default=100, help="episodes per task (100)")
-    parser.add_argument("--baseline-episodes", type=int_in(1, 10_000, "baseline episodes"), default=20,
-                        help="episodes of the plain one-env loop per task (20)")
     parser.add_argument("--policy", default="expert", help="policy to roll out (expert)")
     parser.add_argument("--task", action="append", choices=("reach", "pick_place"),
                         help="task to bench (repeatable; default both)")
@@ -80,12 +79,15 @@ def run(args: argparse.Namespace) -> dict:
     check_policy_spec(args.policy)
     workers = args.workers or default_workers()
     tasks = args.task or ["reach", "pick_place"]
-    result: dict = {"policy": args.policy, "episodes": args.episodes, "workers": workers, "tasks": {}}
+    result: dict = {"policy": args.policy, "episodes": args.episodes, "workers": workers,
+                    "method": "the plain loop and the parallel runner each roll out the same seeds and each is timed "
+                              "whole: nothing is projected, and every outcome is compared",
+                    "tasks": {}}
     targets = {}
     for task in tasks:
         seeds = eval_seeds(0, args.episodes)
         t0 = time.perf_counter()
-        plain, plain_steps = run_episodes(task, args.policy, seeds[: args.baseline_episodes], workers=1)
+        plain, plain_steps = run_episodes(task, args.policy, seeds, workers=1)
         plain_s = time.perf_counter() - t0
         t0 = time.perf_counter()
         fast, fast_steps = run_episodes(task, args.policy, seeds, workers=workers)
@@ -93,25 +95,27 @@ def run(args: argparse.Namespace) -> dict:
         summary = summarize(fast)
         summary.pop("outcomes")
         plain_us, fast_us = _us(plain_s, plain_steps), _us(fast_s, fast_steps)
-        same = all(a.success == b.success and a.actions == b.actions for a, b in zip(plain, fast, strict=False))
-        best = "parallel" if fast_s / len(fast) <= plain_s / len(plain) else "plain"
+        same = sum(a.to_json() == b.to_json() for a, b in zip(plain, fast, strict=True))
+        plain_wall, fast_wall = round(plain_s, 2), round(fast_s, 2)
         result["tasks"][task] = {
             "plain_loop": {
-                "episodes": len(plain), "wall_s": round(plain_s, 2), "physics_steps": plain_steps,
+                "episodes": len(plain), "wall_s": plain_wall, "physics_steps": plain_steps,
                 "us_per_step": plain_us, "s_per_episode": round(plain_s / len(plain), 4),
-                "projected_wall_s_for_all": round(plain_s / len(plain) * len(seeds), 2),
             },
             "parallel": {
-                "episodes": len(fast), "workers": workers, "wall_s": round(fast_s, 2), "physics_steps": fast_steps,
+                "episodes": len(fast), "workers": workers, "wall_s": fast_wall, "physics_steps": fast_steps,
                 "us_per_step": fast_us, "s_per_episode": round(fast_s / len(fast), 4),
             },
+            "speedup_wall": round(plain_wall / fast_wall, 3) if fast_wall else None,
             "speedup_per_step": round(plain_us / fast_us, 3) if plain_us and fast_us else None,
-            "fastest": best,
-            "same_outcomes_as_plain_loop": same,
+            "fastest": "parallel" if fast_wall <= plain_wall else "plain",
+            "outcomes_compared": len(seeds),
+            "outcomes_same": same,
             "result": summary,
         }
+        targets[f"{task}_parallel_outcomes_same_as_plain_loop"] = same == len(seeds)
         if args.episodes == 100:
-            targets[f"{task}_100_within_{BUDGET_S[task]:g}_s"] = fast_s <= BUDGET_S[task]
+            targets[f"{task}_100_within_{BUDGET_S[task]:g}_s"] = fast_wall <= BUDGET_S[task]
     result["one_world_several_robots"] = _world_step_cost(args.world_robots)
     result["targets"] = targets
     return result
