@@ -23,6 +23,11 @@ import numpy as np
 
 from vrimit_tui.cli.args import float_in, int_in
 
+SAVE_BUDGET_MS = 50.0
+"""A save of the paper's longest demo, with its raw stream, must take less than this [ms]."""
+LIST_BUDGET_MS = 1000.0
+"""Opening a store and listing its episodes must take less than this [ms]."""
+
 NAME = "store"
 HELP = "demo store: recorder on_tick µs, save ms of a 78-pair demo, open+list of 1000 demos, memory"
 
@@ -138,17 +143,18 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
         first = min(100, len(saves) // 2)
         counts = sorted(rss)
+        save_ms = {"all": _stats_ms(saves), f"first_{first}": _stats_ms(saves[:first]),
+                   f"last_{first}": _stats_ms(saves[-first:]), "budget_ms": SAVE_BUDGET_MS}
+        listing = {"episodes": len(listed), "in_process_ms": round(open_list_s * 1e3, 2),
+                   "cli_subprocess_ms": round(cli_s * 1e3, 1), "cli_ok": cli_ok, "budget_ms": LIST_BUDGET_MS}
         return {
             "episode": {"pairs": ep0.n_pairs, "ticks": ep0.n_ticks, "tick_hz": args.tick_hz, "packets": ep0.n_packets,
                         "raw_bytes": int(ep0.raw_bytes.shape[0]), "durable": options.durable},
             "on_tick_us": {"median": round(float(np.median(tick_ns)) / 1e3, 3),
                            "p99": round(float(np.percentile(tick_ns, 99)) / 1e3, 3),
                            "note": "per call, including ~0.1 µs of perf_counter_ns around it"},
-            "save_ms": {"all": _stats_ms(saves), f"first_{first}": _stats_ms(saves[:first]),
-                        f"last_{first}": _stats_ms(saves[-first:]), "budget_ms": 50.0,
-                        "median_within_budget": bool(np.median(saves) < 0.050)},
-            "open_and_list": {"episodes": len(listed), "in_process_ms": round(open_list_s * 1e3, 2),
-                              "cli_subprocess_ms": round(cli_s * 1e3, 1), "cli_ok": cli_ok, "budget_ms": 1000.0},
+            "save_ms": save_ms,
+            "open_and_list": listing,
             "get_episode_ms": _stats_ms(get_s),
             "label_ms": round(label_s * 1e3, 2),
             "rss_mb": {"after_episodes": rss,
@@ -158,6 +164,11 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             "bytes_per_episode": round(disk / args.episodes),
             "compact": compact,
             "store": str(path) if args.keep else None,
+            "targets": {
+                "save_median_within_50_ms": save_ms["all"]["median"] < SAVE_BUDGET_MS,
+                "open_and_list_within_1_s": listing["in_process_ms"] < LIST_BUDGET_MS,
+                "cli_list_within_1_s": cli_ok and listing["cli_subprocess_ms"] < LIST_BUDGET_MS,
+            },
         }
     finally:
         if not args.keep:
