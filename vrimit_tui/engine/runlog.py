@@ -114,6 +114,8 @@ class RunLog:
         self._latency_ns = np.zeros(BLOCK_TICKS, dtype=np.int64)
 
     def add_tick(self, stage_ns: list[int], total_ns: int, due_ns: int, late_ns: int, skipped: int) -> None:
+        """Log one tick: each stage's compute and the total [ns], when it was due, how late it started, and
+        the slots skipped before it."""
         i = self._k
         self._stage_ns[i] = stage_ns
         self._total_ns[i] = total_ns
@@ -125,6 +127,7 @@ class RunLog:
             self._fold_ticks()
 
     def add_latency(self, latency_ns: int) -> None:
+        """Log one receive → command latency [ns]."""
         self._latency_ns[self._k_latency] = latency_ns
         self._k_latency += 1
         if self._k_latency == BLOCK_TICKS:

@@ -144,7 +144,8 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         best = summary["best"]
-        best_text = f", best success {best['success_rate']:.2f} at epoch {best['epoch']}" if best else ""
+        best_text = (f", best success {best['success_rate']:.2f} at epoch {best['epoch']} (selection-biased: "
+                     "the evaluations that picked it)") if best else ""
         if summary["test"]:
             t = summary["test"]
             best_text += (f" (held-out test: {t['success_rate']:.2f}, 95% Wilson {t['wilson_95'][0]:.2f}–"
