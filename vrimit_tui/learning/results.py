@@ -23,6 +23,12 @@ RUN_JSON = "run.json"
 METRICS_JSONL = "metrics.jsonl"
 """The files of a result folder; the writers (``learning.run``, ``learning.fig4``) take the names from here."""
 FIG4_LABELS = {"bc": "pure BC", "bc_aug": "BC + augmentation", "bc_equal_steps": "pure BC, equal steps"}
+BEST_NOTE = ("best is selection-biased: the highest of several evaluations on the same seeds, the ones that "
+             "picked it; quote the held-out test (or the final point)")
+"""What a curve's ``best`` is worth: ``vrimit results`` and the results screen show it wherever ``best`` is shown."""
+HELD_OUT_NOTE = ("held-out: the checkpoint each run's best evaluation picked (best.pt), rolled out on seeds no "
+                 "evaluation used; for Figure 4 the mean over its training seeds")
+"""What a curve's ``held_out`` is, shown beside ``BEST_NOTE``."""
 
 
 def runs_root(environ: Mapping[str, str] | None = None) -> Path:
@@ -43,6 +49,8 @@ class Curve:
     success: tuple[float, ...]
     low: tuple[float, ...] = ()
     high: tuple[float, ...] = ()
+    held_out: float | None = None
+    """Success of the chosen checkpoint (the best evaluation's) on held-out seeds, if it was tested."""
 
     @property
     def final(self) -> float | None:
@@ -50,7 +58,7 @@ class Curve:
 
     @property
     def best(self) -> tuple[int, float] | None:
-        """(x, success) of the best point, the earliest on a tie."""
+        """(x, success) of the best point, the earliest on a tie: selection-biased (``BEST_NOTE``)."""
         if not self.success:
             return None
         i = max(range(len(self.success)), key=lambda k: (self.success[k], -k))
@@ -63,7 +71,8 @@ class Curve:
     def to_dict(self) -> dict[str, Any]:
         return {"label": self.label, "x_name": self.x_name, "x": list(self.x), "success": list(self.success),
                 "low": list(self.low), "high": list(self.high), "final": self.final,
-                "best": list(self.best) if self.best else None}
+                "best": list(self.best) if self.best else None, "best_selection_biased": True,
+                "held_out": self.held_out}
 
 
 @dataclass(frozen=True)
@@ -118,10 +127,11 @@ def _read_json(path: Path) -> Any:
         raise ResultError(f"{path.name}: {exc}") from None
 
 
-def _curve(label: str, x_name: str, x: Any, success: Any, low: Any = (), high: Any = ()) -> Curve:
+def _curve(label: str, x_name: str, x: Any, success: Any, low: Any = (), high: Any = (),
+           held_out: float | None = None) -> Curve:
     """A Curve from JSON values, its series of equal lengths (ResultError otherwise)."""
     curve = Curve(label, x_name, tuple(int(v) for v in x), tuple(float(v) for v in success),
-                  tuple(float(v) for v in low), tuple(float(v) for v in high))
+                  tuple(float(v) for v in low), tuple(float(v) for v in high), held_out=held_out)
     if len(curve.x) != len(curve.success) or any(len(b) not in (0, len(curve.x)) for b in (curve.low, curve.high)):
         raise ResultError(f"{label}: its series differ in length")
     return curve
@@ -162,12 +172,13 @@ def load_fig4(folder: Path) -> Result:
         for n, conditions in summary.items():
             for cond, s in conditions.items():
                 label = f"{FIG4_LABELS.get(cond, cond)}, {n} demos"
+                held_out = None if s.get("held_out_mean_success") is None else float(s["held_out_mean_success"])
                 if cond == "bc_equal_steps":
-                    curves.append(_curve(label, "gradient steps", s["steps"], s["mean_success"]))
+                    curves.append(_curve(label, "gradient steps", s["steps"], s["mean_success"], held_out=held_out))
                 else:
-                    curves.append(_curve(label, "epoch", s["epochs"], s["mean_success"]))
+                    curves.append(_curve(label, "epoch", s["epochs"], s["mean_success"], held_out=held_out))
                 if cond == "bc_aug" and "bc_equal_steps" in conditions:
-                    curves.append(_curve(label, "gradient steps", s["steps"], s["mean_success"]))
+                    curves.append(_curve(label, "gradient steps", s["steps"], s["mean_success"], held_out=held_out))
         facts = {"demos": list(config["demos"]), "seeds": list(config["seeds"]), "epochs": config["epochs"],
                  "episodes": config["episodes"], "per_state": config["per_state"]}
         if data.get("complete") is False:
@@ -190,11 +201,14 @@ def load_train(folder: Path) -> Result:
         raise ResultError(f"{RUN_JSON} is not a JSON object")
     evals, test = read_metrics(folder)
     try:
-        curve = _curve("success", "epoch", [e["epoch"] for e in evals], [e["success_rate"] for e in evals],
-                       [e["wilson_95"][0] for e in evals], [e["wilson_95"][1] for e in evals])
         held_out = None if test is None else {
             "epoch": int(test["epoch"]), "success_rate": float(test["success_rate"]),
             "episodes": int(test["episodes"]), "wilson_95": list(test["wilson_95"])}
+        if held_out is not None and "seeds" in test:
+            held_out["seeds"] = [int(v) for v in test["seeds"]]
+        curve = _curve("success", "epoch", [e["epoch"] for e in evals], [e["success_rate"] for e in evals],
+                       [e["wilson_95"][0] for e in evals], [e["wilson_95"][1] for e in evals],
+                       held_out=None if held_out is None else held_out["success_rate"])
     except _GARBLED as exc:
         raise ResultError(f"{METRICS_JSONL} holds an evaluation without {exc}") from None
     task = meta.get("task") if isinstance(meta.get("task"), str) else None
