@@ -98,7 +98,10 @@ class TeleopScreen(Screen[None]):
             return
         switcher = self._switcher
         current = switcher.current or "hand"
-        switcher.current = _CYCLE[(_CYCLE.index(current) + 1) % len(_CYCLE)]
+        switcher.current = shown = _CYCLE[(_CYCLE.index(current) + 1) % len(_CYCLE)]
+        t = getattr(self.app, "telemetry", None)
+        if t is not None:  # draw it now, not at the next poll
+            self._side[shown].show(t, force=True)
 
     def show(self, t: Telemetry) -> None:
         """Hand a snapshot to every panel on screen (hidden ones wait until they are shown)."""
