@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -30,6 +30,9 @@ from vrimit_tui.learning.errors import CheckpointError
 from vrimit_tui.learning.results import METRICS_JSONL, RUN_JSON
 from vrimit_tui.learning.train import STOP_CHECK_EPOCHS, ModelTrainer, StopFlag, TrainConfig
 from vrimit_tui.store.fsio import atomic_write_bytes
+
+if TYPE_CHECKING:
+    from vrimit_tui.evaluation.backends import Backend
 
 CHECKPOINT_NAME = "checkpoint.pt"
 BEST_NAME = "best.pt"
@@ -74,10 +77,13 @@ class RunConfig:
 class TrainRun:
     """One training run in its output folder; ``run`` trains up to ``train.epochs`` epochs."""
 
-    def __init__(self, config: RunConfig, *, resume: bool = False, epochs: int | None = None) -> None:
+    def __init__(self, config: RunConfig, *, resume: bool = False, epochs: int | None = None,
+                 backend: Backend | None = None) -> None:
         """Start a run, or ``resume`` the one in ``config.out``: then the network, the training settings and
-        the data come from its checkpoint, and it trains to ``epochs`` (default: the run's own target)."""
+        the data come from its checkpoint, and it trains to ``epochs`` (default: the run's own target).
+        Evaluations run on ``backend`` (default: ``config.workers`` processes of this machine)."""
         self.config = config
+        self.backend = backend
         self.out = Path(config.out)
         self.checkpoint_path = self.out / CHECKPOINT_NAME
         self.best_path = self.out / BEST_NAME
@@ -177,14 +183,15 @@ class TrainRun:
         A stop request (Ctrl-C) ends them at once: the record of the episodes that finished comes back
         with ``partial`` set and is not logged, so no curve or best checkpoint rests on it.
         """
-        from vrimit_tui.evaluation.parallel import EvaluationInterrupted, run_episodes, summarize
+        from vrimit_tui.evaluation.backends import LocalBackend
+        from vrimit_tui.evaluation.parallel import EvaluationInterrupted, summarize
 
         t0 = time.perf_counter()
         partial = False
+        backend = self.backend or LocalBackend(self.config.workers)
         try:
             with stop.stopping_at_once() if stop is not None else contextlib.nullcontext():
-                outcomes, _ = run_episodes(self.config.task, str(path), seeds,
-                                           workers=min(self.config.workers, len(seeds)), progress=progress)
+                outcomes, _ = backend.run_episodes(self.config.task, str(path), seeds, progress=progress)
         except EvaluationInterrupted as exc:
             outcomes, partial = exc.outcomes, True
         summary = summarize(outcomes)
