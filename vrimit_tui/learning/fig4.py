@@ -10,9 +10,13 @@ evaluated by closed-loop rollouts every K epochs:
   evaluations. An augmented epoch holds (1 + k)× the pairs, hence (1 + k)× the Adam steps, so
   "fewer epochs" alone cannot tell a real effect from a bigger epoch; this run can.
 
-Everything lives in the output folder (one sub-folder per run, resumable: a killed bench picks
-up where it stopped), with ``fig4.json`` (curves and summary, rewritten after every cell with
-``complete`` false until the last) and ``fig4.png`` (the plot, drawn at the end).
+Each arm for one number of demos and one seed is a *cell*, a job of its own on a backend
+(``evaluation.backends``: this machine, or a Ray task; the equal-steps arm needs no result of the
+other two, since an augmented epoch always holds (1 + k)x the demo pairs). Everything lives in the
+output folder: one sub-folder per demos and seed holding the arms' run folders (resumable on this
+machine: a killed bench picks up where it stopped) and a record of each finished cell, which a
+restarted bench does not run again; ``fig4.json`` (curves and summary, rewritten as each cell
+finishes with ``complete`` false until the last) and ``fig4.png`` (the plot, drawn at the end).
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -37,6 +41,9 @@ from vrimit_tui.learning.results import FIG4_JSON, FIG4_LABELS, FIG4_PNG, read_m
 from vrimit_tui.learning.run import CHECKPOINT_NAME, RunConfig, TrainRun
 from vrimit_tui.learning.train import TrainConfig
 from vrimit_tui.store.fsio import atomic_write_bytes
+
+if TYPE_CHECKING:
+    from vrimit_tui.evaluation.backends import Backend
 
 CONDITIONS: tuple[str, ...] = ("bc", "bc_aug", "bc_equal_steps")
 PAPER_CLAIMS = {
@@ -107,9 +114,9 @@ def ensure_demos(store: Path, task: str, n: int, seed: int = 0) -> None:
                         "(some demos failed their task)")
 
 
-def _train(run_dir: Path, config: RunConfig) -> tuple[TrainRun, list[dict[str, Any]]]:
+def _train(run_dir: Path, config: RunConfig, backend: Backend | None) -> tuple[TrainRun, list[dict[str, Any]]]:
     session = TrainRun(replace(config, out=run_dir), resume=(run_dir / CHECKPOINT_NAME).exists(),
-                       epochs=config.train.epochs)
+                       epochs=config.train.epochs, backend=backend)
     session.run()
     return session, read_metrics(run_dir)[0]
 
@@ -127,52 +134,86 @@ def _curve(evals: list[dict[str, Any]], steps_per_epoch: int) -> list[dict[str, 
              "wilson_95": e["wilson_95"]} for e in evals]
 
 
-def run_cell(config: Fig4Config, store: Path, n: int, seed: int,
-             log: Callable[[str], None]) -> dict[str, Any]:
-    """The three runs for ``n`` demos and ``seed``; their curves and the augmentation report."""
-    cell = Path(config.out) / f"n{n}-seed{seed}"
+@dataclass(frozen=True)
+class Cell:
+    """One task of the bench: one arm (condition), trained and evaluated on ``demos`` demos with ``seed``."""
+
+    demos: int
+    seed: int
+    arm: str
+
+    @property
+    def folder(self) -> str:
+        """The sub-folder of the output folder that the three arms of these demos and seed share."""
+        return f"n{self.demos}-seed{self.seed}"
+
+    @property
+    def key(self) -> str:
+        return f"{self.folder}/{self.arm}"
+
+
+def plan_cells(config: Fig4Config) -> list[Cell]:
+    """Every cell of the bench, in the order of its results: demos, then seed, then arm."""
+    arms = CONDITIONS if config.equal_steps else CONDITIONS[:2]
+    return [Cell(n, seed, arm) for n in config.demos for seed in config.seeds for arm in arms]
+
+
+def _steps_per_epoch(pairs: int, batch_size: int) -> int:
+    return -(-pairs // batch_size)
+
+
+def run_cell(config: Fig4Config, cell: Cell, store: Path, out: Path, backend: Backend | None = None) -> dict[str, Any]:
+    """Train and evaluate one arm in ``out`` (the cell's folder, resumed where a run stopped); its curve and
+    wall time, and for ``bc_aug`` the augmentation report. Evaluations run on ``backend`` (default: this machine)."""
+    n, seed = cell.demos, cell.seed
+    t0 = time.perf_counter()
     base = replace(config.train, seed=seed)
-    run = RunConfig(store=store, task=config.task, out=cell, demos=n, eval_every=config.eval_every,
+    run = RunConfig(store=store, task=config.task, out=out, demos=n, eval_every=config.eval_every,
                     eval_episodes=config.episodes, workers=config.workers, checkpoint_every=config.eval_every,
                     train=replace(base, epochs=config.epochs))
-    result: dict[str, Any] = {"demos": n, "seed": seed}
-
-    log(f"n={n} seed={seed}: pure BC")
-    bc, evals = _train(cell / "bc", run)
-    spe_bc = bc.trainer.fitter.steps_per_epoch
-    result["bc"] = {"pairs": bc.trainer.fitter.n_pairs, "steps_per_epoch": spe_bc, "curve": _curve(evals, spe_bc)}
-
-    log(f"n={n} seed={seed}: stage 1 + 2 (augmentation)")
-    report_path = cell / "augment_report.json"
-    if not report_path.exists():
-        job = AugmentJob(AugmentJobConfig(
-            store=store, task=config.task, out=cell / "augmented", checkpoint=cell / "stage1.pt", demos=n,
-            train=replace(base, epochs=config.stage1_epochs),
-            augment=AugmentConfig(per_state=config.per_state, std_scale=config.std_scale, seed=seed),
-            checkpoint_every=max(1, config.stage1_epochs // 4), replace=True,
-        ), resume=(cell / "stage1.pt").exists(), epochs=config.stage1_epochs)
-        job.run_stage1()
-        report = job.augment()
-        report.pop("augmented_episode_ids")
-        atomic_write_bytes(report_path, json.dumps(report).encode(), durable=False)
-    result["augmentation"] = json.loads(report_path.read_text(encoding="utf-8"))
-
-    log(f"n={n} seed={seed}: BC on demos + augmented pairs")
-    aug, evals = _train(cell / "bc_aug", replace(run, augmented=cell / "augmented"))
-    spe_aug = aug.trainer.fitter.steps_per_epoch
-    result["bc_aug"] = {"pairs": aug.trainer.fitter.n_pairs, "steps_per_epoch": spe_aug,
-                        "curve": _curve(evals, spe_aug)}
-
-    if config.equal_steps:
-        ratio = spe_aug / spe_bc
+    result: dict[str, Any] = {}
+    if cell.arm == "bc":
+        bc, evals = _train(out / "bc", run, backend)
+        spe = bc.trainer.fitter.steps_per_epoch
+        result["bc"] = {"pairs": bc.trainer.fitter.n_pairs, "steps_per_epoch": spe, "curve": _curve(evals, spe)}
+    elif cell.arm == "bc_aug":
+        report_path = out / "augment_report.json"
+        if not report_path.exists():
+            job = AugmentJob(AugmentJobConfig(
+                store=store, task=config.task, out=out / "augmented", checkpoint=out / "stage1.pt", demos=n,
+                train=replace(base, epochs=config.stage1_epochs),
+                augment=AugmentConfig(per_state=config.per_state, std_scale=config.std_scale, seed=seed),
+                checkpoint_every=max(1, config.stage1_epochs // 4), replace=True,
+            ), resume=(out / "stage1.pt").exists(), epochs=config.stage1_epochs)
+            job.run_stage1()
+            report = job.augment()
+            report.pop("augmented_episode_ids")
+            atomic_write_bytes(report_path, json.dumps(report).encode(), durable=False)
+        result["augmentation"] = json.loads(report_path.read_text(encoding="utf-8"))
+        aug, evals = _train(out / "bc_aug", replace(run, augmented=out / "augmented"), backend)
+        spe = aug.trainer.fitter.steps_per_epoch
+        result["bc_aug"] = {"pairs": aug.trainer.fitter.n_pairs, "steps_per_epoch": spe, "curve": _curve(evals, spe)}
+    elif cell.arm == "bc_equal_steps":
+        # An augmented epoch holds the demo pairs and per_state new pairs for each: (1 + k)x the pairs.
+        pairs = load_demos(store, config.task, demos=n).n_pairs
+        spe_bc = _steps_per_epoch(pairs, base.batch_size)
+        ratio = _steps_per_epoch(pairs * (1 + config.per_state), base.batch_size) / spe_bc
         every = max(1, round(config.eval_every * ratio))
-        log(f"n={n} seed={seed}: pure BC at equal gradient steps ({ratio:.2f}x the epochs)")
         equal_run = replace(run, eval_every=every, checkpoint_every=every,
                             train=replace(run.train, epochs=every * (config.epochs // config.eval_every)))
-        _, evals = _train(cell / "bc_equal_steps", equal_run)
-        result["bc_equal_steps"] = {"pairs": bc.trainer.fitter.n_pairs, "steps_per_epoch": spe_bc,
-                                    "epoch_ratio": round(ratio, 4), "curve": _curve(evals, spe_bc)}
+        _, evals = _train(out / "bc_equal_steps", equal_run, backend)
+        result["bc_equal_steps"] = {"pairs": pairs, "steps_per_epoch": spe_bc, "epoch_ratio": round(ratio, 4),
+                                    "curve": _curve(evals, spe_bc)}
+    else:
+        raise ConfigError(f"fig4 arms are {', '.join(CONDITIONS)}, not {cell.arm!r}")
+    result[cell.arm]["wall_s"] = round(time.perf_counter() - t0, 1)
     return result
+
+
+def _cell_job(spec: tuple[Fig4Config, Cell], inputs: dict[str, Path], out: Path, backend: Backend) -> dict[str, Any]:
+    """A backend job: one cell (see ``backends.Job``)."""
+    config, cell = spec
+    return run_cell(config, cell, inputs["store"], out, backend)
 
 
 def summarize_cells(cells: list[dict[str, Any]], threshold: float) -> dict[str, Any]:
@@ -292,8 +333,52 @@ def plot(result: dict[str, Any], path: Path) -> Path:
     return path
 
 
-def run_fig4(config: Fig4Config, log: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run (or finish) every cell, then write ``fig4.json`` and ``fig4.png``; returns the result."""
+ARM_TITLES = {"bc": "pure BC", "bc_aug": "stage 1 + 2 (augmentation), then BC on demos + augmented pairs",
+              "bc_equal_steps": "pure BC at equal gradient steps"}
+CELL_RECORD = "{arm}.cell.json"
+"""A finished cell's result beside its run folder (``n10-seed0/bc.cell.json``): what a restarted bench skips."""
+_NOT_SETTINGS = ("out", "store", "demos", "seeds", "workers", "threshold", "equal_steps")
+"""Settings that choose which cells run or how they are summarised, not what a cell computes."""
+
+
+def _cell_settings(settings: dict[str, Any]) -> dict[str, Any]:
+    """What a cell's result depends on, as it reads back from JSON (tuples as lists)."""
+    return json.loads(json.dumps({k: v for k, v in settings.items() if k not in _NOT_SETTINGS}))
+
+
+def _finished_cell(out: Path, cell: Cell, settings: dict[str, Any]) -> dict[str, Any] | None:
+    """The recorded result of ``cell``, None if it has none; ConfigError if it was run with other settings."""
+    path = out / cell.folder / CELL_RECORD.format(arm=cell.arm)
+    try:
+        record = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None  # torn or unreadable: run the cell again
+    if record.get("settings") != settings:
+        theirs = record.get("settings") or {}
+        differ = sorted(k for k in set(theirs) | set(settings) if theirs.get(k) != settings.get(k))
+        raise ConfigError(f"{out} holds fig4 cells run with other settings ({', '.join(differ)}); "
+                          "use another --out or the same settings")
+    return record["result"]
+
+
+def _assemble(plan: list[Cell], done: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """One record per demos and seed with the arms finished so far, in plan order."""
+    cells: dict[tuple[int, int], dict[str, Any]] = {}
+    for cell in plan:
+        if cell.key in done:
+            cells.setdefault((cell.demos, cell.seed), {"demos": cell.demos, "seed": cell.seed}).update(done[cell.key])
+    return list(cells.values())
+
+
+def run_fig4(config: Fig4Config, log: Callable[[str], None] | None = None,
+             backend: Backend | None = None) -> dict[str, Any]:
+    """Run (or finish) every cell on ``backend`` (default: this machine, ``config.workers`` evaluation
+    processes), rewriting ``fig4.json`` as each finishes, then draw ``fig4.png``; returns the result.
+    Cells recorded as finished in ``config.out`` are not run again."""
+    from vrimit_tui.evaluation.backends import Job, LocalBackend
+
     say = log or (lambda message: None)
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -304,19 +389,38 @@ def run_fig4(config: Fig4Config, log: Callable[[str], None] | None = None) -> di
         ensure_demos(store, config.task, max(config.demos))
     settings = asdict(config)
     settings.update(out=str(out), store=str(store), train=config.train.to_dict())
-    plan = [(n, seed) for n in config.demos for seed in config.seeds]
-    cells: list[dict[str, Any]] = []
-    for n, seed in plan:
-        cells.append(run_cell(config, store, n, seed, say))
+    fingerprint = _cell_settings(settings)
+    plan = plan_cells(config)
+    done = {c.key: r for c in plan if (r := _finished_cell(out, c, fingerprint)) is not None}
+    if done:
+        say(f"{len(done)} of {len(plan)} cells already finished in {out}")
+
+    def write() -> dict[str, Any]:
+        cells = _assemble(plan, done)
         summary = summarize_cells(cells, config.threshold)
         result = {
-            "config": settings, "paper_claim": PAPER_CLAIMS.get(config.task), "complete": len(cells) == len(plan),
-            "cells_done": len(cells), "cells_planned": len(plan), "summary": summary,
+            "config": settings, "paper_claim": PAPER_CLAIMS.get(config.task), "complete": len(done) == len(plan),
+            "cells_done": len(done), "cells_planned": len(plan), "summary": summary,
             "verdict": verdict(summary, config.threshold), "cells": cells,
             "wall_s": round(time.perf_counter() - t0, 1),
         }
         # Rewritten after every cell, so a reader (the evaluation screen, `vrimit results`) sees a long bench grow.
         atomic_write_bytes(out / FIG4_JSON, json.dumps(result, indent=1).encode(), durable=False)
+        return result
+
+    result = write()
+    jobs = [Job(key=c.key, fn=_cell_job, spec=(config, c), out=out / c.folder, inputs={"store": store})
+            for c in plan if c.key not in done]
+    runner = backend or LocalBackend(config.workers)
+    for job, cell_result in runner.run_jobs(jobs, on_start=lambda j: say(
+            f"n={j.spec[1].demos} seed={j.spec[1].seed}: {ARM_TITLES[j.spec[1].arm]}")):
+        cell = job.spec[1]
+        record = {"settings": fingerprint, "result": cell_result}
+        atomic_write_bytes(Path(job.out) / CELL_RECORD.format(arm=cell.arm), json.dumps(record).encode(),
+                           durable=False)
+        done[cell.key] = cell_result
+        say(f"{cell.key} finished ({len(done)}/{len(plan)} cells, {cell_result[cell.arm]['wall_s']:.0f} s)")
+        result = write()
     try:
         result["plot"] = str(plot(result, out / FIG4_PNG))
     except ImportError:
