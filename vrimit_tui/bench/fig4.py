@@ -3,6 +3,7 @@
 Same demos (default: 10 collected by the scripted operator), same seeds, closed-loop evaluation
 every K epochs; plus pure BC at equal gradient steps, several seeds and a sweep over the number
 of demos. Curves go to OUT/fig4.json and OUT/fig4.png; a killed bench resumes where it stopped.
+With ``--backend ray`` every cell (arm x seed x number of demos) is a Ray task.
 """
 
 from __future__ import annotations
@@ -12,6 +13,7 @@ import sys
 from pathlib import Path
 
 from vrimit_tui.cli.args import float_in, int_in, int_list_in
+from vrimit_tui.cli.backend import add_backend_arguments, backend_from_args
 from vrimit_tui.cli.commands.train import add_training_arguments, training_config
 
 NAME = "fig4"
@@ -39,7 +41,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threshold", type=float_in(0.01, 1.0, "threshold"), default=0.9,
                         help="success rate to report the epochs to (0.9)")
     parser.add_argument("--workers", type=int_in(1, 64, "workers"), default=None,
-                        help="evaluation worker processes (default: one per core)")
+                        help="evaluation worker processes, or the CPUs of a private Ray instance (default: one per "
+                             "core)")
+    add_backend_arguments(parser)
     parser.add_argument("--out", type=Path, default=None,
                         help="output folder (default $VRIMIT_RUNS or runs/, then fig4-TASK)")
     add_training_arguments(parser, epochs_default=2500)
@@ -57,4 +61,6 @@ def run(args: argparse.Namespace) -> dict:
         equal_steps=not args.no_equal_steps, threshold=args.threshold,
         workers=args.workers or default_workers(), train=training_config(args),
     )
-    return run_fig4(config, log=lambda message: print(f"fig4: {message}", file=sys.stderr, flush=True))
+    with backend_from_args(args, config.workers) as backend:
+        return run_fig4(config, log=lambda message: print(f"fig4: {message}", file=sys.stderr, flush=True),
+                        backend=backend)

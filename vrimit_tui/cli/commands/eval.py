@@ -8,6 +8,7 @@ import sys
 import time
 
 from vrimit_tui.cli.args import float_in, int_in
+from vrimit_tui.cli.backend import add_backend_arguments, backend_from_args
 
 NAME = "eval"
 HELP = "evaluate a policy (checkpoint, 'expert' or 'random') by closed-loop rollouts in the simulator"
@@ -28,11 +29,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="policy rate [Hz]: each action is held for 1/demo-rate s (10)")
     parser.add_argument("--time-limit", type=float_in(0.1, 600, "time limit"), default=None,
                         help="episode time limit [s] (default: the task's)")
+    add_backend_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
 
 def run(args: argparse.Namespace) -> int:
-    from vrimit_tui.evaluation.parallel import EvaluationInterrupted, default_workers, run_episodes, summarize
+    from vrimit_tui.evaluation.parallel import EvaluationInterrupted, default_workers, summarize
     from vrimit_tui.evaluation.policies import check_policy_spec
     from vrimit_tui.evaluation.rollout import RolloutConfig
     from vrimit_tui.evaluation.seeds import eval_seeds
@@ -46,17 +48,18 @@ def run(args: argparse.Namespace) -> int:
         if done == total or done % 10 == 0:
             print(f"  {done}/{total} episodes", file=sys.stderr, flush=True)
 
-    t0 = time.perf_counter()
     interrupted = False
-    try:
-        outcomes, steps = run_episodes(args.task, args.policy, seeds, workers=workers, config=config,
-                                       progress=progress)
-    except EvaluationInterrupted as exc:
-        outcomes, steps, interrupted = exc.outcomes, exc.physics_steps, True
-    wall_s = time.perf_counter() - t0
+    with backend_from_args(args, workers) as backend:
+        t0 = time.perf_counter()
+        try:
+            outcomes, steps = backend.run_episodes(args.task, args.policy, seeds, config=config, progress=progress)
+        except EvaluationInterrupted as exc:
+            outcomes, steps, interrupted = exc.outcomes, exc.physics_steps, True
+        wall_s = time.perf_counter() - t0
+        workers = backend.workers
     result = {"task": args.task, "policy": args.policy, "seed": args.seed, "first_seed": seeds[0],
-              "last_seed": seeds[-1], "planned": len(seeds), "interrupted": interrupted, "workers": workers,
-              "wall_s": round(wall_s, 2), "physics_steps": steps}
+              "last_seed": seeds[-1], "planned": len(seeds), "interrupted": interrupted, "backend": args.backend,
+              "workers": workers, "wall_s": round(wall_s, 2), "physics_steps": steps}
     result |= summarize(outcomes)
     status = 130 if interrupted else 0
     if args.json:
