@@ -173,10 +173,10 @@ class RayBackend:
             while queue and len(running) < self.workers:
                 job = queue.pop(0)
                 out = Path(job.out).resolve()
-                in_place = _under(out, self.shared)
+                inputs = inputs_of(job)  # packed before the job counts as started: from then on nothing reads them
                 if on_start is not None:
                     on_start(job)
-                running[remote.remote(job.fn, job.spec, inputs_of(job), str(out), in_place, self.shared)] = job
+                running[remote.remote(job.fn, job.spec, inputs, str(out), _under(out, self.shared), self.shared)] = job
 
         submit()
         try:
