@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
@@ -129,3 +130,26 @@ def test_sweep_on_ray_equals_local(ray_session: RayBackend, tmp_path: Path, caps
     folder = tmp_path / "ray" / "sweep-reach-paper-nall-s0-hidden16x16"
     assert json.loads((folder / "run.json").read_text())["store"] == str(store.resolve())
     assert load_checkpoint(folder / "best.pt").payload["sources"]["demos"]["store"] == str(store.resolve())
+
+
+def test_under_shared_folders_workers_use_the_files_in_place(ray_session: RayBackend, tmp_path: Path) -> None:
+    from vrimit_tui.errors import VrimitError
+    from vrimit_tui.learning.sweep import SweepConfig, SweepPoint, run_sweep
+    from vrimit_tui.learning.train import TrainConfig
+
+    store = toy_store(tmp_path / "demos", demos=2)
+    point = SweepPoint("p", TrainConfig(epochs=2, hidden=(8,)))
+    config = SweepConfig(store=store, task="reach", root=tmp_path / "runs", name="s", points=(point,), eval_every=2,
+                         episodes=1, test_episodes=0)
+    shared = RayBackend(shared=(tmp_path,))
+    local = run_sweep(config, backend=LocalBackend(1))
+    in_place = run_sweep(replace(config, name="t"), backend=shared)
+    assert [{k: v for k, v in p.items() if k not in ("wall_s", "folder")} for p in in_place["points"]] == [
+        {k: v for k, v in p.items() if k not in ("wall_s", "folder")} for p in local["points"]]
+
+    def take_the_store_away(message: str) -> None:
+        if store.exists():
+            store.rename(tmp_path / "away")
+
+    with pytest.raises(VrimitError, match="no demo store"):  # read where it lies, so gone once it is moved
+        run_sweep(replace(config, name="u"), log=take_the_store_away, backend=shared)
