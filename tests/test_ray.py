@@ -153,3 +153,11 @@ def test_under_shared_folders_workers_use_the_files_in_place(ray_session: RayBac
 
     with pytest.raises(VrimitError, match="no demo store"):  # read where it lies, so gone once it is moved
         run_sweep(replace(config, name="u"), log=take_the_store_away, backend=shared)
+
+
+def test_bench_backends_json(ray_session: RayBackend, capsys) -> None:
+    assert main(["bench", "backends", "--episodes", "1,2", "--rounds", "1", "--workers", "1"]) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["same_outcomes"] is True and result["ray_cpus"] == 2
+    assert set(result["s_per_episode"]) == set(result["fixed_s_per_evaluation"]) == {"local", "ray"}
+    assert isinstance(result["ray_overhead_s_per_episode"], float)
