@@ -15,6 +15,7 @@ the driver takes one result per job.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import hashlib
 import os
 import shutil
@@ -130,12 +131,15 @@ class RayBackend:
         if not seeds:
             return [], 0
         check_policy_spec(policy_spec)
-        blob, name = None, policy_spec
-        if policy_spec not in BUILTIN_POLICIES and not _under(Path(policy_spec), self.shared):
+        blob, name, version = None, policy_spec, policy_spec
+        if policy_spec not in BUILTIN_POLICIES:
+            # Workers keep a policy while its content is the same: a run rewrites checkpoint.pt in place.
             data = Path(policy_spec).read_bytes()
-            blob, name = ray.put(data), f"{hashlib.sha256(data).hexdigest()[:16]}.pt"
+            version = hashlib.sha256(data).hexdigest()
+            if not _under(Path(policy_spec), self.shared):
+                blob, name = ray.put(data), f"{version[:16]}.pt"
         remote = _tasks()["episodes"]
-        pending = [remote.remote(task, config, chunk, name, blob) for chunk in _chunks(seeds, self.workers)]
+        pending = [remote.remote(task, config, chunk, name, version, blob) for chunk in _chunks(seeds, self.workers)]
         by_seed: dict[int, EpisodeOutcome] = {}
         steps = 0
         for chunk, n in self._as_finished(pending):
@@ -226,13 +230,15 @@ class RayBackend:
                 ray.cancel(ref, force=True)
 
 
-def _episodes_on_worker(task: str, config: RolloutConfig, seeds: list[int], policy: str,
+def _episodes_on_worker(task: str, config: RolloutConfig, seeds: list[int], policy: str, version: str,
                         blob: bytes | None) -> tuple[list[EpisodeOutcome], int]:
-    """A Ray task: roll out one chunk of seeds in this worker's world, built (or rebuilt) for this policy."""
+    """A Ray task: roll out one chunk of seeds in this worker's world, built (or rebuilt) for this policy:
+    ``policy`` is a built-in name or a path (a file name in ``blob``'s folder), ``version`` its content's digest."""
     from vrimit_tui.evaluation import parallel
 
     global _worker_key
-    key = (task, config, policy)
+    # Plain values: a config unpickled in a task need not compare equal to the one of the task before.
+    key = (task, dataclasses.astuple(config), policy, version)
     if _worker_key != key:
         parallel._close_worker()
         _worker_key = None
