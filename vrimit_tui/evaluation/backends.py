@@ -13,6 +13,7 @@ alone imports Ray, so the core stays light) runs both as Ray tasks.
 
 from __future__ import annotations
 
+import json
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -48,6 +49,30 @@ class Job:
     out: Path
     inputs: dict[str, Path] = field(default_factory=dict)
     """Files or folders the job reads (demo stores, checkpoints), by name."""
+
+
+def finished_result(path: Path, settings: dict[str, Any], what: str) -> dict[str, Any] | None:
+    """The result ``record_finished`` left at ``path``: None if there is none (or it is torn, so the job runs
+    again); ConfigError naming the settings that differ if it was run with other ``settings`` (JSON-normalised)."""
+    try:
+        record = json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        return None
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    theirs = record.get("settings") or {}
+    if theirs != settings:
+        differ = sorted(k for k in set(theirs) | set(settings) if theirs.get(k) != settings.get(k))
+        raise ConfigError(f"{path} records a finished {what} run with other settings ({', '.join(differ)}); "
+                          "choose another output or the same settings")
+    return record["result"]
+
+
+def record_finished(path: Path, settings: dict[str, Any], result: dict[str, Any]) -> None:
+    """Record a finished job's ``result`` and the ``settings`` it ran with, atomically, for ``finished_result``."""
+    from vrimit_tui.store.fsio import atomic_write_bytes
+
+    atomic_write_bytes(Path(path), json.dumps({"settings": settings, "result": result}).encode(), durable=False)
 
 
 class Backend(Protocol):

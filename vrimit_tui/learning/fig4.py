@@ -346,23 +346,6 @@ def _cell_settings(settings: dict[str, Any]) -> dict[str, Any]:
     return json.loads(json.dumps({k: v for k, v in settings.items() if k not in _NOT_SETTINGS}))
 
 
-def _finished_cell(out: Path, cell: Cell, settings: dict[str, Any]) -> dict[str, Any] | None:
-    """The recorded result of ``cell``, None if it has none; ConfigError if it was run with other settings."""
-    path = out / cell.folder / CELL_RECORD.format(arm=cell.arm)
-    try:
-        record = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        return None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return None  # torn or unreadable: run the cell again
-    if record.get("settings") != settings:
-        theirs = record.get("settings") or {}
-        differ = sorted(k for k in set(theirs) | set(settings) if theirs.get(k) != settings.get(k))
-        raise ConfigError(f"{out} holds fig4 cells run with other settings ({', '.join(differ)}); "
-                          "use another --out or the same settings")
-    return record["result"]
-
-
 def _assemble(plan: list[Cell], done: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
     """One record per demos and seed with the arms finished so far, in plan order."""
     cells: dict[tuple[int, int], dict[str, Any]] = {}
@@ -377,7 +360,7 @@ def run_fig4(config: Fig4Config, log: Callable[[str], None] | None = None,
     """Run (or finish) every cell on ``backend`` (default: this machine, ``config.workers`` evaluation
     processes), rewriting ``fig4.json`` as each finishes, then draw ``fig4.png``; returns the result.
     Cells recorded as finished in ``config.out`` are not run again."""
-    from vrimit_tui.evaluation.backends import Job, LocalBackend
+    from vrimit_tui.evaluation.backends import Job, LocalBackend, finished_result, record_finished
 
     say = log or (lambda message: None)
     out = Path(config.out)
@@ -391,7 +374,9 @@ def run_fig4(config: Fig4Config, log: Callable[[str], None] | None = None,
     settings.update(out=str(out), store=str(store), train=config.train.to_dict())
     fingerprint = _cell_settings(settings)
     plan = plan_cells(config)
-    done = {c.key: r for c in plan if (r := _finished_cell(out, c, fingerprint)) is not None}
+    done = {c.key: r for c in plan
+            if (r := finished_result(out / c.folder / CELL_RECORD.format(arm=c.arm), fingerprint, "fig4 cell"))
+            is not None}
     if done:
         say(f"{len(done)} of {len(plan)} cells already finished in {out}")
 
@@ -415,9 +400,7 @@ def run_fig4(config: Fig4Config, log: Callable[[str], None] | None = None,
     for job, cell_result in runner.run_jobs(jobs, on_start=lambda j: say(
             f"n={j.spec[1].demos} seed={j.spec[1].seed}: {ARM_TITLES[j.spec[1].arm]}")):
         cell = job.spec[1]
-        record = {"settings": fingerprint, "result": cell_result}
-        atomic_write_bytes(Path(job.out) / CELL_RECORD.format(arm=cell.arm), json.dumps(record).encode(),
-                           durable=False)
+        record_finished(Path(job.out) / CELL_RECORD.format(arm=cell.arm), fingerprint, cell_result)
         done[cell.key] = cell_result
         say(f"{cell.key} finished ({len(done)}/{len(plan)} cells, {cell_result[cell.arm]['wall_s']:.0f} s)")
         result = write()

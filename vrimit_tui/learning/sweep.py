@@ -114,24 +114,11 @@ def run_point(run: RunConfig, inputs: dict[str, Path], out: Path, backend: Backe
     }
 
 
-def _finished(folder: Path, settings: dict[str, Any]) -> dict[str, Any] | None:
-    try:
-        record = json.loads((folder / POINT_RECORD).read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        return None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return None  # torn or unreadable: run the point again
-    if record.get("settings") != settings:
-        raise ConfigError(f"{folder} holds a finished sweep point with other settings; use another --name "
-                          "or the same settings")
-    return record["result"]
-
-
 def run_sweep(config: SweepConfig, log: Callable[[str], None] | None = None,
               backend: Backend | None = None) -> dict[str, Any]:
     """Run (or finish) every point on ``backend`` (default: this machine), rewriting the summary as each
     finishes; returns the summary."""
-    from vrimit_tui.evaluation.backends import Job, LocalBackend
+    from vrimit_tui.evaluation.backends import Job, LocalBackend, finished_result, record_finished
     from vrimit_tui.learning.data import load_demos
 
     say = log or (lambda message: None)
@@ -142,7 +129,8 @@ def run_sweep(config: SweepConfig, log: Callable[[str], None] | None = None,
     t0 = time.perf_counter()
     runs = {p.label: config.run_config(p) for p in config.points}
     settings = {label: _settings(run) for label, run in runs.items()}
-    done = {p.label: r for p in config.points if (r := _finished(config.folder(p), settings[p.label])) is not None}
+    done = {p.label: r for p in config.points
+            if (r := finished_result(config.folder(p) / POINT_RECORD, settings[p.label], "sweep point")) is not None}
     if done:
         say(f"{len(done)} of {len(config.points)} points already finished")
     runner = backend or LocalBackend(config.workers)
@@ -163,8 +151,7 @@ def run_sweep(config: SweepConfig, log: Callable[[str], None] | None = None,
     jobs = [Job(key=p.label, fn=run_point, spec=runs[p.label], out=config.folder(p), inputs={"store": config.store})
             for p in config.points if p.label not in done]
     for job, result in runner.run_jobs(jobs, on_start=lambda j: say(f"{j.key}: training")):
-        atomic_write_bytes(Path(job.out) / POINT_RECORD,
-                           json.dumps({"settings": settings[job.key], "result": result}).encode(), durable=False)
+        record_finished(Path(job.out) / POINT_RECORD, settings[job.key], result)
         done[job.key] = result
         say(f"{job.key} finished ({len(done)}/{len(config.points)} points, {result['wall_s']:.0f} s)")
         summary = write()
