@@ -132,16 +132,30 @@ def test_sweep_on_ray_equals_local(ray_session: RayBackend, tmp_path: Path, caps
     assert load_checkpoint(folder / "best.pt").payload["sources"]["demos"]["store"] == str(store.resolve())
 
 
-def test_under_shared_folders_workers_use_the_files_in_place(ray_session: RayBackend, tmp_path: Path) -> None:
+def test_under_shared_folders_workers_use_the_files_in_place(ray_session: RayBackend, checkpoint: Path,
+                                                             tmp_path: Path) -> None:
     from vrimit_tui.errors import VrimitError
+    from vrimit_tui.learning.run import RunConfig, TrainRun
     from vrimit_tui.learning.sweep import SweepConfig, SweepPoint, run_sweep
     from vrimit_tui.learning.train import TrainConfig
+
+    # A checkpoint rewritten in place (as a training run does) is the new policy, not the one a worker kept.
+    other = TrainRun(RunConfig(store=toy_store(tmp_path / "other-demos", demos=2), task="reach", out=tmp_path / "b",
+                               eval_every=0, train=TrainConfig(epochs=3, hidden=(32, 32), seed=7)))
+    other.run()
+    shared = RayBackend(shared=(tmp_path,))
+    seeds = eval_seeds(0, 2)
+    policy = tmp_path / "policy.pt"
+    for source in (checkpoint, other.checkpoint_path):
+        shutil.copyfile(source, policy)
+        on_ray, _ = shared.run_episodes("reach", str(policy), seeds)
+        here, _ = LocalBackend(1).run_episodes("reach", str(source), seeds)
+        assert [o.to_json() for o in on_ray] == [o.to_json() for o in here]
 
     store = toy_store(tmp_path / "demos", demos=2)
     point = SweepPoint("p", TrainConfig(epochs=2, hidden=(8,)))
     config = SweepConfig(store=store, task="reach", root=tmp_path / "runs", name="s", points=(point,), eval_every=2,
                          episodes=1, test_episodes=0)
-    shared = RayBackend(shared=(tmp_path,))
     local = run_sweep(config, backend=LocalBackend(1))
     in_place = run_sweep(replace(config, name="t"), backend=shared)
     assert [{k: v for k, v in p.items() if k not in ("wall_s", "folder")} for p in in_place["points"]] == [
