@@ -1,15 +1,15 @@
 """The Ray backend: episodes and jobs as Ray tasks, inputs and outputs through Ray's object store.
 
 The only module that imports Ray (lazily: ``--backend ray`` without Ray installed is a one-line
-error). Episodes: seeds in a few chunks per CPU of the cluster, each chunk a task; a worker process
-keeps its world and policy for the next chunk of the same evaluation (``parallel``'s worker code),
-so "each worker its own PyBullet world" holds as on one machine. A checkpoint goes to the workers
-as bytes in the object store. Jobs: one task each, at most one per cluster CPU in flight; inputs
-are packed into the object store once and unpacked in a temporary folder on the worker; the
-job's folder comes back packed, its paths re-pointed at the driver's (``transfer``). Folders the
-user names as shared (``--shared``) are used in place instead. A task whose worker dies is run
-again by Ray (``MAX_RETRIES``) from scratch in a fresh folder, so its result cannot change, and
-the driver takes one result per job.
+error). Episodes: seeds in a few chunks per CPU of the cluster, each chunk a task; a worker
+process builds its world and loads the policy with ``parallel``'s worker code, so "each worker its
+own PyBullet world" holds as on one machine, and keeps both for later chunks while the policy's
+content is the same. A checkpoint goes to the workers as bytes in the object store. Jobs: one task
+each, at most one per cluster CPU in flight; inputs are packed into the object store once and
+unpacked in a temporary folder on the worker; the job's folder comes back packed, its paths
+re-pointed at the driver's (``transfer``). Folders the user names as shared (``--shared``) are
+used in place instead. A task whose worker dies is run again by Ray (``MAX_RETRIES``) from scratch
+in a fresh folder, so its result cannot change, and the driver takes one result per job.
 """
 
 from __future__ import annotations
@@ -134,9 +134,12 @@ class RayBackend:
         blob, name, version = None, policy_spec, policy_spec
         if policy_spec not in BUILTIN_POLICIES:
             # Workers keep a policy while its content is the same: a run rewrites checkpoint.pt in place.
-            data = Path(policy_spec).read_bytes()
+            path = Path(policy_spec).resolve()
+            data = path.read_bytes()
             version = hashlib.sha256(data).hexdigest()
-            if not _under(Path(policy_spec), self.shared):
+            if _under(path, self.shared):
+                name = str(path)
+            else:
                 blob, name = ray.put(data), f"{version[:16]}.pt"
         remote = _tasks()["episodes"]
         pending = [remote.remote(task, config, chunk, name, version, blob) for chunk in _chunks(seeds, self.workers)]
