@@ -1,10 +1,10 @@
 """The Ray backend: episodes and jobs as Ray tasks, inputs and outputs through Ray's object store.
 
 The only module that imports Ray (lazily: ``--backend ray`` without Ray installed is a one-line
-error). Episodes: seeds in a few chunks per CPU of the cluster, each chunk a task; a worker
-process builds its world and loads the policy with ``parallel``'s worker code, so "each worker its
-own PyBullet world" holds as on one machine, and keeps both for later chunks while the policy's
-content is the same. A checkpoint goes to the workers as bytes in the object store. Jobs: one task
+error). Episodes: one task per episode (as the local pool gives its workers one episode at a
+time); a worker process builds its world and loads the policy with ``parallel``'s worker code, so
+"each worker its own PyBullet world" holds as on one machine, and keeps both for later episodes
+while the policy's content is the same. A checkpoint goes to the workers as bytes in the object store. Jobs: one task
 each, at most one per cluster CPU in flight; inputs are packed into the object store once and
 unpacked in a temporary folder on the worker; the job's folder comes back packed, its paths
 re-pointed at the driver's (``transfer``). Folders the user names as shared (``--shared``) are
@@ -122,7 +122,7 @@ class RayBackend:
     # -- episodes ------------------------------------------------------------------------------
     def run_episodes(self, task: str, policy_spec: str, seeds: Sequence[int], config: RolloutConfig | None = None,
                      progress: Callable[[int, int], None] | None = None) -> tuple[list[EpisodeOutcome], int]:
-        from vrimit_tui.evaluation.parallel import _chunks
+        from vrimit_tui.evaluation.parallel import EvaluationInterrupted
         from vrimit_tui.evaluation.policies import BUILTIN_POLICIES, check_policy_spec
 
         ray = _ray()
@@ -142,14 +142,17 @@ class RayBackend:
             else:
                 blob, name = ray.put(data), f"{version[:16]}.pt"
         remote = _tasks()["episodes"]
-        pending = [remote.remote(task, config, chunk, name, version, blob) for chunk in _chunks(seeds, self.workers)]
+        pending = [remote.remote(task, config, [seed], name, version, blob) for seed in seeds]
         by_seed: dict[int, EpisodeOutcome] = {}
         steps = 0
-        for chunk, n in self._as_finished(pending):
-            steps += n
-            by_seed.update((o.seed, o) for o in chunk)
-            if progress is not None:
-                progress(len(by_seed), len(seeds))
+        try:
+            for chunk, n in self._as_finished(pending):
+                steps += n
+                by_seed.update((o.seed, o) for o in chunk)
+                if progress is not None:
+                    progress(len(by_seed), len(seeds))
+        except KeyboardInterrupt:
+            raise EvaluationInterrupted([by_seed[s] for s in seeds if s in by_seed], steps, len(seeds)) from None
         return [by_seed[s] for s in seeds], steps
 
     # -- jobs ----------------------------------------------------------------------------------
@@ -235,7 +238,7 @@ class RayBackend:
 
 def _episodes_on_worker(task: str, config: RolloutConfig, seeds: list[int], policy: str, version: str,
                         blob: bytes | None) -> tuple[list[EpisodeOutcome], int]:
-    """A Ray task: roll out one chunk of seeds in this worker's world, built (or rebuilt) for this policy:
+    """A Ray task: roll out ``seeds`` in this worker's world, built (or rebuilt) for this policy:
     ``policy`` is a built-in name or a path (a file name in ``blob``'s folder), ``version`` its content's digest."""
     from vrimit_tui.evaluation import parallel
 
