@@ -67,7 +67,7 @@ def test_a_ray_task_of_a_missing_checkpoint_fails_with_a_one_line_error(ray_sess
     bad.write_bytes(b"PK\x03\x04 not really a checkpoint")
     assert main(["eval", "--policy", str(bad), "--task", "reach", "--episodes", "2", "--backend", "ray"]) == 1
     err = capsys.readouterr().err
-    assert err.startswith("vrimit: error:") and "cannot read checkpoint" in err and "Traceback" not in err
+    assert err.startswith("vrimit: error:") and "broken.pt" in err and err.count("\n") == 1
 
 
 def test_fig4_on_ray_equals_local_survives_killed_workers_and_resumes(ray_session: RayBackend,
