@@ -30,7 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         metavar="N[,N…]", help="numbers of demos, the first N kept ones (default: all)")
     parser.add_argument("--seeds", type=int_list_in(0, None, "seeds"), default=(0,), metavar="S[,S…]",
                         help="training seeds (0)")
-    parser.add_argument("--vary", nargs="+", action="append", default=[], metavar="OPTION VALUE",
+    parser.add_argument("--vary", nargs="+", action="append", default=[], metavar=("OPTION", "VALUE"),
                         help=f"a training option and its values, e.g. --vary lr 1e-3 3e-4 or --vary hidden 256,256 "
                              f"512,512; repeatable; one value fixes it for every point ({', '.join(VARIABLE)})")
     parser.add_argument("--epochs", type=int_in(1, 10_000_000, "epochs"), default=2000,
