@@ -10,12 +10,16 @@ evaluated by closed-loop rollouts every K epochs:
   evaluations. An augmented epoch holds (1 + k)× the pairs, hence (1 + k)× the Adam steps, so
   "fewer epochs" alone cannot tell a real effect from a bigger epoch; this run can.
 
+Each arm for one number of demos and one seed is a *cell*, a job of its own on a backend
+(``evaluation.backends``: this machine, or a Ray task; the equal-steps arm needs no result of the
+other two, since an augmented epoch always holds (1 + k)x the demo pairs). Everything lives in the
+output folder: one sub-folder per demos and seed holding the arms' run folders (resumable on this
+machine: a killed bench picks up where it stopped) and a record of each finished cell, which a
+restarted bench does not run again; ``fig4.json`` (curves and summary, rewritten as each cell
+finishes with ``complete`` false until the last) and ``fig4.png`` (the plot, drawn at the end).
+
 Each run's chosen checkpoint (``best.pt``, its highest evaluation) is then rolled out on held-out
 seeds: the highest of several evaluations on the same seeds flatters what it picked.
-
-Everything lives in the output folder (one sub-folder per run, resumable: a killed bench picks
-up where it stopped), with ``fig4.json`` (curves and summary, rewritten after every cell with
-``complete`` false until the last) and ``fig4.png`` (the plot, drawn at the end).
 """
 
 from __future__ import annotations
@@ -28,7 +32,7 @@ import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -40,6 +44,9 @@ from vrimit_tui.learning.results import FIG4_JSON, FIG4_LABELS, FIG4_PNG, read_m
 from vrimit_tui.learning.run import CHECKPOINT_NAME, RunConfig, TrainRun
 from vrimit_tui.learning.train import TrainConfig
 from vrimit_tui.store.fsio import atomic_write_bytes
+
+if TYPE_CHECKING:
+    from vrimit_tui.evaluation.backends import Backend
 
 CONDITIONS: tuple[str, ...] = ("bc", "bc_aug", "bc_equal_steps")
 PAPER_CLAIMS = {
@@ -115,11 +122,12 @@ def ensure_demos(store: Path, task: str, n: int, seed: int = 0) -> None:
                         "(some demos failed their task)")
 
 
-def _train(run_dir: Path, config: RunConfig, test_episodes: int) -> tuple[TrainRun, dict[str, Any]]:
+def _train(run_dir: Path, config: RunConfig, test_episodes: int,
+           backend: Backend | None) -> tuple[TrainRun, dict[str, Any]]:
     """Train (or finish) one run and give its chosen checkpoint a held-out test, unless the run folder
     already holds that test; returns the run and its part of the cell: the curve comes later."""
     session = TrainRun(replace(config, out=run_dir), resume=(run_dir / CHECKPOINT_NAME).exists(),
-                       epochs=config.train.epochs)
+                       epochs=config.train.epochs, backend=backend)
     session.run()
     evals, test = read_metrics(run_dir)
     chosen = session.best["epoch"] if session.best else session.trainer.epoch
@@ -149,50 +157,83 @@ def _arm(arm: dict[str, Any], steps_per_epoch: int) -> dict[str, Any]:
     return out
 
 
-def run_cell(config: Fig4Config, store: Path, n: int, seed: int,
-             log: Callable[[str], None]) -> dict[str, Any]:
-    """The three runs for ``n`` demos and ``seed``; their curves and the augmentation report."""
-    cell = Path(config.out) / f"n{n}-seed{seed}"
+@dataclass(frozen=True)
+class Cell:
+    """One task of the bench: one arm (condition), trained and evaluated on ``demos`` demos with ``seed``."""
+
+    demos: int
+    seed: int
+    arm: str
+
+    @property
+    def folder(self) -> str:
+        """The sub-folder of the output folder that the three arms of these demos and seed share."""
+        return f"n{self.demos}-seed{self.seed}"
+
+    @property
+    def key(self) -> str:
+        return f"{self.folder}/{self.arm}"
+
+
+def plan_cells(config: Fig4Config) -> list[Cell]:
+    """Every cell of the bench, in the order of its results: demos, then seed, then arm."""
+    arms = CONDITIONS if config.equal_steps else CONDITIONS[:2]
+    return [Cell(n, seed, arm) for n in config.demos for seed in config.seeds for arm in arms]
+
+
+def _steps_per_epoch(pairs: int, batch_size: int) -> int:
+    return -(-pairs // batch_size)
+
+
+def run_cell(config: Fig4Config, cell: Cell, store: Path, out: Path, backend: Backend | None = None) -> dict[str, Any]:
+    """Train and evaluate one arm in ``out`` (the cell's folder, resumed where a run stopped); its curve and
+    wall time, and for ``bc_aug`` the augmentation report. Evaluations run on ``backend`` (default: this machine)."""
+    n, seed = cell.demos, cell.seed
+    t0 = time.perf_counter()
     base = replace(config.train, seed=seed)
-    run = RunConfig(store=store, task=config.task, out=cell, demos=n, eval_every=config.eval_every,
+    run = RunConfig(store=store, task=config.task, out=out, demos=n, eval_every=config.eval_every,
                     eval_episodes=config.episodes, workers=config.workers, checkpoint_every=config.eval_every,
                     train=replace(base, epochs=config.epochs))
-    result: dict[str, Any] = {"demos": n, "seed": seed}
-
-    log(f"n={n} seed={seed}: pure BC")
-    bc, arm = _train(cell / "bc", run, config.test_episodes)
-    spe_bc = bc.trainer.fitter.steps_per_epoch
-    result["bc"] = _arm(arm, spe_bc)
-
-    log(f"n={n} seed={seed}: stage 1 + 2 (augmentation)")
-    report_path = cell / "augment_report.json"
-    if not report_path.exists():
-        job = AugmentJob(AugmentJobConfig(
-            store=store, task=config.task, out=cell / "augmented", checkpoint=cell / "stage1.pt", demos=n,
-            train=replace(base, epochs=config.stage1_epochs),
-            augment=AugmentConfig(per_state=config.per_state, std_scale=config.std_scale, seed=seed),
-            checkpoint_every=max(1, config.stage1_epochs // 4), replace=True,
-        ), resume=(cell / "stage1.pt").exists(), epochs=config.stage1_epochs)
-        job.run_stage1()
-        report = job.augment()
-        report.pop("augmented_episode_ids")
-        atomic_write_bytes(report_path, json.dumps(report).encode(), durable=False)
-    result["augmentation"] = json.loads(report_path.read_text(encoding="utf-8"))
-
-    log(f"n={n} seed={seed}: BC on demos + augmented pairs")
-    aug, arm = _train(cell / "bc_aug", replace(run, augmented=cell / "augmented"), config.test_episodes)
-    spe_aug = aug.trainer.fitter.steps_per_epoch
-    result["bc_aug"] = _arm(arm, spe_aug)
-
-    if config.equal_steps:
-        ratio = spe_aug / spe_bc
+    result: dict[str, Any] = {}
+    if cell.arm == "bc":
+        bc, arm = _train(out / "bc", run, config.test_episodes, backend)
+        result["bc"] = _arm(arm, bc.trainer.fitter.steps_per_epoch)
+    elif cell.arm == "bc_aug":
+        report_path = out / "augment_report.json"
+        if not report_path.exists():
+            job = AugmentJob(AugmentJobConfig(
+                store=store, task=config.task, out=out / "augmented", checkpoint=out / "stage1.pt", demos=n,
+                train=replace(base, epochs=config.stage1_epochs),
+                augment=AugmentConfig(per_state=config.per_state, std_scale=config.std_scale, seed=seed),
+                checkpoint_every=max(1, config.stage1_epochs // 4), replace=True,
+            ), resume=(out / "stage1.pt").exists(), epochs=config.stage1_epochs)
+            job.run_stage1()
+            report = job.augment()
+            report.pop("augmented_episode_ids")
+            atomic_write_bytes(report_path, json.dumps(report).encode(), durable=False)
+        result["augmentation"] = json.loads(report_path.read_text(encoding="utf-8"))
+        aug, arm = _train(out / "bc_aug", replace(run, augmented=out / "augmented"), config.test_episodes, backend)
+        result["bc_aug"] = _arm(arm, aug.trainer.fitter.steps_per_epoch)
+    elif cell.arm == "bc_equal_steps":
+        # An augmented epoch holds the demo pairs and per_state new pairs for each: (1 + k)x the pairs.
+        pairs = load_demos(store, config.task, demos=n).n_pairs
+        spe_bc = _steps_per_epoch(pairs, base.batch_size)
+        ratio = _steps_per_epoch(pairs * (1 + config.per_state), base.batch_size) / spe_bc
         every = max(1, round(config.eval_every * ratio))
-        log(f"n={n} seed={seed}: pure BC at equal gradient steps ({ratio:.2f}x the epochs)")
         equal_run = replace(run, eval_every=every, checkpoint_every=every,
                             train=replace(run.train, epochs=every * (config.epochs // config.eval_every)))
-        _, arm = _train(cell / "bc_equal_steps", equal_run, config.test_episodes)
-        result["bc_equal_steps"] = _arm(arm, spe_bc) | {"epoch_ratio": round(ratio, 4)}
+        _, arm = _train(out / "bc_equal_steps", equal_run, config.test_episodes, backend)
+        result["bc_equal_steps"] = _arm(arm, spe_bc) | {"pairs": pairs, "epoch_ratio": round(ratio, 4)}
+    else:
+        raise ConfigError(f"fig4 arms are {', '.join(CONDITIONS)}, not {cell.arm!r}")
+    result[cell.arm]["wall_s"] = round(time.perf_counter() - t0, 1)
     return result
+
+
+def _cell_job(spec: tuple[Fig4Config, Cell], inputs: dict[str, Path], out: Path, backend: Backend) -> dict[str, Any]:
+    """A backend job: one cell (see ``backends.Job``)."""
+    config, cell = spec
+    return run_cell(config, cell, inputs["store"], out, backend)
 
 
 def summarize_cells(cells: list[dict[str, Any]], threshold: float) -> dict[str, Any]:
@@ -237,15 +278,6 @@ def _median_or_none(values: list[int | None]) -> float | None:
     return None if math.isinf(median) else median
 
 
-NOTES = {
-    "best_mean_success": "selection-biased: the highest of the mean curve's points, chosen on the very evaluations "
-                         "it reports, so it flatters; quote held_out_mean_success or final_mean_success",
-    "held_out_mean_success": "each run's chosen checkpoint (best.pt, its highest evaluation) rolled out on held-out "
-                             "seeds no evaluation used, averaged over the seeds of training",
-    "final_mean_success": "the last evaluation, averaged over the seeds of training",
-}
-"""What the summary's success figures mean; ``fig4.json`` carries them beside the numbers."""
-
 SAME_POINT = 0.01
 """Relative gap below which two step counts are the same evaluation point (equal-steps evaluations sit at
 whole epochs, so they land a few steps off the augmented run's)."""
@@ -289,6 +321,16 @@ def verdict(summary: dict[str, Any], threshold: float) -> dict[str, Any]:
     return answers
 
 
+NOTES = {
+    "best_mean_success": "selection-biased: the highest of the mean curve's points, chosen on the very evaluations "
+                         "it reports, so it flatters; quote held_out_mean_success or final_mean_success",
+    "held_out_mean_success": "each run's chosen checkpoint (best.pt, its highest evaluation) rolled out on held-out "
+                             "seeds no evaluation used, averaged over the seeds of training",
+    "final_mean_success": "the last evaluation, averaged over the seeds of training",
+}
+"""What the summary's success figures mean; ``fig4.json`` carries them beside the numbers."""
+
+
 def plot(result: dict[str, Any], path: Path) -> Path:
     """Success vs epochs (bc, bc_aug) and vs gradient steps (bc_equal_steps, bc_aug), one column per N."""
     import matplotlib
@@ -329,8 +371,35 @@ def plot(result: dict[str, Any], path: Path) -> Path:
     return path
 
 
-def run_fig4(config: Fig4Config, log: Callable[[str], None] | None = None) -> dict[str, Any]:
-    """Run (or finish) every cell, then write ``fig4.json`` and ``fig4.png``; returns the result."""
+ARM_TITLES = {"bc": "pure BC", "bc_aug": "stage 1 + 2 (augmentation), then BC on demos + augmented pairs",
+              "bc_equal_steps": "pure BC at equal gradient steps"}
+CELL_RECORD = "{arm}.cell.json"
+"""A finished cell's result beside its run folder (``n10-seed0/bc.cell.json``): what a restarted bench skips."""
+_NOT_SETTINGS = ("out", "store", "demos", "seeds", "workers", "threshold", "equal_steps")
+"""Settings that choose which cells run or how they are summarised, not what a cell computes."""
+
+
+def _cell_settings(settings: dict[str, Any]) -> dict[str, Any]:
+    """What a cell's result depends on, as it reads back from JSON (tuples as lists)."""
+    return json.loads(json.dumps({k: v for k, v in settings.items() if k not in _NOT_SETTINGS}))
+
+
+def _assemble(plan: list[Cell], done: dict[str, dict[str, Any]]) -> list[dict[str, Any]]:
+    """One record per demos and seed with the arms finished so far, in plan order."""
+    cells: dict[tuple[int, int], dict[str, Any]] = {}
+    for cell in plan:
+        if cell.key in done:
+            cells.setdefault((cell.demos, cell.seed), {"demos": cell.demos, "seed": cell.seed}).update(done[cell.key])
+    return list(cells.values())
+
+
+def run_fig4(config: Fig4Config, log: Callable[[str], None] | None = None,
+             backend: Backend | None = None) -> dict[str, Any]:
+    """Run (or finish) every cell on ``backend`` (default: this machine, ``config.workers`` evaluation
+    processes), rewriting ``fig4.json`` as each finishes, then draw ``fig4.png``; returns the result.
+    Cells recorded as finished in ``config.out`` are not run again."""
+    from vrimit_tui.evaluation.backends import Job, LocalBackend, finished_result, record_finished
+
     say = log or (lambda message: None)
     out = Path(config.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -341,19 +410,38 @@ def run_fig4(config: Fig4Config, log: Callable[[str], None] | None = None) -> di
         ensure_demos(store, config.task, max(config.demos))
     settings = asdict(config)
     settings.update(out=str(out), store=str(store), train=config.train.to_dict())
-    plan = [(n, seed) for n in config.demos for seed in config.seeds]
-    cells: list[dict[str, Any]] = []
-    for n, seed in plan:
-        cells.append(run_cell(config, store, n, seed, say))
+    fingerprint = _cell_settings(settings)
+    plan = plan_cells(config)
+    done = {c.key: r for c in plan
+            if (r := finished_result(out / c.folder / CELL_RECORD.format(arm=c.arm), fingerprint, "fig4 cell"))
+            is not None}
+    if done:
+        say(f"{len(done)} of {len(plan)} cells already finished in {out}")
+
+    def write() -> dict[str, Any]:
+        cells = _assemble(plan, done)
         summary = summarize_cells(cells, config.threshold)
         result = {
-            "config": settings, "paper_claim": PAPER_CLAIMS.get(config.task), "complete": len(cells) == len(plan),
-            "cells_done": len(cells), "cells_planned": len(plan), "notes": NOTES, "summary": summary,
+            "config": settings, "paper_claim": PAPER_CLAIMS.get(config.task), "complete": len(done) == len(plan),
+            "cells_done": len(done), "cells_planned": len(plan), "notes": NOTES, "summary": summary,
             "verdict": verdict(summary, config.threshold), "cells": cells,
             "wall_s": round(time.perf_counter() - t0, 1),
         }
         # Rewritten after every cell, so a reader (the evaluation screen, `vrimit results`) sees a long bench grow.
         atomic_write_bytes(out / FIG4_JSON, json.dumps(result, indent=1).encode(), durable=False)
+        return result
+
+    result = write()
+    jobs = [Job(key=c.key, fn=_cell_job, spec=(config, c), out=out / c.folder, inputs={"store": store})
+            for c in plan if c.key not in done]
+    runner = backend or LocalBackend(config.workers)
+    for job, cell_result in runner.run_jobs(jobs, on_start=lambda j: say(
+            f"n={j.spec[1].demos} seed={j.spec[1].seed}: {ARM_TITLES[j.spec[1].arm]}")):
+        cell = job.spec[1]
+        record_finished(Path(job.out) / CELL_RECORD.format(arm=cell.arm), fingerprint, cell_result)
+        done[cell.key] = cell_result
+        say(f"{cell.key} finished ({len(done)}/{len(plan)} cells, {cell_result[cell.arm]['wall_s']:.0f} s)")
+        result = write()
     try:
         result["plot"] = str(plot(result, out / FIG4_PNG))
     except ImportError:
