@@ -69,6 +69,7 @@ def _sigterm_as_ctrl_c() -> Iterator[None]:
 
 def _run_headless(args: argparse.Namespace, config) -> int:
     from vrimit_tui.engine.engine import Engine
+    from vrimit_tui.engine.realtime import leave_realtime
     from vrimit_tui.engine.runlog import RunLog
     from vrimit_tui.engine.source import SyntheticSource
 
@@ -92,6 +93,9 @@ def _run_headless(args: argparse.Namespace, config) -> int:
             if source:
                 source.stop()
         summary = engine.summary()
+        # The loop ran in this very process: hand it back its scheduling, CPUs and collector, so a
+        # caller that runs the command in-process (a test, a notebook) is not left real-time and pinned.
+        leave_realtime()
     if error:
         print(f"vrimit: warning: {error}", file=sys.stderr)
     if args.json:
