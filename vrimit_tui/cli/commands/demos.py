@@ -92,7 +92,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--json", action="store_true")
 
     p = sub.add_parser("replay", help="drive a saved episode through the simulator",
-                       description="Replay an episode's commanded joints in PyBullet; report the TCP path.")
+                       description="Replay an episode's commanded joints in PyBullet, in its task's scene rebuilt from "
+                                   "its seed; report the TCP path and whether the task counts it a success.")
     _store_arg(p)
     p.add_argument("id")
     p.add_argument("--sim-rate", type=float_in(50, 10_000, "sim rate"), default=500.0, metavar="HZ",
@@ -313,7 +314,9 @@ def _replay(args: argparse.Namespace) -> int:
     text = (f"{args.id}: replayed {result.duration_s:.2f} s of its {result.source} in {result.steps} physics steps "
             f"at {args.sim_rate:g} Hz{span}\n"
             f"TCP {_fmt(result.tcp_start_m)} → {_fmt(result.tcp_final_m)} m, path {result.tcp_path_m:.3f} m\n"
-            f"final q {_fmt(result.q_final_rad)} rad, gripper {result.gripper_final:.2f}" + tracking)
+            f"final q {_fmt(result.q_final_rad)} rad, gripper {result.gripper_final:.2f}" + tracking
+            + ("\nscene not rebuilt (no seed or an unknown task): the robot alone" if result.scene is None else
+               f"\nin the {result.scene} scene of seed {result.seed}: success {'yes' if result.success else 'no'}"))
     _emit(args, out, text)
     return 0
 
