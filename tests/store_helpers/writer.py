@@ -1,5 +1,6 @@
 """A store writer for the kill tests: ``python -m store_helpers.writer MODE STORE [N]``, run from tests/.
 
+Mode ``hold STORE SECONDS`` holds the writer lock that long (as an engine's save does, only longer).
 Modes ``save-loop`` and ``compact-loop`` write until killed and print one line per committed
 step (flushed), so the parent knows what must survive. ``crash-POINT`` opens a prepared store
 and SIGKILLs itself at one exact point of a save or a compact, by wrapping the store function
@@ -10,7 +11,9 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
 import sys
+import time
 from pathlib import Path
 
 from store_helpers.episodes import make_episode
@@ -89,6 +92,11 @@ def arm(point: str) -> None:
 
 def main() -> None:
     mode, path = sys.argv[1], Path(sys.argv[2])
+    if mode == "hold":
+        with DemoStore.open(path, writable=True):
+            say("locked")
+            time.sleep(float(sys.argv[3]))
+        return
     store = DemoStore.open(path, writable=True, create=True, unfinished="keep")
     if mode == "save-loop":
         save_loop(store)
@@ -110,3 +118,11 @@ def main() -> None:
 
 if __name__ == "__main__":
     main()
+
+
+def hold_lock(path: Path, seconds: float) -> subprocess.Popen[str]:
+    """Start a process that holds ``path``'s writer lock for ``seconds``; returns once it holds it."""
+    proc = subprocess.Popen([sys.executable, "-m", "store_helpers.writer", "hold", str(path), str(seconds)],
+                            cwd=Path(__file__).resolve().parents[1], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None and proc.stdout.readline().strip() == "locked"
+    return proc
