@@ -163,6 +163,52 @@ def read_metrics(folder: Path) -> tuple[list[dict[str, Any]], dict[str, Any] | N
     return [by_epoch[e] for e in sorted(by_epoch)], test
 
 
+def read_losses(folder: Path) -> tuple[tuple[int, ...], tuple[float, ...]]:
+    """(epochs, mean training loss) of a run's ``train`` records in ``metrics.jsonl``, as written (a resumed
+    run's continue where it stopped); unreadable or torn lines are skipped (the loss is only shown)."""
+    try:
+        lines = (folder / METRICS_JSONL).read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError):
+        return (), ()
+    epochs: list[int] = []
+    losses: list[float] = []
+    for line in lines:
+        try:
+            record = _parse(line)
+            if record.get("event") != "train":
+                continue
+            epoch, loss = int(record["epoch"]), float(record["loss"])
+        except _GARBLED:
+            continue
+        epochs.append(epoch)
+        losses.append(loss)
+    return tuple(epochs), tuple(losses)
+
+
+def fig4_seed_curves(folder: Path) -> tuple[Curve, ...]:
+    """Every single run of a Figure 4 bench (one per number of demos, seed and condition), with its Wilson
+    bounds, labelled like the mean curves plus ``seed N``: what the means of ``load_fig4`` average.
+    ``ResultError`` if ``fig4.json`` is malformed."""
+    data = _read_json(folder / FIG4_JSON)
+    curves = []
+    try:
+        for cell in data.get("cells", ()):
+            for cond in FIG4_LABELS:
+                if cond not in cell:
+                    continue
+                points = cell[cond]["curve"]
+                label = f"{FIG4_LABELS[cond]}, {int(cell['demos'])} demos, seed {int(cell['seed'])}"
+                series = ([p["success_rate"] for p in points], [p["wilson_95"][0] for p in points],
+                          [p["wilson_95"][1] for p in points])
+                if cond != "bc_equal_steps":
+                    curves.append(_curve(label, "epoch", [p["epoch"] for p in points], *series))
+                if cond != "bc":
+                    curves.append(_curve(label, "gradient steps", [p["steps"] for p in points], *series))
+    except _GARBLED as exc:
+        raise ResultError(f"{FIG4_JSON} has a cell without {exc}") from None
+    return tuple(curves)
+
+
 def load_fig4(folder: Path) -> Result:
     """The mean curves of every condition and number of demos of a ``vrimit bench fig4`` folder."""
     data = _read_json(folder / FIG4_JSON)
@@ -212,7 +258,8 @@ def load_train(folder: Path) -> Result:
     except _GARBLED as exc:
         raise ResultError(f"{METRICS_JSONL} holds an evaluation without {exc}") from None
     task = meta.get("task") if isinstance(meta.get("task"), str) else None
-    facts = {k: meta[k] for k in ("demos", "demo_pairs", "augmented_pairs", "episodes") if k in meta}
+    facts = {k: meta[k] for k in ("demos", "demo_pairs", "augmented_pairs", "episodes", "epochs", "preset")
+             if meta.get(k) is not None}
     train = meta.get("train")
     if isinstance(train, dict):
         try:

@@ -59,6 +59,8 @@ class RunConfig:
     workers: int = 1
     checkpoint_every: int = 500
     train: TrainConfig = field(default_factory=TrainConfig)
+    preset: str | None = None
+    """The ``learning.train.PRESETS`` name ``train`` started from, kept in ``run.json`` for the readers."""
 
     def __post_init__(self) -> None:
         for name in ("eval_every", "checkpoint_every"):
@@ -126,7 +128,7 @@ class TrainRun:
         c = self.config
         record = {"task": c.task, "vrimit_version": __version__, "created": time.strftime("%Y-%m-%dT%H:%M:%S"),
                   **self.data(), "epochs": c.train.epochs, "eval_every": c.eval_every, "episodes": c.eval_episodes,
-                  "test_episodes": c.test_episodes, "train": c.train.to_dict()}
+                  "test_episodes": c.test_episodes, "preset": c.preset, "train": c.train.to_dict()}
         self.out.mkdir(parents=True, exist_ok=True)
         atomic_write_bytes(self.out / RUN_JSON, json.dumps(record, indent=1).encode(), durable=False)
 
