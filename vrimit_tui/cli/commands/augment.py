@@ -8,7 +8,12 @@ import sys
 from pathlib import Path
 
 from vrimit_tui.cli.args import float_in, int_in
-from vrimit_tui.cli.commands.train import add_skip_damaged_argument, add_training_arguments, training_config
+from vrimit_tui.cli.commands.train import (
+    add_progress_file_argument,
+    add_skip_damaged_argument,
+    add_training_arguments,
+    training_config,
+)
 
 NAME = "augment"
 HELP = "train BC and IBC on the demos of a task, then draw new state-action pairs into an augmented store"
@@ -44,12 +49,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--replace", action="store_true",
                         help="discard augmented pairs already drawn from these demos in --out")
     parser.add_argument("--json", action="store_true", help="print one JSON report on stdout")
+    add_progress_file_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
 
+    from vrimit_tui.jobs.progress import ProgressLog
     from vrimit_tui.learning.augment import AugmentConfig, AugmentJob, AugmentJobConfig
     from vrimit_tui.learning.train import deferred_interrupt
 
@@ -65,19 +72,25 @@ def run(args: argparse.Namespace) -> int:
     note_skipped(list(job.demos.skipped_damaged))
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                TextColumn("BC {task.fields[bc]}  IBC {task.fields[ibc]}"), TimeElapsedColumn())
-    with Progress(*columns, console=Console(stderr=True)) as progress, deferred_interrupt() as stop:
+    log = ProgressLog(args.progress_file)
+    with Progress(*columns, console=Console(stderr=True)) as progress, deferred_interrupt() as stop, log:
         bar = progress.add_task("stage 1: BC + IBC", total=job.epochs, completed=job.bc.epoch, bc="–", ibc="–")
 
         def on_epoch(epoch: int, bc_loss: float, ibc_loss: float) -> None:
             progress.update(bar, completed=epoch, bc=f"{bc_loss:.5f}", ibc=f"{ibc_loss:.3f}")
+            log("stage1", epoch, job.epochs, loss=bc_loss, ibc_loss=ibc_loss)
 
         finished = job.run_stage1(stop, on_epoch)
+        if finished:
+            log("augment", 0, 1)
     if not finished:
         print(f"stopped at stage-1 epoch {job.bc.epoch}/{job.epochs}; continue with --resume "
               f"(checkpoint {checkpoint})")
         return 130
     print(f"stage 2: drawing {args.per_state} pairs per demo state into {out}", file=sys.stderr, flush=True)
     report = job.augment()
+    with ProgressLog(args.progress_file) as done:
+        done("augment", 1, 1, augmented_pairs=report["augmented_pairs"])
     if args.json:
         print(json.dumps(report))
     else:

@@ -8,6 +8,7 @@ import sys
 import time
 
 from vrimit_tui.cli.args import float_in, int_in
+from vrimit_tui.cli.commands.train import add_progress_file_argument
 
 NAME = "eval"
 HELP = "evaluate a policy (checkpoint, 'expert' or 'random') by closed-loop rollouts in the simulator"
@@ -29,6 +30,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time-limit", type=float_in(0.1, 600, "time limit"), default=None,
                         help="episode time limit [s] (default: the task's)")
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    add_progress_file_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -36,21 +38,26 @@ def run(args: argparse.Namespace) -> int:
     from vrimit_tui.evaluation.policies import check_policy_spec
     from vrimit_tui.evaluation.rollout import RolloutConfig
     from vrimit_tui.evaluation.seeds import eval_seeds
+    from vrimit_tui.jobs.progress import ProgressLog
 
     check_policy_spec(args.policy)
     config = RolloutConfig(demo_rate_hz=args.demo_rate, control_rate_hz=args.rate, time_limit_s=args.time_limit)
     seeds = eval_seeds(args.seed, args.episodes)
     workers = min(args.workers or default_workers(), args.episodes)
 
+    log = ProgressLog(args.progress_file)
+
     def progress(done: int, total: int) -> None:
+        log("eval", done, total)
         if done == total or done % 10 == 0:
             print(f"  {done}/{total} episodes", file=sys.stderr, flush=True)
 
     t0 = time.perf_counter()
     interrupted = False
     try:
-        outcomes, steps = run_episodes(args.task, args.policy, seeds, workers=workers, config=config,
-                                       progress=progress)
+        with log:
+            outcomes, steps = run_episodes(args.task, args.policy, seeds, workers=workers, config=config,
+                                           progress=progress)
     except EvaluationInterrupted as exc:
         outcomes, steps, interrupted = exc.outcomes, exc.physics_steps, True
     wall_s = time.perf_counter() - t0

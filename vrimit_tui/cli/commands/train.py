@@ -103,6 +103,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="continue the run in --out from its checkpoint (same demos, network and training "
                              "settings; --epochs may extend it)")
     parser.add_argument("--json", action="store_true", help="print one JSON summary on stdout")
+    add_progress_file_argument(parser)
+
+
+def add_progress_file_argument(parser: argparse.ArgumentParser) -> None:
+    """``--progress-file``: the option of every job the operator app starts (``vrimit_tui.jobs.progress``)."""
+    parser.add_argument("--progress-file", type=Path, default=None, metavar="PATH",
+                        help="also append each progress step as a JSON line to PATH (for the operator app)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -113,6 +120,7 @@ def run(args: argparse.Namespace) -> int:
 
     from vrimit_tui.errors import ConfigError
     from vrimit_tui.evaluation.parallel import default_workers
+    from vrimit_tui.jobs.progress import ProgressLog
     from vrimit_tui.learning.results import runs_root
     from vrimit_tui.learning.run import RunConfig, TrainRun
     from vrimit_tui.learning.train import deferred_interrupt
@@ -125,14 +133,15 @@ def run(args: argparse.Namespace) -> int:
         include_failed=args.include_failed, skip_damaged=args.skip_damaged, eval_every=args.eval_every,
         eval_episodes=args.episodes,
         eval_seed=args.eval_seed, test_episodes=args.test_episodes, workers=args.workers or default_workers(),
-        checkpoint_every=args.checkpoint_every, train=training_config(args),
+        checkpoint_every=args.checkpoint_every, train=training_config(args), preset=args.preset,
     )
     session = TrainRun(config, resume=args.resume, epochs=args.epochs)
     console = Console(stderr=True)
     console.print(describe_data(session.data(), resumed=args.resume), highlight=False, markup=False, soft_wrap=True)
     columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
                TextColumn("loss {task.fields[loss]}  success {task.fields[success]}"), TimeElapsedColumn())
-    with Progress(*columns, console=console, transient=False) as progress, deferred_interrupt() as stop:
+    with Progress(*columns, console=console, transient=False) as progress, deferred_interrupt() as stop, \
+            ProgressLog(args.progress_file) as log:
         bar = progress.add_task(f"train {args.task}", total=session.epochs, completed=session.trainer.epoch,
                                 loss="–", success="–")
         evaluating = progress.add_task("evaluate", total=args.episodes, visible=False, loss="", success="")
@@ -140,6 +149,7 @@ def run(args: argparse.Namespace) -> int:
         def on_event(record: dict) -> None:
             if record["event"] == "train":
                 progress.update(bar, completed=record["epoch"], loss=f"{record['loss']:.5f}")
+                log("train", record["epoch"], session.epochs, loss=record["loss"])
             else:
                 label = "held-out test " if record["event"] == "test" else ""
                 progress.update(bar, success=f"{label}{record['success_rate']:.2f} @ {record['epoch']}")
@@ -147,6 +157,9 @@ def run(args: argparse.Namespace) -> int:
 
         def on_eval(done: int, total: int) -> None:
             progress.update(evaluating, completed=done, total=total, visible=True)
+            epoch = session.trainer.epoch
+            final_eval_due = bool(args.eval_every) and epoch % args.eval_every == 0 and session.last_eval_epoch != epoch
+            log("test" if epoch >= session.epochs and not final_eval_due else "eval", done, total, epoch=epoch)
 
         summary = session.run(stop, on_event, on_eval)
     if args.json:

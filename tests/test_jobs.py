@@ -1,0 +1,144 @@
+"""Jobs: real ``vrimit train`` processes started detached at low priority, found again from disk by a fresh
+board (a new app), cancelled to a loadable checkpoint and resumed from it; and the safety of the signals."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from store_helpers.episodes import make_episode
+
+from vrimit_tui.cli.main import build_parser
+from vrimit_tui.errors import ConfigError
+from vrimit_tui.jobs.board import JobBoard
+from vrimit_tui.jobs.process import cancel, is_running, process_start_ticks
+from vrimit_tui.jobs.progress import ProgressLog, ProgressReader
+from vrimit_tui.jobs.record import JobError, JobRecord, write_record
+from vrimit_tui.jobs.specs import BEST_CHECKPOINT, TRAIN_CHECKPOINT, AugmentSpec, EvalSpec, TrainSpec
+from vrimit_tui.jobs.status import JobWatcher
+from vrimit_tui.learning import run as learning_run
+from vrimit_tui.store.store import DemoStore
+
+JOB_TIMEOUT_S = 120.0
+
+
+@pytest.fixture(scope="module")
+def demos(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    path = tmp_path_factory.mktemp("jobs") / "demos.zarr"
+    with DemoStore.create(path) as store:
+        for seed in range(6):
+            store.append_episode(make_episode(seed))
+    return path
+
+
+def wait_for(predicate, timeout_s: float, what: str):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(0.1)
+    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+
+
+def test_checkpoint_names_match_the_training_run() -> None:
+    assert (TRAIN_CHECKPOINT, BEST_CHECKPOINT) == (learning_run.CHECKPOINT_NAME, learning_run.BEST_NAME)
+
+
+def test_every_spec_is_a_command_line_the_cli_accepts(demos: Path, tmp_path: Path) -> None:
+    parser = build_parser()
+    for spec in (TrainSpec(demos, "reach", demos=3, preset="strong"), AugmentSpec(demos, "reach", per_state=2),
+                 EvalSpec(Path("expert"), "reach", episodes=5)):
+        args = parser.parse_args(spec.command(tmp_path / "run"))
+        assert args.command == spec.kind
+    with pytest.raises(ConfigError, match="no demo store at"):
+        TrainSpec(tmp_path / "nowhere.zarr", "reach")
+    with pytest.raises(ConfigError, match="epochs must be a whole number >= 1"):
+        TrainSpec(demos, "reach", epochs=0)
+    with pytest.raises(ConfigError, match="no such file"):
+        EvalSpec(tmp_path / "missing.pt", "reach")
+
+
+def test_a_training_job_runs_detached_at_low_priority_and_a_new_board_finds_it(demos: Path, tmp_path: Path) -> None:
+    board = JobBoard(tmp_path)
+    record = board.start(TrainSpec(demos, "reach", epochs=50, eval_every=25, episodes=2))
+    assert record.pid is not None and record.run_dir == tmp_path / record.id
+    assert os.getsid(record.pid) == record.pid, "a session of its own: a dropped SSH link does not reach it"
+    wait_for(lambda: os.getpriority(os.PRIO_PROCESS, record.pid) == 19, 10, "the job to lower its priority")
+    wait_for(lambda: not board.status(record.id).active, JOB_TIMEOUT_S, "the job to end")
+    status = board.status(record.id, curves=True)
+    assert status.state == "done", status.outcome
+    assert status.epoch == (50, 50)
+    assert status.success is not None and status.success.x == (25, 50)
+    assert len(status.success.low) == 2 and all(lo <= s <= hi for lo, s, hi in
+                                                zip(status.success.low, status.success.success, status.success.high,
+                                                    strict=True))
+    [(label, epochs, loss)] = status.losses
+    assert label == "loss" and epochs == (25, 50) and loss[1] < loss[0]
+    later = JobBoard(tmp_path).refresh()
+    assert [(s.record.id, s.state, s.epoch) for s in later] == [(record.id, "done", (50, 50))]
+
+
+def test_cancel_leaves_a_loadable_checkpoint_and_resume_continues_from_it(demos: Path, tmp_path: Path) -> None:
+    from vrimit_tui.learning.checkpoint import load_checkpoint
+
+    board = JobBoard(tmp_path)
+    record = board.start(TrainSpec(demos, "reach", epochs=10_000_000, eval_every=0, episodes=1))
+    wait_for(lambda: board.status(record.id).epoch, JOB_TIMEOUT_S, "the first epochs")
+    board.cancel(record.id)
+    wait_for(lambda: not board.status(record.id).active, 30, "the job to stop")
+    stopped = board.status(record.id)
+    assert stopped.state == "cancelled" and stopped.resumable
+    ckpt = load_checkpoint(record.run_dir / TRAIN_CHECKPOINT, kind="train")
+    saved_epoch = int(ckpt.payload["epoch"])
+    assert saved_epoch >= stopped.epoch[0] > 0
+    resumed = board.resume(record.id)
+    assert resumed.run_dir == record.run_dir and resumed.resumes == record.id and "--resume" in resumed.argv
+    first = wait_for(lambda: board.status(resumed.id).epoch, JOB_TIMEOUT_S, "the resumed job's epochs")
+    assert first[0] > saved_epoch, "it went on from the checkpoint, not from scratch"
+    board.cancel(resumed.id, force=True)
+    wait_for(lambda: not board.status(resumed.id).active, 30, "the killed job to end")
+    assert board.status(resumed.id).state == "cancelled"
+    load_checkpoint(record.run_dir / TRAIN_CHECKPOINT, kind="train")
+
+
+def test_a_pid_the_system_reused_is_never_signalled(tmp_path: Path) -> None:
+    mine = process_start_ticks(os.getpid())
+    assert mine is not None
+    record = JobRecord(id="train-x", kind="train", task="reach", argv=("train",), folder=tmp_path / "j",
+                       created_unix_s=time.time() - 60, pid=os.getpid(), pid_start_ticks=mine + 1)
+    write_record(record)
+    assert not is_running(record)
+    with pytest.raises(JobError, match="not running"):
+        cancel(record)
+    assert JobWatcher(record).status().state == "died"
+
+
+def test_a_job_killed_without_a_word_is_said_to_have_died(tmp_path: Path) -> None:
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    record = JobRecord(id="eval-x", kind="eval", task="reach", argv=("eval",), folder=tmp_path / "j",
+                       created_unix_s=time.time(), pid=proc.pid, pid_start_ticks=process_start_ticks(proc.pid))
+    write_record(record)
+    assert JobWatcher(record).status().state == "running"
+    proc.kill()
+    proc.wait()
+    assert JobWatcher(record).status().state == "died"
+
+
+def test_the_progress_reader_never_takes_half_a_line(tmp_path: Path) -> None:
+    path = tmp_path / "progress.jsonl"
+    reader = ProgressReader(path)
+    assert not reader.update()
+    with ProgressLog(path) as log:
+        log("train", 25, 100, loss=0.5)
+    with path.open("a") as f:
+        f.write('{"t": 1, "phase": "train", "done": 5')
+    assert reader.update() and reader.latest.done == 25 and reader.losses == [(25, 0.5)]
+    with path.open("a") as f:
+        f.write('0, "total": 100, "loss": 0.25}\n')
+    assert reader.update() and reader.latest.done == 50 and reader.losses == [(25, 0.5), (50, 0.25)]
+    assert reader.eta_s() is None, "two chunks a moment apart say nothing of the evaluations to come"
