@@ -142,3 +142,18 @@ def test_the_progress_reader_never_takes_half_a_line(tmp_path: Path) -> None:
         f.write('0, "total": 100, "loss": 0.25}\n')
     assert reader.update() and reader.latest.done == 50 and reader.losses == [(25, 0.5), (50, 0.25)]
     assert reader.eta_s() is None, "two chunks a moment apart say nothing of the evaluations to come"
+
+
+def test_augmentation_and_evaluation_jobs_say_what_they_produced(demos: Path, tmp_path: Path) -> None:
+    board = JobBoard(tmp_path)
+    aug = board.start(AugmentSpec(demos, "reach", per_state=1, stage1_epochs=25))
+    ev = board.start(EvalSpec(Path("expert"), "reach", episodes=2))
+    wait_for(lambda: not board.status(aug.id).active and not board.status(ev.id).active, JOB_TIMEOUT_S, "both jobs")
+    augmented = board.status(aug.id, curves=True)
+    assert augmented.state == "done", augmented.outcome
+    assert augmented.outcome.startswith("48 augmented pairs from 48 demo pairs"), "4 successful demos × 12"
+    assert [label for label, _x, _y in augmented.losses] == ["BC", "IBC"]
+    with DemoStore.open(aug.run_dir / "augmented.zarr") as store:
+        assert sum(i.n_pairs for i in store.episodes()) == 48
+    evaluated = board.status(ev.id)
+    assert evaluated.state == "done" and evaluated.outcome.startswith("success 1.00 (2/2)"), evaluated.outcome
