@@ -21,7 +21,7 @@ from typing import Any, ClassVar
 
 from textual.app import App, ComposeResult, SystemCommand
 from textual.binding import Binding, BindingType
-from textual.screen import Screen
+from textual.screen import ModalScreen, Screen
 from textual.widgets import Footer, Header, Static
 
 from vrimit_tui.engine.telemetry import Telemetry
@@ -32,6 +32,10 @@ from vrimit_tui.tasks.registry import TASK_NAMES
 from vrimit_tui.ui.config import AppConfig
 from vrimit_tui.ui.format import duration
 from vrimit_tui.ui.modals import ChoiceDialog, HelpDialog, SaveDialog, TaskDialog
+from vrimit_tui.ui.screens.base import NAV_KEYS, OperatorScreen
+from vrimit_tui.ui.screens.demos import DemosScreen
+from vrimit_tui.ui.screens.jobs import JobsScreen
+from vrimit_tui.ui.screens.results import ResultsScreen
 from vrimit_tui.ui.screens.teleop import TeleopScreen
 from vrimit_tui.ui.widgets.arm_view import Box
 
@@ -51,6 +55,7 @@ _ACTIONS: tuple[tuple[str, str, str], ...] = (
     ("h", "home", "release the clutch and move the arm home"),
     ("t", "task", "switch task (reach, pick-and-place)"),
     ("l", "cycle_panel", "side panel: hand / latency / connection (small screens)"),
+    *((k.key, k.action.removeprefix("app."), k.help) for k in NAV_KEYS),
     ("?", "help", "this help"),
     ("q", "quit", "quit (asks first when a demo is in memory); ctrl+q too"),
 )
@@ -64,7 +69,11 @@ class VrimitApp(App[None]):
     BINDINGS: ClassVar[list[BindingType]] = [
         Binding("q", "quit", "Quit"),
         Binding("question_mark", "help", "Help", key_display="?"),
+        *(Binding(k.key, k.action.removeprefix("app."), k.label) for k in NAV_KEYS),
     ]
+    SCREENS_BEYOND_TELEOP: ClassVar[dict[str, type[OperatorScreen]]] = {
+        s.SCREEN_NAME: s for s in (DemosScreen, JobsScreen, ResultsScreen)}
+    """The screens the letter keys switch to, by their stable name; each is built once and keeps its state."""
 
     def __init__(self, config: AppConfig, session: TeleopSession) -> None:
         super().__init__(ansi_color=True)
@@ -261,6 +270,34 @@ class VrimitApp(App[None]):
 
     def action_help(self) -> None:
         self.push_screen(HelpDialog([(key, text) for key, _action, text in _ACTIONS]))
+
+    # -- switching screens ---------------------------------------------------------------------
+    def show_screen(self, name: str) -> None:
+        """Put screen ``name`` (``teleop`` or one of ``SCREENS_BEYOND_TELEOP``) on top of the teleop screen."""
+        if isinstance(self.screen, ModalScreen):
+            return  # a dialog answers first
+        if self._teleop() is None:
+            self.notify("the engine is still starting", severity="warning")
+            return
+        while not isinstance(self.screen, TeleopScreen):
+            self.pop_screen()
+        if name == "teleop":
+            return
+        if not self.is_screen_installed(name):
+            self.install_screen(self.SCREENS_BEYOND_TELEOP[name](), name)
+        self.push_screen(name)
+
+    def action_show_demos(self) -> None:
+        self.show_screen(DemosScreen.SCREEN_NAME)
+
+    def action_show_jobs(self) -> None:
+        self.show_screen(JobsScreen.SCREEN_NAME)
+
+    def action_show_results(self) -> None:
+        self.show_screen(ResultsScreen.SCREEN_NAME)
+
+    def action_show_teleop(self) -> None:
+        self.show_screen("teleop")
 
     async def action_quit(self) -> None:
         t = self.telemetry

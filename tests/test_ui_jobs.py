@@ -1,0 +1,112 @@
+"""The jobs screen with real training processes: a tiny run started from the menu runs to completion and its
+curves appear; killing the app leaves the job running, a new app reattaches, cancels it to a loadable
+checkpoint and resumes it."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from ui_helpers import wait_until
+from ui_screens_helpers import demo_store, open_screen, replay_app, type_into
+
+from vrimit_tui.jobs.board import JobBoard
+from vrimit_tui.jobs.process import is_running
+from vrimit_tui.jobs.record import jobs_dir, read_record
+from vrimit_tui.jobs.specs import TRAIN_CHECKPOINT
+from vrimit_tui.ui.modals import ChoiceDialog
+from vrimit_tui.ui.screens.job_forms import TrainForm
+from vrimit_tui.ui.screens.jobs import JobsScreen
+
+TESTS = Path(__file__).resolve().parent
+JOB_TIMEOUT_S = 180.0
+"""A training process imports torch, trains and rolls out in PyBullet at nice 19 on a busy machine."""
+
+
+@pytest.fixture(autouse=True)
+def runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
+    monkeypatch.setenv("VRIMIT_RUNS", str(tmp_path / "runs"))
+    return tmp_path / "runs"
+
+
+async def test_a_tiny_training_started_from_the_menu_runs_to_completion_and_draws_its_curves(tmp_path: Path,
+                                                                                             runs: Path) -> None:
+    store = demo_store(tmp_path / "demos.zarr", seeds=range(6))
+    app = replay_app(store)
+    async with app.run_test(size=(120, 40)) as pilot:
+        screen = await open_screen(pilot, "j", JobsScreen)
+        await pilot.press("t")
+        form = await wait_until(pilot, lambda: isinstance(app.screen, TrainForm) and app.screen, 10, "the form")
+        assert form.query_one("#store").value == str(store) and form.query_one("#task").value == "reach"
+        await type_into(pilot, form.query_one("#epochs"), "50")
+        await type_into(pilot, form.query_one("#eval_every"), "25")
+        await type_into(pilot, form.query_one("#episodes"), "2")
+        await pilot.press("enter")
+        job = await wait_until(pilot, lambda: screen.selected and screen.selected.record, 30, "the job")
+        assert os.getsid(job.pid) == job.pid, "a session of its own: a dropped SSH link does not reach it"
+        await wait_until(pilot, lambda: os.getpriority(os.PRIO_PROCESS, job.pid) == 19 or not is_running(job), 10,
+                         "the job to lower its priority")
+        await wait_until(pilot, lambda: screen.selected is not None and screen.selected.state == "done",
+                         JOB_TIMEOUT_S, "the job to finish")
+        done = screen.selected
+        assert done.success is not None and done.success.x == (25, 50)
+        success = screen.query_one("#success-plot")
+        loss = screen.query_one("#loss-plot")
+        await wait_until(pilot, lambda: "epoch" in success.text and "no evaluation" not in success.text, 5,
+                         "the success curve")
+        assert "epoch" in loss.text and "no loss" not in loss.text
+        assert "done" in screen.query_one("#job-detail").text and "epoch 50/50" in screen.query_one("#job-detail").text
+    later = JobBoard(runs).refresh()  # a new app instance finds the finished job from its folder
+    assert [(s.record.id, s.state, s.epoch) for s in later] == [(done.record.id, "done", (50, 50))]
+
+
+def test_a_job_outlives_its_app_and_a_new_app_reattaches_cancels_and_resumes(tmp_path: Path, runs: Path) -> None:
+    import asyncio
+
+    from vrimit_tui.learning.checkpoint import load_checkpoint
+
+    store = demo_store(tmp_path / "demos.zarr", seeds=range(6))
+    proc = subprocess.Popen([sys.executable, str(TESTS / "ui_jobs_forever.py"), str(store)], cwd=TESTS,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=os.environ.copy())
+    try:
+        line = proc.stdout.readline()
+        assert line.startswith("STARTED"), line + proc.stderr.read()
+        _, job_id, pid = line.split()
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait(10)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    record = read_record(jobs_dir(runs) / job_id)
+    assert record.pid == int(pid) and is_running(record), "the job survived its app"
+
+    async def reattach() -> None:
+        app = replay_app(store)
+        async with app.run_test(size=(100, 30)) as pilot:
+            screen = await open_screen(pilot, "j", JobsScreen)
+            await wait_until(pilot, lambda: screen.selected and screen.selected.record.id == job_id
+                             and screen.selected.state == "running", 20, "the job, running")
+            await pilot.press("c")
+            await wait_until(pilot, lambda: isinstance(app.screen, ChoiceDialog), 5, "the question")
+            await pilot.press("y")
+            await wait_until(pilot, lambda: screen.selected.state == "cancelled", 60, "the job to stop")
+            assert screen.selected.resumable
+            saved_epoch = int(load_checkpoint(record.run_dir / TRAIN_CHECKPOINT, kind="train").payload["epoch"])
+            assert saved_epoch > 0
+            await pilot.press("u")
+            await wait_until(pilot, lambda: screen.selected.record.resumes == job_id
+                             and screen.selected.state == "running", 30, "the resumed job")
+            resumed = screen.selected.record
+            await wait_until(pilot, lambda: screen.selected.epoch, JOB_TIMEOUT_S, "the resumed job's epochs")
+            assert screen.selected.epoch[0] > saved_epoch, "it went on from the checkpoint, not from scratch"
+            await pilot.press("c")
+            await wait_until(pilot, lambda: isinstance(app.screen, ChoiceDialog), 5, "the question")
+            await pilot.press("k")
+            await wait_until(pilot, lambda: not is_running(resumed), 30, "the killed job to end")
+
+    asyncio.run(reattach())
+    load_checkpoint(record.run_dir / TRAIN_CHECKPOINT, kind="train")

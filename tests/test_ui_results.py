@@ -1,0 +1,59 @@
+"""The results screen over real result folders: the published ones, a run still being written, a broken one."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+from textual.widgets import DataTable
+from ui_helpers import wait_until
+from ui_screens_helpers import demo_store, open_screen, replay_app
+
+from vrimit_tui.ui.screens.results import PUBLISHED_RESULTS, ResultsScreen
+
+
+def table_rows(screen: ResultsScreen) -> list[list[str]]:
+    table = screen.query_one(DataTable)
+    return [[str(c) for c in table.get_row_at(r)] for r in range(table.row_count)]
+
+
+async def test_growing_broken_and_published_results_side_by_side(tmp_path: Path, monkeypatch) -> None:
+    runs = tmp_path / "runs"
+    shutil.copytree(PUBLISHED_RESULTS / "fig4-reach-sweep", runs / "fig4-reach-sweep")
+    growing = runs / "train-reach-growing"
+    growing.mkdir()
+    (growing / "run.json").write_text(json.dumps({"task": "reach", "demos": 5, "epochs": 2000, "preset": "paper"}))
+    (growing / "metrics.jsonl").write_text(
+        json.dumps({"event": "train", "epoch": 250, "loss": 0.1}) + "\n"
+        + json.dumps({"event": "eval", "epoch": 250, "success_rate": 0.4, "successes": 8, "episodes": 20,
+                      "wilson_95": [0.22, 0.61]}) + "\n" + '{"event": "train", "ep')
+    broken = runs / "fig4-broken"
+    broken.mkdir()
+    (broken / "fig4.json").write_text("{not json")
+    monkeypatch.setenv("VRIMIT_RUNS", str(runs))
+    app = replay_app(demo_store(tmp_path / "demos.zarr"))
+    async with app.run_test(size=(120, 40)) as pilot:
+        screen = await open_screen(pilot, "g", ResultsScreen)
+        await wait_until(pilot, lambda: any(r[0] == "train-reach-growing" for r in table_rows(screen)), 10, "rows")
+        rows = {r[0]: r for r in table_rows(screen)}
+        run = rows["train-reach-growing"]
+        assert run[1:6] == ["train", "reach", "5", "paper", "0.40 [0.22–0.61] @250"] and run[8] == "growing"
+        assert rows["fig4-broken"][1] == "problem" and "fig4.json" in rows["fig4-broken"][8]
+        assert rows["fig4-reach-sweep"][3] == "10,25,50"
+        published = [r for r in rows if r.startswith(("train-strong", "fig4-pick"))]
+        assert published, "the published results are listed beside the runs"
+        # The Figure 4 bench: means against epochs, then every seed, then against gradient steps.
+        table = screen.query_one(DataTable)
+        table.move_cursor(row=table.get_row_index(str(runs / "fig4-reach-sweep")))
+        plot = screen.query_one("#result-plot")
+        await wait_until(pilot, lambda: "50 demos: success against epoch (mean over seeds" in plot.border_title,
+                         5, "the bench's curves")
+        await pilot.press("m")
+        await wait_until(pilot, lambda: "mean and every seed" in plot.border_title, 5, "every seed")
+        assert "unavailable" not in plot.text
+        await pilot.press("x")
+        await wait_until(pilot, lambda: "against gradient steps" in plot.border_title, 5, "steps")
+        assert "gradient steps" in plot.text and "unavailable" not in plot.text
+        table.move_cursor(row=table.get_row_index("problem:" + str(broken)))
+        await wait_until(pilot, lambda: "could not be read" in plot.text, 5, "the problem")
