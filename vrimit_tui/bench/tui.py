@@ -44,17 +44,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float_in(100, 2000, "rate"), default=500.0, help="engine rate [Hz] (500)")
     parser.add_argument("--refresh-hz", type=float_in(1, 30, "refresh rate"), default=10.0,
                         help="the app's refresh rate (10, its default)")
+    parser.add_argument("--keys", default="", metavar="KEYS",
+                        help="keys typed once the app runs, before the warm-up: measure another screen, e.g. d "
+                             "(demos), j (jobs), g (results); a trailing newline is Enter")
+    parser.add_argument("--store", type=Path, default=None,
+                        help="demo store the app uses (default: a new one in a temporary folder)")
 
 
 def run(args: argparse.Namespace) -> dict[str, Any]:
     alone = _engine_alone(args.seconds, args.rate)
-    apps = {f"{w}x{h}": _app_in_pty(w, h, args.seconds, args.rate, args.refresh_hz) for w, h in SIZES}
+    keys = args.keys.replace("\\n", "\r").replace("\n", "\r").encode()
+    apps = {f"{w}x{h}": _app_in_pty(w, h, args.seconds, args.rate, args.refresh_hz, keys, args.store)
+            for w, h in SIZES}
     targets = {f"bytes_per_s_le_{TARGET_BYTES_PER_S}_{size}": r["bytes_per_s"] <= TARGET_BYTES_PER_S
                for size, r in apps.items()}
     targets |= {f"on_time_drop_le_{ON_TIME_DROP_LIMIT}_{size}":
                 alone["on_time_fraction"] - r["engine"]["on_time_fraction"] <= ON_TIME_DROP_LIMIT
                 for size, r in apps.items()}
-    return {"seconds": args.seconds, "rate_hz": args.rate, "refresh_hz": args.refresh_hz,
+    return {"seconds": args.seconds, "rate_hz": args.rate, "refresh_hz": args.refresh_hz, "keys": args.keys,
             "term": "xterm-256color", "engine_alone": alone, "app": apps, "targets": targets}
 
 
@@ -81,7 +88,8 @@ def _engine_alone(seconds: float, rate_hz: float) -> dict[str, Any]:
     return window_on_time(first, last)
 
 
-def _app_in_pty(cols: int, rows: int, seconds: float, rate_hz: float, refresh_hz: float) -> dict[str, Any]:
+def _app_in_pty(cols: int, rows: int, seconds: float, rate_hz: float, refresh_hz: float, keys: bytes = b"",
+                store: Path | None = None) -> dict[str, Any]:
     """Run ``vrimit --synthetic`` on a pty of ``cols``×``rows``; count its output over the window."""
     from vrimit_tui.engine.telemetry import window_on_time
 
@@ -93,12 +101,16 @@ def _app_in_pty(cols: int, rows: int, seconds: float, rate_hz: float, refresh_hz
         env = {k: v for k, v in os.environ.items() if k not in ("COLORTERM", "NO_COLOR")}
         env.update(TERM="xterm-256color", VRIMIT_RUNS=tmp)
         cmd = [sys.executable, "-m", "vrimit_tui", "--synthetic", "--listen", "127.0.0.1:0", "--rate", f"{rate_hz:g}",
-               "--refresh-hz", f"{refresh_hz:g}", "--stats-file", str(stats), "--store", str(Path(tmp) / "s.zarr")]
+               "--refresh-hz", f"{refresh_hz:g}", "--stats-file", str(stats),
+               "--store", str(store or Path(tmp) / "s.zarr")]
         proc = subprocess.Popen(cmd, stdin=slave, stdout=slave, stderr=slave, env=env, start_new_session=True,
                                 close_fds=True)
         os.close(slave)
         try:
             _drain_until(master, lambda: stats.exists(), timeout_s=120.0)
+            for key in keys:
+                os.write(master, bytes([key]))
+                _drain_for(master, 0.3)
             _drain_for(master, WARMUP_S)
             first = json.loads(stats.read_text())
             t0 = time.monotonic()
@@ -112,8 +124,21 @@ def _app_in_pty(cols: int, rows: int, seconds: float, rate_hz: float, refresh_hz
                 os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
             os.close(master)
+            _stop_jobs(Path(tmp))
     return {"bytes": written, "bytes_per_s": round(written / elapsed, 1), "exit_status": proc.returncode,
             "engine": window_on_time(first, last)}
+
+
+def _stop_jobs(runs: Path) -> None:
+    """Kill the jobs the typed keys started (a job outlives its app by design)."""
+    from vrimit_tui.jobs.board import JobBoard
+    from vrimit_tui.jobs.process import wait_gone
+
+    board = JobBoard(runs)
+    for status in board.refresh():
+        if status.active:
+            board.cancel(status.record.id, force=True)
+            wait_gone(status.record, 10.0)
 
 
 def _drain_for(fd: int, seconds: float) -> int:
