@@ -1,5 +1,6 @@
-"""Jobs: real ``vrimit train`` processes started detached at low priority, found again from disk by a fresh
-board (a new app), cancelled to a loadable checkpoint and resumed from it; and the safety of the signals."""
+"""Jobs: the specs are command lines the CLI takes, real augmentation and evaluation processes say what they
+produced and are found again from disk by a fresh board (a new app), and a signal never reaches a process that
+is not the job's. Training jobs, cancel and resume are driven from the jobs screen (test_ui_jobs)."""
 
 from __future__ import annotations
 
@@ -63,49 +64,6 @@ def test_every_spec_is_a_command_line_the_cli_accepts(demos: Path, tmp_path: Pat
         EvalSpec(tmp_path / "missing.pt", "reach")
 
 
-def test_a_training_job_runs_detached_at_low_priority_and_a_new_board_finds_it(demos: Path, tmp_path: Path) -> None:
-    board = JobBoard(tmp_path)
-    record = board.start(TrainSpec(demos, "reach", epochs=50, eval_every=25, episodes=2))
-    assert record.pid is not None and record.run_dir == tmp_path / record.id
-    assert os.getsid(record.pid) == record.pid, "a session of its own: a dropped SSH link does not reach it"
-    wait_for(lambda: os.getpriority(os.PRIO_PROCESS, record.pid) == 19, 10, "the job to lower its priority")
-    wait_for(lambda: not board.status(record.id).active, JOB_TIMEOUT_S, "the job to end")
-    status = board.status(record.id, curves=True)
-    assert status.state == "done", status.outcome
-    assert status.epoch == (50, 50)
-    assert status.success is not None and status.success.x == (25, 50)
-    assert len(status.success.low) == 2 and all(lo <= s <= hi for lo, s, hi in
-                                                zip(status.success.low, status.success.success, status.success.high,
-                                                    strict=True))
-    [(label, epochs, loss)] = status.losses
-    assert label == "loss" and epochs == (25, 50) and loss[1] < loss[0]
-    later = JobBoard(tmp_path).refresh()
-    assert [(s.record.id, s.state, s.epoch) for s in later] == [(record.id, "done", (50, 50))]
-
-
-def test_cancel_leaves_a_loadable_checkpoint_and_resume_continues_from_it(demos: Path, tmp_path: Path) -> None:
-    from vrimit_tui.learning.checkpoint import load_checkpoint
-
-    board = JobBoard(tmp_path)
-    record = board.start(TrainSpec(demos, "reach", epochs=10_000_000, eval_every=0, episodes=1))
-    wait_for(lambda: board.status(record.id).epoch, JOB_TIMEOUT_S, "the first epochs")
-    board.cancel(record.id)
-    wait_for(lambda: not board.status(record.id).active, 30, "the job to stop")
-    stopped = board.status(record.id)
-    assert stopped.state == "cancelled" and stopped.resumable
-    ckpt = load_checkpoint(record.run_dir / TRAIN_CHECKPOINT, kind="train")
-    saved_epoch = int(ckpt.payload["epoch"])
-    assert saved_epoch >= stopped.epoch[0] > 0
-    resumed = board.resume(record.id)
-    assert resumed.run_dir == record.run_dir and resumed.resumes == record.id and "--resume" in resumed.argv
-    first = wait_for(lambda: board.status(resumed.id).epoch, JOB_TIMEOUT_S, "the resumed job's epochs")
-    assert first[0] > saved_epoch, "it went on from the checkpoint, not from scratch"
-    board.cancel(resumed.id, force=True)
-    wait_for(lambda: not board.status(resumed.id).active, 30, "the killed job to end")
-    assert board.status(resumed.id).state == "cancelled"
-    load_checkpoint(record.run_dir / TRAIN_CHECKPOINT, kind="train")
-
-
 def test_a_pid_the_system_reused_is_never_signalled(tmp_path: Path) -> None:
     mine = process_start_ticks(os.getpid())
     assert mine is not None
@@ -157,3 +115,5 @@ def test_augmentation_and_evaluation_jobs_say_what_they_produced(demos: Path, tm
         assert sum(i.n_pairs for i in store.episodes()) == 48
     evaluated = board.status(ev.id)
     assert evaluated.state == "done" and evaluated.outcome.startswith("success 1.00 (2/2)"), evaluated.outcome
+    later = JobBoard(tmp_path).refresh()  # a new app instance finds both from their folders
+    assert sorted((s.record.id, s.state) for s in later) == sorted([(aug.id, "done"), (ev.id, "done")])

@@ -43,5 +43,5 @@ def test_every_seed_of_a_published_bench_averages_to_its_mean_curve() -> None:
 
 def test_a_bench_with_a_garbled_cell_is_a_result_error(tmp_path: Path) -> None:
     (tmp_path / "fig4.json").write_text(json.dumps({"cells": [{"demos": 10, "seed": 0, "bc": {"curve": [{}]}}]}))
-    with pytest.raises(ResultError, match="fig4.json has a cell without"):
+    with pytest.raises(ResultError, match=r"fig4\.json has a cell without"):
         fig4_seed_curves(tmp_path)
