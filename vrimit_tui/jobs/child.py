@@ -1,6 +1,7 @@
 """The job process: ``python -m vrimit_tui.jobs.child FOLDER`` runs the folder's ``vrimit`` command.
 
-It lowers its own priority first (every thread and worker process it starts inherits it), runs
+It lowers its own priority first (``engine.realtime.lower_priority``: nice 19, SCHED_BATCH; every thread
+and worker process it starts inherits it), runs
 the command through the CLI's ``main`` (the code ``vrimit train|augment|eval`` runs, so a job and
 a command line behave the same, Ctrl-C semantics included), and writes ``exit.json`` however the
 command ends short of being killed.
@@ -13,7 +14,7 @@ from pathlib import Path
 
 
 def main(argv: list[str]) -> int:
-    from vrimit_tui.jobs.process import lower_priority
+    from vrimit_tui.engine.realtime import lower_priority
     from vrimit_tui.jobs.record import read_record, write_exit
 
     if len(argv) != 1:

@@ -8,7 +8,6 @@ session) nor the app's exit reaches it, with stdin closed and stdout/stderr in i
 
 from __future__ import annotations
 
-import contextlib
 import os
 import signal
 import subprocess
@@ -87,16 +86,6 @@ def cancel(record: JobRecord, *, force: bool = False) -> None:
         raise JobError(f"cannot signal job {record.id} (pid {record.pid}): {exc}") from None
 
 
-def lower_priority() -> None:
-    """Make this process (and every thread and child it starts later) yield the CPU to the engine's loop:
-    nice 19 and SCHED_BATCH, neither of which needs a privilege."""
-    os.setpriority(os.PRIO_PROCESS, 0, 19)
-    batch = getattr(os, "SCHED_BATCH", None)
-    if batch is not None:
-        with contextlib.suppress(OSError):  # a system without SCHED_BATCH still has the nice value
-            os.sched_setscheduler(0, batch, os.sched_param(0))
-
-
 def wait_gone(record: JobRecord, timeout_s: float) -> bool:
     """Wait until the job's process has ended; True if it did within ``timeout_s``."""
     deadline = time.monotonic() + timeout_s
@@ -110,6 +99,8 @@ def wait_gone(record: JobRecord, timeout_s: float) -> bool:
 def quiet_background_worker() -> None:
     """Initializer of a worker process the app starts for a moment (a replay): low priority, and its
     stdout and stderr on /dev/null, so nothing it prints lands on the operator's screen."""
+    from vrimit_tui.engine.realtime import lower_priority
+
     lower_priority()
     devnull = os.open(os.devnull, os.O_WRONLY)
     os.dup2(devnull, 1)
