@@ -24,7 +24,7 @@ HAND_ACTIONS = ("play", "rest")
 FORMATS = ("json", "binary", "hts")
 TRANSPORTS = ("udp", "tcp")
 FAULT_KINDS = ("garbage", "silence", "second_sender")
-SCREENS = ("teleop",)
+SCREENS = ("teleop", "demos", "jobs", "results")
 """Screens a ``screen`` step can name (the operator app's screens add theirs here)."""
 STEP_KINDS = ("press", "type", "wait", "assert", "screenshot", "sleep", "screen", "fault", "hand")
 

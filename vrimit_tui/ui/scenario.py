@@ -246,10 +246,10 @@ async def _run_step(run: _Run, pilot: Any, step: Step) -> StepResult:
         await _pause(pilot, step.seconds)
         return done(True)
     if step.kind == "screen":
-        if step.name == "teleop":
-            ok = await _until(pilot, lambda: isinstance(app.screen, TeleopScreen), step.timeout_s)
-            return done(ok, "" if ok else f"the screen on top is {facts._screen()}")
-        return done(False, f"no way to reach screen {step.name!r}")
+        await _until(pilot, lambda: any(isinstance(s, TeleopScreen) for s in app.screen_stack), step.timeout_s)
+        app.show_screen(step.name)
+        ok = await _until(pilot, lambda: facts._screen() == step.name, step.timeout_s)
+        return done(ok, "" if ok else f"the screen on top is {facts._screen()}")
     if step.kind == "screenshot":
         if run.screenshots is None:
             return done(True, "(no --screenshots folder)")
