@@ -12,13 +12,13 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 from store_helpers.episodes import make_episode
+from waiting import wait_for
 
 from vrimit_tui.engine.engine import Engine, EngineConfig
 from vrimit_tui.engine.process import INTERRUPTED_LABEL, EngineProcess
@@ -35,16 +35,6 @@ from vrimit_tui.tasks.registry import make_task
 
 REPO = Path(__file__).resolve().parents[1]
 LOOPBACK = EngineConfig(receiver=ReceiverConfig(port=0))
-
-
-def wait_for(predicate, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 @pytest.fixture(scope="module")

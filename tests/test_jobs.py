@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 from store_helpers.episodes import make_episode
+from waiting import wait_for
 
 from vrimit_tui.cli.main import build_parser
 from vrimit_tui.errors import ConfigError
@@ -34,16 +35,6 @@ def demos(tmp_path_factory: pytest.TempPathFactory) -> Path:
         for seed in range(6):
             store.append_episode(make_episode(seed))
     return path
-
-
-def wait_for(predicate, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.1)
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
 
 
 def test_checkpoint_names_match_the_training_run() -> None:
