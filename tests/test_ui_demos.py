@@ -21,6 +21,8 @@ from vrimit_tui.ui.screens.dialogs import FilterDialog, LineDialog
 from vrimit_tui.ui.widgets.arm_view import ArmView
 from vrimit_tui.ui.widgets.plot import PlotPanel
 
+WAIT_S = 30.0
+"""How long a store change may take to show (a busy machine; the waits end as soon as it shows)."""
 REPLAY_TIMEOUT_S = 60.0
 """The replay's worker process imports PyBullet and the store on a busy machine."""
 
@@ -58,15 +60,15 @@ async def test_label_discard_and_restore_change_exactly_that_in_the_store(tmp_pa
         dialog = await wait_until(pilot, lambda: isinstance(app.screen, LineDialog) and app.screen, 5, "the label")
         await type_into(pilot, dialog.query_one("Input"), "fine grasp")
         await pilot.press("enter")
-        await wait_until(pilot, lambda: records(store)["ep-00002"]["label"] == "fine grasp", 10, "the label saved")
+        await wait_until(pilot, lambda: records(store)["ep-00002"]["label"] == "fine grasp", WAIT_S, "the label saved")
         await pilot.press("n", "x")
-        await wait_until(pilot, lambda: records(store)["ep-00003"]["status"] == "discarded", 10, "the discard")
+        await wait_until(pilot, lambda: records(store)["ep-00003"]["status"] == "discarded", WAIT_S, "the discard")
         after_discard = records(store)
         await wait_until(pilot, lambda: "discarded" in screen.query_one("#demos-summary").text
                          and screen.view.every == screen.view.shown and
-                         any(i.status == "discarded" for i in screen.view.shown), 10, "the table to show it")
+                         any(i.status == "discarded" for i in screen.view.shown), WAIT_S, "the table to show it")
         await pilot.press("u")
-        await wait_until(pilot, lambda: records(store)["ep-00003"]["status"] == "kept", 10, "the restore")
+        await wait_until(pilot, lambda: records(store)["ep-00003"]["status"] == "kept", WAIT_S, "the restore")
     assert after_discard["ep-00003"] == {**before["ep-00003"], "status": "discarded"}
     after = records(store)
     assert after["ep-00002"] == {**before["ep-00002"], "label": "fine grasp"}
@@ -81,16 +83,16 @@ async def test_compact_says_what_goes_then_drops_exactly_the_discarded(tmp_path:
         for _ in range(2):
             await pilot.press("n", "x")
             target = screen.selected_id()
-            await wait_until(pilot, lambda t=target: records(store)[t]["status"] == "discarded", 10, "a discard")
+            await wait_until(pilot, lambda t=target: records(store)[t]["status"] == "discarded", WAIT_S, "a discard")
             await pilot.press("n")
         await pilot.press("c")
-        dialog = await wait_until(pilot, lambda: isinstance(app.screen, ChoiceDialog) and app.screen, 10, "the ask")
+        dialog = await wait_until(pilot, lambda: isinstance(app.screen, ChoiceDialog) and app.screen, WAIT_S, "the ask")
         assert "2 discarded episode(s) (ep-00002, ep-00004)" in dialog.question and "kB go for good" in dialog.question
         assert "3 kept stay" in dialog.question
         await pilot.press("y")
         await wait_until(pilot, lambda: sorted(records(store)) == ["ep-00001", "ep-00003", "ep-00005"], 20,
                          "the compaction")
-        await wait_until(pilot, lambda: rows(screen) == ["ep-00001", "ep-00003", "ep-00005"], 10, "the table")
+        await wait_until(pilot, lambda: rows(screen) == ["ep-00001", "ep-00003", "ep-00005"], WAIT_S, "the table")
     with DemoStore.open(store) as s:
         for episode_id, seed in (("ep-00001", 1), ("ep-00003", 3), ("ep-00005", 5)):
             assert same_data(s.get_episode(episode_id), make_episode(seed)) == []
@@ -119,14 +121,15 @@ async def test_filter_sort_and_export_of_the_kept_episodes(tmp_path: Path, runs:
         dialog = await wait_until(pilot, lambda: isinstance(app.screen, FilterDialog) and app.screen, 5, "filter")
         await type_into(pilot, dialog.query_one("#status"), "discarded")
         await pilot.press("enter")
-        await wait_until(pilot, lambda: rows(screen) == ["ep-00004"], 10, "only the discarded one")
+        await wait_until(pilot, lambda: rows(screen) == ["ep-00004"], WAIT_S, "only the discarded one")
         await pilot.press("f")
         dialog = await wait_until(pilot, lambda: isinstance(app.screen, FilterDialog) and app.screen, 5, "filter")
         await type_into(pilot, dialog.query_one("#status"), "kept")
         await pilot.press("enter")
-        await wait_until(pilot, lambda: len(rows(screen)) == 4, 10, "the kept ones")
-        await pilot.press("s", "s", "r")  # pairs, descending: all equal, so store order reversed stays stable
-        await wait_until(pilot, lambda: "sort: pairs ▼" in screen.query_one("#demos-summary").text, 5, "the sort")
+        await wait_until(pilot, lambda: len(rows(screen)) == 4, WAIT_S, "the kept ones")
+        await pilot.press("s", "s", "r")  # status, then success; reversed
+        await wait_until(pilot, lambda: "sort: ok ▼" in screen.query_one("#demos-summary").text, 5, "the sort")
+        assert [r for r in rows(screen)] == ["ep-00001", "ep-00002", "ep-00005", "ep-00003"], "yes before no"
         await pilot.press("w")
         dialog = await wait_until(pilot, lambda: isinstance(app.screen, LineDialog) and app.screen, 5, "export")
         dest = tmp_path / "export.zarr"
@@ -147,7 +150,7 @@ async def test_details_plot_the_joints_and_replay_the_scene_at_real_speed(tmp_pa
                                    "the details")
         assert "seed 7" in details.query_one("#episode-meta").text
         plot = details.query_one("#joint-plot", PlotPanel)
-        await wait_until(pilot, lambda: "t [s]" in plot.text, 10, "the joint plot")
+        await wait_until(pilot, lambda: "t [s]" in plot.text, WAIT_S, "the joint plot")
         assert any(ord(ch) > 0x2800 for ch in plot.text), "braille curves: " + plot.text
         await wait_until(pilot, lambda: details.frames is not None or details.replay_error, REPLAY_TIMEOUT_S,
                          "the replay")
@@ -158,7 +161,7 @@ async def test_details_plot_the_joints_and_replay_the_scene_at_real_speed(tmp_pa
         await pilot.press("p")
         await wait_until(pilot, lambda: details.frame >= 3 and arm.text != first, 5, "the arm to move")
         assert details.playing
-        await wait_until(pilot, lambda: not details.playing, 10, "the replay to end")
+        await wait_until(pilot, lambda: not details.playing, WAIT_S, "the replay to end")
         assert details.frame == len(details.frames) - 1
         await pilot.press("b")
         await wait_until(pilot, lambda: isinstance(app.screen, DemosScreen), 5, "the demos again")

@@ -82,6 +82,12 @@ def fixed_results(runs: Path) -> None:
     os.utime(broken, (T0 - 3600, T0 - 3600))
 
 
+async def engine_line(pilot, screen: JobsScreen) -> None:
+    """Wait for the jobs screen's line about the engine (drawn once a second from telemetry)."""
+    await wait_until(pilot, lambda: "on time" in screen.query_one("#jobs-engine").text, 10, "the engine line")
+    await pilot.pause(0.3)
+
+
 async def settle(pilot, screen_type: type, key: str) -> None:
     screen = await open_screen(pilot, key, screen_type)
     await wait_until(pilot, lambda: screen.query_one(DataTable).row_count > 0, 20, "the table")
@@ -116,7 +122,7 @@ def test_jobs_screen(snap_compare, here: Path, size: tuple[int, int]) -> None:
     async def run_before(pilot) -> None:
         await settle(pilot, JobsScreen, "j")
         await wait_until(pilot, lambda: pilot.app.screen.selected is not None, 10, "the selected job")
-        await pilot.pause(1.5)  # the engine line, once a second
+        await engine_line(pilot, pilot.app.screen)
 
     assert snap_compare(replay_app(Path("demos.zarr")), terminal_size=size, run_before=run_before)
 
@@ -124,7 +130,8 @@ def test_jobs_screen(snap_compare, here: Path, size: tuple[int, int]) -> None:
 @SIZES
 def test_train_form(snap_compare, here: Path, size: tuple[int, int]) -> None:
     async def run_before(pilot) -> None:
-        await open_screen(pilot, "j", JobsScreen)
+        screen = await open_screen(pilot, "j", JobsScreen)
+        await engine_line(pilot, screen)
         await pilot.press("t")
         await wait_until(pilot, lambda: isinstance(pilot.app.screen, TrainForm), 10, "the form")
         await pilot.pause(0.3)
