@@ -67,8 +67,8 @@ def spawn(record: JobRecord) -> tuple[JobRecord, subprocess.Popen[bytes]]:
 
 
 def cancel(record: JobRecord, *, force: bool = False) -> None:
-    """Ask the job to stop: SIGINT to its command, which stops at its next safe point as Ctrl-C does
-    (training after the current chunk of epochs or evaluation, with its checkpoint saved); ``force``
+    """Ask the job to stop: SIGINT to its command, which stops as Ctrl-C does (training after the current
+    chunk of epochs, an evaluation at once, with its checkpoint saved); ``force``
     sends SIGTERM to its whole process group (evaluation workers included) at once. Refused unless the
     job's own process still runs, so a pid the system gave to another process is never signalled."""
     if not is_running(record):
