@@ -19,6 +19,12 @@ from textual.widgets import Input, Label, Static
 from vrimit_tui.errors import ConfigError
 
 
+def steady_cursors(screen: ModalScreen) -> None:
+    """Stop the text cursors of ``screen`` blinking: a blink repaints twice a second over an SSH link."""
+    for field in screen.query(Input):
+        field.cursor_blink = False
+
+
 class LineDialog(ModalScreen[str | None]):
     """Asks for one line (prefilled with ``value``); Enter gives it (stripped), Esc gives None."""
 
@@ -36,6 +42,9 @@ class LineDialog(ModalScreen[str | None]):
             yield Label(self.title_text, classes="dialog-title")
             yield Input(self.value, placeholder=self.placeholder, id="line", max_length=self.max_length)
             yield Static("[dim]Enter accepts · Esc cancels[/dim]")
+
+    def on_mount(self) -> None:
+        steady_cursors(self)
 
     @on(Input.Submitted, "#line")
     def _submit(self, event: Input.Submitted) -> None:
@@ -95,6 +104,9 @@ class FilterDialog(ModalScreen[DemoFilter | None]):
             yield Input(c.status, placeholder="status: " + " / ".join(STATUS_CHOICES), id="status")
             yield Static("", id="error", classes="form-error")
             yield Static("[dim]Tab moves · Enter applies · Esc cancels[/dim]")
+
+    def on_mount(self) -> None:
+        steady_cursors(self)
 
     @on(Input.Submitted)
     def _submit(self) -> None:

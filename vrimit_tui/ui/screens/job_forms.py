@@ -21,6 +21,7 @@ from textual.widgets import Input, Label, Static
 
 from vrimit_tui.errors import ConfigError
 from vrimit_tui.jobs.specs import PRESET_NAMES, AugmentSpec, Checkpoint, EvalSpec, JobSpec, TrainSpec
+from vrimit_tui.ui.screens.dialogs import steady_cursors
 
 MAX_LISTED_CHECKPOINTS = 9
 
@@ -78,6 +79,9 @@ class JobForm(ModalScreen[JobSpec | None]):
     def compose_extra(self) -> ComposeResult:
         """Widgets above the fields (the evaluation's checkpoint list)."""
         yield from ()
+
+    def on_mount(self) -> None:
+        steady_cursors(self)
 
     def values(self) -> dict[str, str]:
         return {f.name: self.query_one(f"#{f.name}", Input).value.strip() for f in self.fields}
