@@ -108,3 +108,14 @@ def test_augmentation_and_evaluation_jobs_say_what_they_produced(demos: Path, tm
     assert evaluated.state == "done" and evaluated.outcome.startswith("success 1.00 (2/2)"), evaluated.outcome
     later = JobBoard(tmp_path).refresh()  # a new app instance finds both from their folders
     assert sorted((s.record.id, s.state) for s in later) == sorted([(aug.id, "done"), (ev.id, "done")])
+
+
+def test_a_job_folder_without_a_readable_record_is_named_not_fatal(tmp_path: Path) -> None:
+    from vrimit_tui.jobs.record import jobs_dir
+
+    broken = jobs_dir(tmp_path) / "train-reach-broken"
+    broken.mkdir(parents=True)
+    (broken / "job.json").write_text('{"id": "train-reach-broken"')
+    board = JobBoard(tmp_path)
+    assert board.refresh() == []
+    assert list(board.unreadable) == [broken] and "job.json" in board.unreadable[broken]

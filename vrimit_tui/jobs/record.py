@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import json
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -62,7 +62,6 @@ class JobRecord:
     pid_start_ticks: int | None = None
     """The process's start time (``/proc/PID/stat``, clock ticks since boot): a pid the system reused
     for another process has another start time."""
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -72,7 +71,7 @@ class JobRecord:
         return {"id": self.id, "kind": self.kind, "task": self.task, "argv": list(self.argv),
                 "created_unix_s": self.created_unix_s, "store": _str(self.store), "run_dir": _str(self.run_dir),
                 "describe": self.describe, "resumes": self.resumes, "pid": self.pid,
-                "pid_start_ticks": self.pid_start_ticks, "extra": self.extra}
+                "pid_start_ticks": self.pid_start_ticks}
 
     @classmethod
     def from_json(cls, d: Any, folder: Path) -> JobRecord:
@@ -81,8 +80,7 @@ class JobRecord:
             return cls(id=str(d["id"]), kind=str(d["kind"]), task=str(d["task"]), argv=tuple(str(a) for a in d["argv"]),
                        folder=folder, created_unix_s=float(d["created_unix_s"]), store=_path(d.get("store")),
                        run_dir=_path(d.get("run_dir")), describe=str(d.get("describe", "")),
-                       resumes=d.get("resumes"), pid=_int(d.get("pid")), pid_start_ticks=_int(d.get("pid_start_ticks")),
-                       extra=dict(d.get("extra") or {}))
+                       resumes=d.get("resumes"), pid=_int(d.get("pid")), pid_start_ticks=_int(d.get("pid_start_ticks")))
         except (KeyError, TypeError, ValueError, ConfigError) as exc:
             raise JobError(f"{folder / JOB_JSON} is not a job record ({exc})") from None
 

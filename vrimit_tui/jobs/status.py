@@ -12,7 +12,7 @@ import json
 import os
 import re
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -61,7 +61,6 @@ class JobStatus:
     """Success against epochs with its 95 % Wilson bounds (training); only when curves were asked for."""
     problem: str | None = None
     """Why the run folder could not be read (it is shown, never raised)."""
-    figures: dict[str, Any] = field(default_factory=dict)
 
     @property
     def active(self) -> bool:

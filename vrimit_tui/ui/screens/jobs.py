@@ -41,6 +41,8 @@ WHAT_WIDTH = 48
 """The table's last column is cut to this; the box under the table has it whole."""
 SUCCESS_THRESHOLD = 0.9
 """Drawn on the success plot: the success rate the Figure 4 bench counts as solving the task."""
+Collected = tuple[list[JobStatus], JobStatus | None, dict[Path, str]]
+"""One read of the board: every job, the selected one with its curves, and the folders that cannot be read."""
 
 
 def progress_text(s: JobStatus) -> str:
@@ -111,6 +113,7 @@ class JobsScreen(OperatorScreen):
         self._rows_key: tuple | None = None
         self._engine_shown = -ENGINE_LINE_S
         self._busy = False
+        self._told: set[Path] = set()
 
     def compose(self) -> ComposeResult:
         yield Header()
@@ -141,16 +144,20 @@ class JobsScreen(OperatorScreen):
         selected = self.selected_id()
         self.app.call_session("reading the jobs", self._collect, selected, done=self._show)
 
-    def _collect(self, selected: str | None) -> tuple[list[JobStatus], JobStatus | None]:
+    def _collect(self, selected: str | None) -> Collected:
         try:
             statuses = self.board.refresh()
             chosen = selected if selected is not None else (statuses[0].record.id if statuses else None)
-            return statuses, None if chosen is None else self.board.status(chosen, curves=True)
+            return statuses, None if chosen is None else self.board.status(chosen, curves=True), self.board.unreadable
         finally:
             self._busy = False
 
-    def _show(self, result: tuple[list[JobStatus], JobStatus | None]) -> None:
-        self.statuses, self.selected = result
+    def _show(self, result: Collected) -> None:
+        self.statuses, self.selected, unreadable = result
+        for folder, reason in unreadable.items():
+            if folder not in self._told:
+                self._told.add(folder)
+                self.notify(f"{folder}: {reason}", title="A job folder cannot be read", severity="warning")
         table = self.query_one(DataTable)
         rows = [(s.record.id, s.state, progress_text(s),
                  "–" if s.eta_s is None else duration(s.eta_s), cut(s.outcome or s.record.describe, WHAT_WIDTH))
@@ -250,7 +257,7 @@ class JobsScreen(OperatorScreen):
         self._select_when_listed(record.id)
 
     def _select_when_listed(self, job_id: str) -> None:
-        def pick(result: tuple[list[JobStatus], JobStatus | None]) -> None:
+        def pick(result: Collected) -> None:
             self._show(result)
             table = self.query_one(DataTable)
             if any(s.record.id == job_id for s in self.statuses):
