@@ -38,11 +38,13 @@ async def test_growing_broken_and_published_results_side_by_side(tmp_path: Path,
         await wait_until(pilot, lambda: any(r[0] == "train-reach-growing" for r in table_rows(screen)), 10, "rows")
         rows = {r[0]: r for r in table_rows(screen)}
         run = rows["train-reach-growing"]
-        assert run[1:6] == ["train", "reach", "5", "paper", "0.40 [0.22–0.61] @250"] and run[8] == "growing"
+        assert run[1:8] == ["train", "reach", "5", "paper", "–", "0.40 [0.22–0.61]", "0.40 [0.22–0.61] @250"]
+        assert run[8] == "growing"
         assert rows["fig4-broken"][1] == "problem" and "fig4.json" in rows["fig4-broken"][8]
         assert rows["fig4-reach-sweep"][3] == "10,25,50"
         published = [r for r in rows if r.startswith(("train-strong", "fig4-pick"))]
         assert published, "the published results are listed beside the runs"
+        assert rows["train-strong-reach25"][5] == "1.00 [0.96–1.00]", "its held-out test, with its interval"
         # The Figure 4 bench: means against epochs, then every seed, then against gradient steps.
         table = screen.query_one(DataTable)
         table.move_cursor(row=table.get_row_index(str(runs / "fig4-reach-sweep")))

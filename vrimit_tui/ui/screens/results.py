@@ -20,6 +20,7 @@ from textual.widgets import DataTable, Footer, Header
 
 import vrimit_tui
 from vrimit_tui.learning.results import (
+    BEST_NOTE,
     FIG4_JSON,
     FIG4_LABELS,
     METRICS_JSONL,
@@ -41,7 +42,6 @@ REFRESH_S = 5.0
 GROWING_S = 120.0
 """A result folder written to this recently [s] is shown as growing."""
 CONDITION_COLORS = {"bc": "yellow", "bc_aug": "cyan", "bc_equal_steps": "magenta"}
-BEST_NOTE = "best* is selection-biased: the highest of evaluations on the seeds that picked it; quote held-out or final"
 X_AXES = ("epoch", "gradient steps")
 
 
@@ -103,7 +103,7 @@ def held_out_text(result: Result, curve: Curve | None) -> str:
     if isinstance(test, dict):
         lo, hi = test["wilson_95"]
         return f"{test['success_rate']:.2f} [{lo:.2f}–{hi:.2f}]"
-    held = getattr(curve, "held_out", None)  # Figure 4 means, when the bench tested its checkpoints
+    held = None if curve is None else curve.held_out  # Figure 4: the mean over seeds of each run's test
     return "–" if held is None else f"{held:.2f}"
 
 
@@ -160,8 +160,8 @@ class ResultsScreen(OperatorScreen):
         yield Footer(compact=True)
 
     def on_mount(self) -> None:
-        self.query_one(DataTable).add_columns("result", "kind", "task", "demos", "preset", "best*", "final",
-                                              "held-out", "note")
+        self.query_one(DataTable).add_columns("result", "kind", "task", "demos", "preset", "held-out", "final",
+                                              "best*", "note")
         self.set_interval(REFRESH_S, self.refresh_results)
         self.refresh_results()
 
@@ -202,14 +202,14 @@ class ResultsScreen(OperatorScreen):
             c = row.curve
             name = FIG4_LABELS.get(condition_of(c.label), c.label)
             return [Text(f" └ {name}" + (" (steps)" if c.x_name != "epoch" else ""), style="dim"), Text(""),
-                    Text(""), Text(str(row.demos or "")), Text(""), Text(best_text(c)), Text(final_text(c)),
-                    Text(held_out_text(r, c)), Text(f"mean of {len(r.facts.get('seeds', ()))} seed(s)", style="dim")]
+                    Text(""), Text(str(row.demos or "")), Text(""), Text(held_out_text(r, c)), Text(final_text(c)),
+                    Text(best_text(c)), Text(f"mean of {len(r.facts.get('seeds', ()))} seed(s)", style="dim")]
         demos = r.facts.get("demos", "–")
         demos_text = ",".join(str(d) for d in demos) if isinstance(demos, list) else str(demos)
         note = growing_note(r, now)
         return [Text(r.name, style="bold"), Text(r.kind), Text(r.task or "–"), Text(demos_text),
-                Text(str(r.facts.get("preset", "–"))), Text(best_text(row.curve)), Text(final_text(row.curve)),
-                Text(held_out_text(r, row.curve)), Text(note, style="yellow" if note.startswith("growing") else "dim")]
+                Text(str(r.facts.get("preset", "–"))), Text(held_out_text(r, row.curve)), Text(final_text(row.curve)),
+                Text(best_text(row.curve)), Text(note, style="yellow" if note.startswith("growing") else "dim")]
 
     def selected_key(self) -> str | None:
         table = self.query_one(DataTable)
@@ -252,7 +252,7 @@ class ResultsScreen(OperatorScreen):
         text.append(f"{r.title}  ", style="bold")
         text.append(str(r.path), style="dim")
         text.append("\n" + ", ".join(f"{k} {v}" for k, v in shown.items()))
-        text.append(f"\n{BEST_NOTE}", style="dim")
+        text.append(f"\n* {BEST_NOTE}", style="dim")
         facts.set(text)
         if r.kind == "train":
             c = row.curve
