@@ -9,6 +9,7 @@ import time
 
 from vrimit_tui.cli.args import float_in, int_in
 from vrimit_tui.cli.backend import add_backend_arguments, backend_from_args
+from vrimit_tui.cli.commands.train import add_progress_file_argument
 
 NAME = "eval"
 HELP = "evaluate a policy (checkpoint, 'expert' or 'random') by closed-loop rollouts in the simulator"
@@ -31,6 +32,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="episode time limit [s] (default: the task's)")
     add_backend_arguments(parser)
     parser.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    add_progress_file_argument(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -38,13 +40,17 @@ def run(args: argparse.Namespace) -> int:
     from vrimit_tui.evaluation.policies import check_policy_spec
     from vrimit_tui.evaluation.rollout import RolloutConfig
     from vrimit_tui.evaluation.seeds import eval_seeds
+    from vrimit_tui.jobs.progress import ProgressLog
 
     check_policy_spec(args.policy)
     config = RolloutConfig(demo_rate_hz=args.demo_rate, control_rate_hz=args.rate, time_limit_s=args.time_limit)
     seeds = eval_seeds(args.seed, args.episodes)
     workers = min(args.workers or default_workers(), args.episodes)
 
+    log = ProgressLog(args.progress_file)
+
     def progress(done: int, total: int) -> None:
+        log("eval", done, total)
         if done == total or done % 10 == 0:
             print(f"  {done}/{total} episodes", file=sys.stderr, flush=True)
 
@@ -52,7 +58,9 @@ def run(args: argparse.Namespace) -> int:
     with backend_from_args(args, workers) as backend:
         t0 = time.perf_counter()
         try:
-            outcomes, steps = backend.run_episodes(args.task, args.policy, seeds, config=config, progress=progress)
+            with log:
+                outcomes, steps = backend.run_episodes(args.task, args.policy, seeds, config=config,
+                                                       progress=progress)
         except EvaluationInterrupted as exc:
             outcomes, steps, interrupted = exc.outcomes, exc.physics_steps, True
         wall_s = time.perf_counter() - t0
