@@ -9,9 +9,12 @@ the store on disk and the screen on top.
 from __future__ import annotations
 
 import asyncio
+import contextlib
+import os
 import shutil
 import tempfile
 import time
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -71,8 +74,10 @@ class _Facts:
                                  "garbage_sent": sum(getattr(f, "sent", 0) for f in self.faults)}
         if t is not None:
             facts |= _telemetry_facts(t)
-        if any(n in _STORE_NAMES or n.startswith("last_") for n in names):
+        if any(n in _STORE_NAMES or (n.startswith("last_") and not n.startswith("last_job")) for n in names):
             facts |= _store_facts(self.store, with_lost="last_lost_pairs" in names)
+        if any(n.startswith(("jobs", "last_job")) for n in names):
+            facts |= _job_facts()
         return facts
 
     def _screen(self) -> str:
@@ -129,6 +134,21 @@ def _store_facts(path: Path, with_lost: bool) -> dict[str, Any]:
     return facts
 
 
+def _job_facts() -> dict[str, Any]:
+    """The jobs the app started, read from their folders as the jobs screen reads them."""
+    from vrimit_tui.jobs.board import JobBoard
+    from vrimit_tui.learning.results import runs_root
+
+    statuses = sorted(JobBoard(runs_root()).refresh(), key=lambda s: s.record.created_unix_s)
+    facts: dict[str, Any] = {"jobs": len(statuses), "jobs_running": sum(s.active for s in statuses),
+                             "jobs_done": sum(s.state == "done" for s in statuses),
+                             "jobs_failed": sum(s.state in ("failed", "died", "cancelled") for s in statuses)}
+    if statuses:
+        last = statuses[-1]
+        facts |= {"last_job": last.state, "last_job_kind": last.record.kind, "last_job_outcome": last.outcome}
+    return facts
+
+
 def _telemetry_line(t: Telemetry | None) -> str:
     if t is None:
         return "no telemetry yet"
@@ -142,7 +162,7 @@ async def run_scenario(scenario: Scenario, screenshots: Path | None = None, echo
     """Run ``scenario`` headless and return its result (never raises for a failing step)."""
     result = ScenarioResult(scenario.name, str(scenario.path))
     t0 = time.monotonic()
-    with tempfile.TemporaryDirectory(prefix="vrimit-scenario-") as tmp:
+    with tempfile.TemporaryDirectory(prefix="vrimit-scenario-") as tmp, _runs_root(Path(tmp) / "runs"):
         store = Path(tmp) / "demos.zarr"
         if scenario.app.store != "fresh":
             shutil.copytree(scenario.path.parent / scenario.app.store, store)
@@ -155,6 +175,22 @@ async def run_scenario(scenario: Scenario, screenshots: Path | None = None, echo
         scenario.steps)
     result.seconds = round(time.monotonic() - t0, 2)
     return result
+
+
+@contextlib.contextmanager
+def _runs_root(path: Path) -> Iterator[None]:
+    """Jobs and their run folders go to the scenario's temporary folder, never into the checkout."""
+    from vrimit_tui.learning.results import RUNS_ENV
+
+    before = os.environ.get(RUNS_ENV)
+    os.environ[RUNS_ENV] = str(path)
+    try:
+        yield
+    finally:
+        if before is None:
+            os.environ.pop(RUNS_ENV, None)
+        else:
+            os.environ[RUNS_ENV] = before
 
 
 async def _drive(app: VrimitApp, scenario: Scenario, store: Path, result: ScenarioResult,

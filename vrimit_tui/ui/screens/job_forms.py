@@ -111,8 +111,8 @@ class TrainForm(JobForm):
             Field("task", "task", task),
             Field("store", "demo store", str(store)),
             Field("demos", "demos", "all", f"of {kept} kept" if kept is not None else "the first N kept, or all"),
-            Field("augmented", "augmented store", "", "empty: pure BC"
-                  + (f"; newest: {augmented}" if augmented is not None else "")),
+            # Augment, then train: the newest finished augmentation of the task is proposed; emptied, pure BC.
+            Field("augmented", "augmented store", "" if augmented is None else str(augmented), "empty: pure BC"),
             Field("preset", "preset", d["preset"].default, " / ".join(PRESET_NAMES)),
             Field("epochs", "epochs", str(d["epochs"].default)),
             Field("eval_every", "evaluate every", str(d["eval_every"].default), "epochs (0: never)"),
