@@ -176,14 +176,16 @@ def test_the_synthetic_hts_sender_writes_the_debug_labels() -> None:
 # -- the engine on half samples -------------------------------------------------------------------
 
 
-def run_engine(datagrams: list[bytes], ticks_per_datagram: int = 5) -> tuple[Engine, list[np.ndarray], list[float]]:
-    """Send each datagram over UDP and tick the real engine after it; returns the TCP path and gripper commands."""
+def run_engine(datagrams: list[bytes], ticks_per_datagram: int = 5,
+               pause_s: float = 0.001) -> tuple[Engine, list[np.ndarray], list[float]]:
+    """Send each datagram over UDP, wait ``pause_s`` and tick the real engine after it; returns the TCP
+    path and gripper commands."""
     engine = Engine(replace(EngineConfig(), receiver=ReceiverConfig(port=0)))
     tcp, gripper = [], []
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
         for datagram in datagrams:
             tx.sendto(datagram, engine.receiver.address)
-            time.sleep(0.001)
+            time.sleep(pause_s)
             for _ in range(ticks_per_datagram):
                 engine.tick()
             tcp.append(engine.sim.tcp_pose()[0])
@@ -195,7 +197,9 @@ def test_wrist_only_samples_drive_the_arm_with_the_gripper_held() -> None:
     start = np.array(DEFAULT_CENTER_M["right"])
     full = [hts(start, pinch=0.0, seq=k) for k in range(40)]
     up = [lines(hts(start + [0, 0.002 * k, 0], pinch=0.0, seq=40 + k))[0].encode() for k in range(1, 81)]
-    engine, tcp, gripper = run_engine(full + up)  # 80 wrist-only samples: 0.8 s of ticks, past the lost timeout
+    # 80 wrist-only samples at least 4 ms apart: the fingertips go unseen for longer than the 0.2 s lost
+    # timeout (the smoother's clock is the wall clock, so the pause, not the tick count, must say so).
+    engine, tcp, gripper = run_engine(full + up, pause_s=0.004)
     with engine:
         stats = engine.receiver.stats
         assert stats.partial["wrist_only"] == 80 and engine.hand_state.tracked and engine.engaged

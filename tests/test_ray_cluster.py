@@ -3,6 +3,7 @@ and a two-cell Figure 4 give the local backend's outcomes, with work, checkpoint
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 
 import pytest
@@ -36,6 +37,7 @@ def test_the_cluster_has_two_nodes_and_both_run_tasks(cluster_backend: RayBacken
 
     @ray.remote(num_cpus=1, scheduling_strategy="SPREAD")
     def node_of(_: int) -> str:
+        time.sleep(0.5)  # busy long enough that one node's single CPU cannot take all four in turn at once
         return ray.get_runtime_context().get_node_id()
 
     assert len(set(ray.get([node_of.remote(i) for i in range(4)]))) == 2
