@@ -65,9 +65,6 @@ class HandState:
     """Receive time of the newest sample the state contains (for receive→command latency)."""
     new_sample: bool = False
     """True on the tick in which a new sample was fused."""
-    reacquired: bool = False
-    """True on the tick the wrist's filter started afresh (after a loss, a jump, or a stall of the
-    caller longer than the lost timeout): its estimate is not continuous with the previous tick's."""
 
 
 @dataclass(slots=True)

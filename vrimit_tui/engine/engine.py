@@ -85,7 +85,6 @@ class Engine:
         self.config = config or EngineConfig()
         c = self.config
         self.dt_s = 1.0 / c.rate_hz
-        self._lost_ns = round(c.smoother.lost_timeout_s * 1e9)
         self._period_ns = round(1e9 / c.rate_hz)
         self._publish_period_ns = round(c.publish_period_s * 1e9)
         self._published_at_ns = 0
@@ -260,13 +259,6 @@ class Engine:
             self.retargeter.release()
         start_ns = tick.start_ns if tick is not None else t0
         gap_ns = start_ns - self._prev_start_ns if self._prev_start_ns else 0
-        stalled = gap_ns > self._lost_ns
-        if self.retargeter.engaged and (hand.reacquired or stalled):
-            # The hand's estimate is not continuous with the last tick's (its filter restarted, or this
-            # loop stalled for longer than a hand may go unseen, as during a long save): re-anchor it
-            # where the target is, so the target goes on from there instead of jumping by however far
-            # the hand moved meanwhile. Shorter stalls are followed: the arm catches up within its limits.
-            self.retargeter.engage(hand, self._target_pos_m, self._target_quat)
         wants = self._engage_requested or (c.auto_engage and not self._operator_released)
         if hand.tracked and not self.retargeter.engaged and wants:
             self.ik.reset(self.q_cmd_rad)

@@ -169,7 +169,6 @@ class HandSmoother:
         self._quat: np.ndarray | None = None
         self._t_last_sample_ns = 0
         self._last_frame: HandFrame | None = None
-        self._reacquired = False
         self.stats = SmootherStats()
 
     def _model(self, dt_ns: int) -> tuple[np.ndarray, np.ndarray]:
@@ -186,8 +185,6 @@ class HandSmoother:
         return model
 
     def _init_point(self, i: int, z_m: np.ndarray, t_ns: int) -> None:
-        if i == 0:
-            self._reacquired = True
         p = self._points[i]
         x = np.zeros((6, 1))
         x[:3, 0] = z_m
@@ -238,7 +235,6 @@ class HandSmoother:
         never predicts backwards: the state is held until time passes it again.
         """
         new_sample = False
-        self._reacquired = False
         if frame is not None and frame is not self._last_frame:
             self._last_frame = frame
             idx = _POINT_INDEX[frame.layout]
@@ -277,5 +273,4 @@ class HandSmoother:
             wrist_quat_xyzw=self._quat,
             t_last_sample_ns=self._t_last_sample_ns,
             new_sample=new_sample,
-            reacquired=self._reacquired,
         )
