@@ -23,6 +23,7 @@ from vrimit_tui.hand.protocol import (
     encode_binary,
     encode_hts,
     encode_json,
+    load_key,
     read_key_file,
     unity_to_openxr_quat,
 )
@@ -286,7 +287,8 @@ def test_decode_error_is_a_vrimit_error() -> None:
     with pytest.raises(VrimitError, match="bad_magic"):
         decode(b"nonsense", 0)
     assert set(DECODE_REASONS) < set(DROP_REASONS)
-    assert {"stale_seq", "source_not_allowed"} <= set(DROP_REASONS)
+    assert {"stale_seq", "source_not_allowed", "replayed", "clock_skew"} <= set(DROP_REASONS)
+    assert not {"replayed", "clock_skew"} & set(DECODE_REASONS)  # the receiver's checks, not decode's
 
 
 # -- never anything but DecodeError ------------------------------------------------------------
@@ -355,3 +357,20 @@ def test_read_key_file(tmp_path: Path) -> None:
         read_key_file(path)
     with pytest.raises(ConfigError, match="cannot read"):
         read_key_file(tmp_path / "missing")
+
+
+def test_load_key_from_option_or_environment(tmp_path: Path) -> None:
+    path = tmp_path / "key"
+    path.write_bytes(KEY + b"\n")
+    other = tmp_path / "other"
+    other.write_bytes(b"another-key-of-16-bytes")
+    assert load_key(None, {}) is None
+    assert load_key(path, {"VRIMIT_KEY_FILE": str(other)}) == (KEY, f"--key-file {path}")  # the option wins
+    assert load_key(None, {"VRIMIT_KEY_FILE": str(path)}) == (KEY, f"VRIMIT_KEY_FILE={path}")
+    assert load_key(None, {"VRIMIT_KEY": f" {KEY.decode()}\n"}) == (KEY, "VRIMIT_KEY")
+    for env, message in (({"VRIMIT_KEY": "too-short"}, "VRIMIT_KEY holds 9 bytes"),
+                         ({"VRIMIT_KEY_FILE": ""}, "VRIMIT_KEY_FILE is set but empty"),
+                         ({"VRIMIT_KEY_FILE": str(tmp_path / "missing")}, "cannot read key file"),
+                         ({"VRIMIT_KEY_FILE": str(path), "VRIMIT_KEY": KEY.decode()}, "unset one of them")):
+        with pytest.raises(ConfigError, match=message):
+            load_key(None, env)

@@ -32,8 +32,14 @@ KEY = b"loopback-test-key-0123456789"
 HAND = {side: SyntheticHand(side) for side in ("right", "left")}
 
 
-def frame(seq: int, hand: str = "right", pinch: float = 0.0) -> HandFrame:
-    return HAND[hand].frame((0.15, 1.1, -0.4), NATURAL_WRIST_QUAT_XYZW[hand], pinch, seq=seq, t_sample_s=10.0 + seq)
+def frame(seq: int, hand: str = "right", pinch: float = 0.0, t_s: float | None = None) -> HandFrame:
+    t_sample_s = 10.0 + seq if t_s is None else t_s
+    return HAND[hand].frame((0.15, 1.1, -0.4), NATURAL_WRIST_QUAT_XYZW[hand], pinch, seq=seq, t_sample_s=t_sample_s)
+
+
+def signed(seq: int, hand: str = "right", t_s: float | None = None, key: bytes = KEY) -> bytes:
+    """A signed binary datagram stamped, as a signing sender does, with the wall clock (now unless ``t_s``)."""
+    return encode_binary(frame(seq, hand, t_s=time.time() if t_s is None else t_s), key)
 
 
 @pytest.fixture
@@ -74,29 +80,29 @@ def test_each_format_is_accepted(client: socket.socket) -> None:
         assert batch.latest["right"].wire == "binary" and batch.latest["right"].seq == 2
         assert batch.latest["left"].wire == "hts" and batch.latest["left"].seq is None
     with receiver(key=KEY) as rx:
-        send_all(client, rx, [encode_binary(frame(1), KEY)])
+        send_all(client, rx, [signed(1)])
         assert drain_until(rx, 1).latest["right"].seq == 1
 
 
 def test_garbage_flood_is_counted_while_valid_samples_pass(client: socket.socket) -> None:
     rng = np.random.default_rng(0)
-    nan_frame = frame(100)
+    nan_frame = frame(100, t_s=time.time())
     nan_frame.joints_m[3, 1] = np.nan
-    short = bytearray(encode_binary(frame(101), KEY))
+    short = bytearray(signed(101))
     short[7] = 20  # n_joints
     garbage = {
         "bad_magic": [rng.bytes(200) for _ in range(5)],
         "non_finite": [encode_binary(nan_frame, KEY)],
         "joint_count": [bytes(short)],
         "oversized": [b"\x00" * 9000],
-        "bad_hmac": [encode_binary(frame(102), b"not-the-key-at-all!")],
+        "bad_hmac": [signed(102, key=b"not-the-key-at-all!")],
         "missing_hmac": [encode_json(frame(103)), encode_binary(frame(104))],
-        "stale_seq": [encode_binary(frame(3), KEY)],  # sent after seq 5 was accepted
-        "truncated": [encode_binary(frame(105), KEY)[:30]],
-        "malformed": [encode_binary(frame(106), KEY) + b"x"],
+        "stale_seq": [signed(3)],  # sent after seq 5 was accepted
+        "truncated": [signed(105)[:30]],
+        "malformed": [signed(106) + b"x"],
     }
     with receiver(key=KEY) as rx:
-        valid = [encode_binary(frame(seq), KEY) for seq in range(1, 6)]
+        valid = [signed(seq) for seq in range(1, 6)]
         sent = 0
         for i, datagram in enumerate(valid):
             send_all(client, rx, [datagram])
@@ -105,7 +111,7 @@ def test_garbage_flood_is_counted_while_valid_samples_pass(client: socket.socket
                 for datagrams in garbage.values():
                     send_all(client, rx, datagrams)
                     sent += len(datagrams)
-        send_all(client, rx, [encode_binary(frame(6), KEY)])
+        send_all(client, rx, [signed(6)])
         batch = drain_until(rx, sent + 1)
         stats = rx.stats
         assert batch.latest["right"].seq == 6
@@ -173,6 +179,68 @@ def test_sequence_rules(client: socket.socket) -> None:
         assert rx.stats.dropped["stale_seq"] == 3
 
 
+def test_signed_replays_are_refused(client: socket.socket) -> None:
+    """A captured signed datagram is refused however it comes back; a live signed stream is accepted."""
+    with receiver(key=KEY, seq_reset_after_s=0.2) as rx:
+        rx.keep_raw = True
+        config = SenderConfig(target=rx.address, fmt="binary", rate_hz=100.0, duration_s=0.3, path="line", key=KEY)
+        with HandSender(config) as sender:
+            sender.join()
+        live = drain_until(rx, 30)
+        assert rx.stats.accepted == sender.sent == 30  # the live signed stream
+        captured = [data for _, data in live.raw]
+        assert len(captured) == 30
+
+        def dropped_as(datagram: bytes, sock: socket.socket = client) -> str | None:
+            before = rx.stats
+            sock.sendto(datagram, rx.address)
+            drain_until(rx, before.received + 1)
+            after = rx.stats
+            grew = [r for r in after.dropped if after.dropped[r] > before.dropped[r]]
+            assert len(grew) + after.accepted - before.accepted == 1
+            return grew[0] if grew else None
+
+        time.sleep(0.3)  # silence beyond seq_reset_after_s: the sequence rule alone would take it again
+        assert dropped_as(captured[-1]) == "replayed"
+        assert dropped_as(captured[5]) == "replayed"
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as other:  # a new port is a new seq stream
+            assert dropped_as(captured[-1], other) == "replayed"
+            assert dropped_as(captured[0], other) == "replayed"
+        assert dropped_as(signed(10_000, t_s=time.time() - 10.0)) == "replayed"  # never seen, older than accepted
+        assert dropped_as(signed(10_001, t_s=time.time() + 10.0)) == "clock_skew"  # stamped in the future
+        assert dropped_as(signed(10_002)) is None  # the sender goes on: accepted
+        assert dropped_as(signed(10_002)) == "stale_seq"  # a duplicate on its own port stays a stale seq
+        assert dropped_as(signed(9, "left", t_s=time.time() - 10.0)) == "clock_skew"  # nothing newer accepted
+        assert dropped_as(signed(10, "left", t_s=time.time() - 1.0)) is None  # each hand has its own newest
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as restarted:  # a restarted sender: seq from 0
+            assert dropped_as(signed(0), restarted) is None
+        stats = rx.stats
+        assert (stats.dropped["replayed"], stats.dropped["clock_skew"], stats.dropped["stale_seq"]) == (5, 2, 1)
+        assert stats.received == stats.accepted + stats.dropped_total
+    # A receiver that has seen nothing (restarted) takes a captured datagram only within max_skew_s of its stamp.
+    t0 = time.time()
+    fresh_capture = [signed(1, t_s=t0), signed(2, t_s=t0 + 0.01)]
+    with receiver(key=KEY, max_skew_s=0.5) as rx:
+        send_all(client, rx, fresh_capture[:1])
+        drain_until(rx, 1)
+        time.sleep(max(0.0, t0 + 0.6 - time.time()))
+        send_all(client, rx, fresh_capture[1:])
+        drain_until(rx, 2)
+        assert rx.stats.accepted == 1 and rx.stats.dropped["clock_skew"] == 1
+
+
+def test_unsigned_streams_keep_the_sequence_rule_only(client: socket.socket) -> None:
+    """Without a key nothing is authenticated, so the time rule does not apply (stamps on any clock work)."""
+    with receiver(seq_reset_after_s=0.2) as rx:
+        old = encode_binary(frame(5, t_s=1.0))
+        send_all(client, rx, [old])
+        drain_until(rx, 1)
+        time.sleep(0.3)
+        send_all(client, rx, [old])
+        drain_until(rx, 2)
+        assert rx.stats.accepted == 2 and rx.stats.dropped["replayed"] == rx.stats.dropped["clock_skew"] == 0
+
+
 def test_allow_list(client: socket.socket) -> None:
     with receiver(allow_sources=("127.0.0.2", "127.0.1.0/24")) as rx:
         send_all(client, rx, [encode_json(frame(1))])
@@ -195,7 +263,8 @@ def test_listening_beyond_loopback_needs_allow_list_or_key() -> None:
     ReceiverConfig(host="::1")
     for bad in ({"host": "example.org"}, {"port": 70000}, {"port": True}, {"allow_sources": "10.0.0.1"},
                 {"allow_sources": ("10.0.0.300",)}, {"key": b"short"}, {"key": "a-str-key-of-some-length"},
-                {"max_datagrams_per_drain": 0}, {"seq_reset_after_s": float("nan")}):
+                {"max_datagrams_per_drain": 0}, {"seq_reset_after_s": float("nan")}, {"max_skew_s": 0.0},
+                {"max_skew_s": float("inf")}, {"max_skew_s": 61.0}, {"max_skew_s": True}):
         with pytest.raises(ConfigError):
             ReceiverConfig(**bad)
 
@@ -338,6 +407,30 @@ def test_vrimit_send_signs_with_a_key_file(tmp_path, capsys: pytest.CaptureFixtu
         assert "only the binary format can be signed" in capsys.readouterr().err
         drain_until(rx, 6)
         assert rx.stats.accepted == 6
+
+
+def test_vrimit_send_takes_the_key_from_the_environment(tmp_path, monkeypatch: pytest.MonkeyPatch,
+                                                        capsys: pytest.CaptureFixture[str]) -> None:
+    key_file = tmp_path / "key"
+    key_file.write_bytes(KEY)
+    with receiver(key=KEY) as rx:
+        host, port = rx.address
+        args = ["send", "--to", f"{host}:{port}", "--rate", "60", "--duration", "0.1", "--format", "binary"]
+        monkeypatch.setenv("VRIMIT_KEY_FILE", str(key_file))
+        assert main(args) == 0
+        monkeypatch.delenv("VRIMIT_KEY_FILE")
+        monkeypatch.setenv("VRIMIT_KEY", KEY.decode())
+        assert main(args) == 0
+        drain_until(rx, 12)
+        stats = rx.stats
+        assert stats.accepted == 12 and stats.dropped["replayed"] == stats.dropped["clock_skew"] == 0
+        capsys.readouterr()
+        assert main([*args[:-2], "--format", "json"]) == 2
+        assert "a key is configured (VRIMIT_KEY)" in capsys.readouterr().err
+        monkeypatch.setenv("VRIMIT_KEY", "short")
+        assert main(args) == 2
+        err = capsys.readouterr().err
+        assert "VRIMIT_KEY holds 5 bytes; a shared key needs at least 16" in err and "Traceback" not in err
 
 
 @pytest.mark.parametrize("args", [["--rate", "500"], ["--to", "nowhere"], ["--noise-mm", "-1"],

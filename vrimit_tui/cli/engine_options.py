@@ -18,7 +18,12 @@ def add_engine_options(parser: argparse.ArgumentParser) -> None:
     add_listen_argument(parser)
     parser.add_argument("--allow", action="append", default=[], metavar="ADDR",
                         help="accept datagrams only from this source address (repeatable)")
-    parser.add_argument("--key-file", type=Path, help="shared key: require HMAC-SHA256 signed binary packets")
+    parser.add_argument("--key-file", type=Path,
+                        help="file holding the shared key: require HMAC-SHA256 signed binary packets "
+                             "(or set VRIMIT_KEY_FILE, or VRIMIT_KEY to the key itself)")
+    parser.add_argument("--max-skew", type=float_in(0.05, 60, "max skew"), default=2.0, metavar="S",
+                        help="with a key: largest difference between a signed packet's time stamp and this "
+                             "machine's clock [s] (2)")
     parser.add_argument("--rate", type=float_in(10, 2000, "rate"), default=500.0, help="control rate [Hz] (500)")
     parser.add_argument("--hand", choices=("right", "left"), default="right", help="hand that drives the arm")
     parser.add_argument("--scale", type=float_in(0.05, 10, "scale"), default=1.0, help="robot m per hand m")
@@ -35,11 +40,12 @@ def engine_config_from(args: argparse.Namespace) -> EngineConfig:
     """The EngineConfig the options describe (raises ConfigError for bad combinations)."""
     from vrimit_tui.engine.engine import EngineConfig
     from vrimit_tui.engine.realtime import RealtimeConfig
-    from vrimit_tui.hand.protocol import read_key_file
+    from vrimit_tui.hand.protocol import load_key
     from vrimit_tui.hand.receiver import ReceiverConfig
     from vrimit_tui.smooth.kalman import SmootherConfig
 
-    key = read_key_file(args.key_file) if args.key_file is not None else None
+    loaded = load_key(args.key_file)
+    key = loaded[0] if loaded is not None else None
     base = EngineConfig()
     listen = args.listen
     return EngineConfig(
@@ -47,7 +53,8 @@ def engine_config_from(args: argparse.Namespace) -> EngineConfig:
         hand=args.hand,
         auto_engage=not args.manual_clutch,
         receiver=ReceiverConfig(host=listen.host, port=listen.port, transport=listen.transport,
-                                allow_sources=tuple(args.allow), key=key),
+                                allow_sources=tuple(args.allow), key=key,
+                                max_skew_s=args.max_skew),
         smoother=replace(SmootherConfig(), lost_timeout_s=args.lost_timeout_ms / 1000.0),
         retarget=replace(base.retarget, scale=args.scale, orientation=args.orientation),
         realtime=RealtimeConfig(enabled=args.realtime, priority=args.rt_priority),

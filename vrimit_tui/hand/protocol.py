@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import hmac
 import json
+import os
 import re
 import struct
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Final
 
@@ -30,6 +32,10 @@ MAX_ABS_COORD_M: Final = 3.0
 """A decoded joint farther than this from the headset-frame origin on any axis is "out_of_range"."""
 MIN_KEY_BYTES: Final = 16
 """Shortest accepted HMAC key: shorter keys are guessable."""
+KEY_FILE_ENV: Final = "VRIMIT_KEY_FILE"
+"""Environment variable naming the key file, when ``--key-file`` is not given."""
+KEY_ENV: Final = "VRIMIT_KEY"
+"""Environment variable holding the key itself (a secret injected by a service manager or container)."""
 
 DECODE_REASONS: Final[tuple[str, ...]] = (
     "oversized", "truncated", "malformed", "bad_magic", "bad_version", "unknown_layout", "bad_hand",
@@ -37,13 +43,20 @@ DECODE_REASONS: Final[tuple[str, ...]] = (
     "decimal_comma", "no_wrist_pose",
 )
 """Why ``decode`` rejected a datagram (see docs/protocol.md for each)."""
-RECEIVER_REASONS: Final[tuple[str, ...]] = ("stale_seq", "source_not_allowed", "connection_limit", "overflow")
+RECEIVER_REASONS: Final[tuple[str, ...]] = (
+    "stale_seq", "source_not_allowed", "connection_limit", "overflow", "clock_skew", "replayed",
+)
 """Why the receiver dropped a datagram that may well decode (or, over TCP, a connection)."""
 DROP_REASONS: Final[tuple[str, ...]] = DECODE_REASONS + RECEIVER_REASONS
 DROP_HINTS: Final[dict[str, str]] = {
     "decimal_comma": (
         "the headset prints numbers with a decimal comma (its language or region): set the Quest's "
         "language/region to one that writes 1.5 (e.g. English (US)) and restart Hand Tracking Streamer"
+    ),
+    "clock_skew": (
+        "signed datagrams carry the sender's wall-clock time, and the sender's clock is off this machine's "
+        "by more than the allowed skew (ReceiverConfig.max_skew_s, --max-skew): synchronise both clocks "
+        "(NTP; on a Quest, automatic date and time), or raise the bound"
     ),
 }
 """What the operator can do about a drop reason that only a change on the sender's side cures."""
@@ -63,6 +76,8 @@ HAND_CODES: Final[dict[str, int]] = {"left": 0, "right": 1}
 _HAND_BY_CODE = {code: hand for hand, code in HAND_CODES.items()}
 _LAYOUT_BY_CODE = {code: layout for layout, code in LAYOUT_CODES.items()}
 _MASK = struct.Struct("<I")
+_T_NS = struct.Struct("<Q")
+_T_NS_OFFSET = 12
 
 UNITY_TO_OPENXR: Final = np.array([1.0, 1.0, -1.0])
 """Per-axis sign that maps a Unity (left-handed, +Y up, +Z forward) vector to OpenXR and back."""
@@ -213,6 +228,11 @@ def _decode_binary(datagram: bytes, t_recv_ns: int, key: bytes | None) -> HandFr
         hand=hand, layout=layout, joints_m=joints_m, valid=valid, t_recv_ns=t_recv_ns,
         seq=seq, t_sample_s=t_ns * 1e-9, wire="binary",
     )
+
+
+def binary_sample_ns(datagram: bytes) -> int:
+    """The exact t_ns field [ns] of a binary datagram that ``decode`` accepted (``t_sample_s`` rounds it)."""
+    return _T_NS.unpack_from(datagram, _T_NS_OFFSET)[0]
 
 
 def _json_float(value: object, what: str) -> float:
@@ -482,3 +502,29 @@ def read_key_file(path: str | Path) -> bytes:
     if len(key) < MIN_KEY_BYTES:
         raise ConfigError(f"key file {path} holds {len(key)} bytes; a shared key needs at least {MIN_KEY_BYTES}")
     return key
+
+
+def load_key(key_file: str | Path | None, environ: Mapping[str, str] | None = None) -> tuple[bytes, str] | None:
+    """The shared key and where it came from, or None when none is configured.
+
+    In order: ``key_file`` (the ``--key-file`` option), the file ``$VRIMIT_KEY_FILE`` names, the
+    value of ``$VRIMIT_KEY`` itself. Never a command-line value: arguments are visible to every user
+    of the machine (``ps``) and kept in shell histories. Raises ``ConfigError`` for an unreadable,
+    empty or too-short key, or both variables set.
+    """
+    env = os.environ if environ is None else environ
+    if key_file is not None:
+        return read_key_file(key_file), f"--key-file {key_file}"
+    path, value = env.get(KEY_FILE_ENV), env.get(KEY_ENV)
+    if path is not None and value is not None:
+        raise ConfigError(f"both {KEY_FILE_ENV} and {KEY_ENV} are set: unset one of them")
+    if path is not None:
+        if not path.strip():
+            raise ConfigError(f"{KEY_FILE_ENV} is set but empty: name the key file, or unset it")
+        return read_key_file(path), f"{KEY_FILE_ENV}={path}"
+    if value is not None:
+        key = value.strip().encode()
+        if len(key) < MIN_KEY_BYTES:
+            raise ConfigError(f"{KEY_ENV} holds {len(key)} bytes; a shared key needs at least {MIN_KEY_BYTES}")
+        return key, KEY_ENV
+    return None

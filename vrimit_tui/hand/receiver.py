@@ -1,8 +1,9 @@
 """The UDP hand-sample receiver: a non-blocking socket drained once per control tick, latest wins.
 
-``drain()`` reads every pending datagram, decodes and validates it, drops stale sequence numbers
-and unknown sources, and returns the newest valid frame per hand, so latency never builds up in
-a queue. Every drop is counted under its reason; nothing that arrives can raise out of ``drain``.
+``drain()`` reads every pending datagram, decodes and validates it, drops stale sequence numbers,
+unknown sources and (with a key) replayed signed datagrams, and returns the newest valid frame per
+hand, so latency never builds up in a queue. Every drop is counted under its reason; nothing
+that arrives can raise out of ``drain``.
 ``Intake`` holds what UDP and TCP (``hand/tcp.py``) share: the checks, the counters, the
 statistics; ``open_receiver`` picks the transport the config names.
 """
@@ -32,6 +33,7 @@ from vrimit_tui.hand.protocol import (
     PARTIAL_KINDS,
     DecodeError,
     HtsWristMemory,
+    binary_sample_ns,
     decode,
 )
 from vrimit_tui.types import HandFrame
@@ -46,6 +48,8 @@ SEQ_RESTART_JUMP: Final = 1000
 RATE_WINDOW_NS: Final = 1_000_000_000
 _RATE_MAX_PER_S = 8192  # the rate estimate saturates here; trackers send 30-120 per hand
 _SEQ_STATE_PRUNE_AT = 256  # streams remembered before silent ones are forgotten
+MAX_SKEW_LIMIT_S: Final = 60.0
+"""Largest accepted ``max_skew_s``: beyond a minute the time stamp no longer bounds a replay usefully."""
 
 # Linux's SO_TIMESTAMPNS (== SCM_TIMESTAMPNS) is 35 on every mainstream architecture; Python does not export it.
 _SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35 if sys.platform.startswith("linux") else None)
@@ -82,6 +86,10 @@ class ReceiverConfig:
     A flood of packets that take long to reject (big JSON) then costs each tick at most this."""
     seq_reset_after_s: float = 1.0
     """After this much silence a stream's sequence numbers start afresh (sender restart)."""
+    max_skew_s: float = 2.0
+    """With a key: a signed datagram's sample time (the sender's wall clock) must be within this of
+    the receive time [s], or it is dropped as ``clock_skew``; it bounds how late a captured signed
+    datagram can be played back (docs/protocol.md, "Replays")."""
 
     def __post_init__(self) -> None:
         try:
@@ -112,6 +120,8 @@ class ReceiverConfig:
             raise ConfigError(f"drain_budget_s must be a finite number > 0, got {self.drain_budget_s}")
         if not (math.isfinite(self.seq_reset_after_s) and self.seq_reset_after_s > 0):
             raise ConfigError(f"seq_reset_after_s must be a finite number > 0, got {self.seq_reset_after_s}")
+        if type(self.max_skew_s) not in (int, float) or not 0 < self.max_skew_s <= MAX_SKEW_LIMIT_S:
+            raise ConfigError(f"max_skew_s must be a number in (0, {MAX_SKEW_LIMIT_S:g}] s, got {self.max_skew_s!r}")
         if not loopback and not self.allow_sources and self.key is None:
             raise ConfigError(
                 f"listening on {self.host} accepts hand samples from the network: "
@@ -189,6 +199,9 @@ class Intake:
         self._filter = bool(c.allow_sources)
         self._reset_ns = int(c.seq_reset_after_s * 1e9)
         self._seq: dict[tuple[object, str], tuple[int, int]] = {}
+        self._skew_ns = round(c.max_skew_s * 1e9)
+        self._newest_signed_ns: dict[str, int] = {}
+        """Per hand, the newest sample time [ns] of an accepted signed datagram, from any source."""
         self._wrists = HtsWristMemory()
         self._received = 0
         self._accepted = 0
@@ -225,9 +238,22 @@ class Intake:
         except DecodeError as exc:
             self.drop(exc.reason)
             return
-        if frame.seq is not None and not self._fresh(source, frame.hand, frame.seq, t_ns):
+        stream = (source, frame.hand)
+        if frame.seq is not None and not self._fresh(stream, frame.seq, t_ns):
             self.drop("stale_seq")
             return
+        if self.config.key is not None:  # with a key, everything that decodes is a signed binary datagram
+            t_sample_ns = binary_sample_ns(data)
+            newest_ns = self._newest_signed_ns.get(frame.hand)
+            if newest_ns is not None and t_sample_ns <= newest_ns:
+                self.drop("replayed")
+                return
+            if abs(t_sample_ns - t_ns) > self._skew_ns:
+                self.drop("clock_skew")
+                return
+            self._newest_signed_ns[frame.hand] = t_sample_ns
+        if frame.seq is not None:
+            self._remember_seq(stream, frame.seq, t_ns)
         self._accepted += 1
         self._accept_times.append(t_ns)
         self._last_ns = t_ns
@@ -240,19 +266,20 @@ class Intake:
         if self.keep_raw:
             raw.append((t_ns, data))
 
-    def _fresh(self, source: object, hand: str, seq: int, t_ns: int) -> bool:
+    def _fresh(self, stream: tuple[object, str], seq: int, t_ns: int) -> bool:
         """Per (source, hand): accept increasing seq; after silence or a big jump back, start afresh."""
-        stream = (source, hand)
         last = self._seq.get(stream)
-        if last is not None:
-            last_seq, last_ns = last
-            if seq <= last_seq and t_ns - last_ns <= self._reset_ns and last_seq - seq < SEQ_RESTART_JUMP:
-                return False
-        elif len(self._seq) >= _SEQ_STATE_PRUNE_AT:
+        if last is None:
+            return True
+        last_seq, last_ns = last
+        return not (seq <= last_seq and t_ns - last_ns <= self._reset_ns and last_seq - seq < SEQ_RESTART_JUMP)
+
+    def _remember_seq(self, stream: tuple[object, str], seq: int, t_ns: int) -> None:
+        """Make ``seq`` the stream's last accepted one (only once every check has passed)."""
+        if stream not in self._seq and len(self._seq) >= _SEQ_STATE_PRUNE_AT:
             # Forgetting a stream silent for longer than the reset time changes nothing: it would restart anyway.
             self._seq = {s: v for s, v in self._seq.items() if t_ns - v[1] <= self._reset_ns}
         self._seq[stream] = (seq, t_ns)
-        return True
 
     @property
     def stats(self) -> ReceiverStats:

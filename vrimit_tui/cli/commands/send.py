@@ -45,18 +45,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--latency-ms", type=float_in(0, 5_000, "latency"), default=0.0, help="added latency [ms]")
     parser.add_argument("--jitter-ms", type=float_in(0, 1_000, "jitter"), default=0.0,
                         help="std of extra random latency [ms]; large values reorder datagrams")
-    parser.add_argument("--key-file", metavar="PATH", help="file holding the shared HMAC key (binary format only)")
+    parser.add_argument("--key-file", metavar="PATH",
+                        help="file holding the shared HMAC key (binary format only; or set VRIMIT_KEY_FILE, "
+                             "or VRIMIT_KEY to the key itself); signed samples carry this machine's wall-clock time")
     parser.add_argument("--seed", type=int_in(0, 2**32 - 1, "seed"), default=0, help="random seed (default 0)")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
 
 def run(args: argparse.Namespace) -> int:
+    from vrimit_tui.errors import ConfigError
     from vrimit_tui.hand.noise import NoiseConfig
-    from vrimit_tui.hand.protocol import read_key_file
+    from vrimit_tui.hand.protocol import load_key
     from vrimit_tui.hand.sender import HandSender, SenderConfig
     from vrimit_tui.hand.synthetic import make_path
 
-    key = read_key_file(args.key_file) if args.key_file else None
+    loaded = load_key(args.key_file)
+    key = loaded[0] if loaded is not None else None
+    if loaded is not None and args.format != "binary":
+        raise ConfigError(f"a key is configured ({loaded[1]}) and only the binary format can be signed: "
+                          f"send --format binary, or drop the key")
     path = make_path(args.path, hand=args.hand)
     duration_s = args.duration
     if duration_s is None and math.isfinite(path.duration_s):
