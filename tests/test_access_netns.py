@@ -179,19 +179,15 @@ def test_only_an_allowed_source_moves_the_arm(lan: Lan) -> None:
         assert _follows(proc, lan, lan.allowed_ip, "--format", "json") > 0.03
 
 
-def test_with_a_key_and_an_allow_list_both_must_hold(lan: Lan, tmp_path: Path) -> None:
+def test_with_a_key_and_an_allow_list_both_must_hold(lan: Lan, tmp_path: Path,
+                                                     monkeypatch: pytest.MonkeyPatch) -> None:
     key_file = tmp_path / "key"
     key_file.write_bytes(secrets.token_hex(16).encode())
     env = {"VRIMIT_KEY_FILE": str(key_file)}
-    old = os.environ.get("VRIMIT_KEY_FILE")
-    os.environ["VRIMIT_KEY_FILE"] = str(key_file)  # the engine reads its key from the environment
-    try:
-        proc = _engine(lan, "--allow", lan.allowed_ip)
-    finally:
-        if old is None:
-            del os.environ["VRIMIT_KEY_FILE"]
-        else:
-            os.environ["VRIMIT_KEY_FILE"] = old
+    monkeypatch.setenv("VRIMIT_KEY_FILE", str(key_file))  # the engine reads its key from the environment
+    proc = _engine(lan, "--allow", lan.allowed_ip)
+    monkeypatch.delenv("VRIMIT_KEY_FILE")
+    assert proc.config.receiver.key == key_file.read_bytes()
     with proc:
         _refused(proc, lan, lan.other_ip, "source_not_allowed", "--format", "binary", env=env)  # signed
         _refused(proc, lan, lan.allowed_ip, "missing_hmac", "--format", "json")
