@@ -186,6 +186,8 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(f"{path}: cannot read it: {exc}") from None
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    except RecursionError:  # tomllib parses nested arrays and inline tables recursively
+        raise ScenarioError(f"{path}: not valid TOML: arrays or tables nested too deeply") from None
     top = _Reader(path, "", data, _TOP)
     name = top.get("name", str, path.stem)
     steps_raw = top.get("steps", list, None)
