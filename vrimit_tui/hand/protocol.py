@@ -58,6 +58,11 @@ DROP_HINTS: Final[dict[str, str]] = {
         "by more than the allowed skew (ReceiverConfig.max_skew_s, --max-skew): synchronise both clocks "
         "(NTP; on a Quest, automatic date and time), or raise the bound"
     ),
+    "replayed": (
+        "signed datagrams no newer than a sample already accepted for that hand: two senders signing the same "
+        "hand, a sender whose clock stepped back (it recovers once its clock passes its last sample), or "
+        "someone replaying captured packets; check what sends to this port"
+    ),
 }
 """What the operator can do about a drop reason that only a change on the sender's side cures."""
 PARTIAL_KINDS: Final[tuple[str, ...]] = ("wrist_only", "landmarks_only")
