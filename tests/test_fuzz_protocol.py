@@ -15,6 +15,7 @@ import hmac
 import json
 import os
 import struct
+import warnings
 
 import numpy as np
 from hypothesis import HealthCheck, event, given, settings
@@ -173,9 +174,11 @@ def _wrists() -> HtsWristMemory:
 
 
 def check_decode(datagram: bytes, key: bytes | None) -> str:
-    """Decode; a frame must be valid, an error must be a DecodeError with a known reason. The outcome."""
+    """Decode (silently); a frame must be valid, an error a DecodeError with a known reason. The outcome."""
     try:
-        out = decode(datagram, T_RECV_NS, key, _wrists())
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")  # nor a numpy RuntimeWarning on the engine's stderr
+            out = decode(datagram, T_RECV_NS, key, _wrists())
     except DecodeError as exc:
         assert exc.reason in DECODE_REASONS, exc.reason
         event(f"key={key is not None}: {exc.reason}")  # --hypothesis-show-statistics: how deep the inputs reach
@@ -272,8 +275,9 @@ def test_rewritten_and_re_signed_binary_headers_raise_only_decode_error(frame: H
     assert len(signed) - len(body) == HMAC_BYTES
 
 
-HTS_NUMBERS = st.sampled_from(["NaN", "nan", "inf", "-Infinity", "1e999", "3.5", "-3.0001", "0,5", "", " ", "1.5.2",
-                               "0x10", "1_0", "-0", "0.0000", "9" * 400, "1e-400", "+1", "١٢"]) | st.floats().map(repr)
+HTS_NUMBERS = st.sampled_from(["1e300", "-1e200", "NaN", "nan", "inf", "-Infinity", "1e999", "3.5", "-3.0001",
+                               "0,5", "", " ", "1.5.2", "0x10", "1_0", "-0", "0.0000", "9" * 400, "1e-400", "+1",
+                               "١٢"]) | st.floats().map(repr)
 
 
 @fuzz(200)

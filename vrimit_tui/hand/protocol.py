@@ -370,7 +370,8 @@ def _decode_hts(datagram: bytes, t_recv_ns: int, wrists: HtsWristMemory | None) 
     valid = np.ones(_HTS_LANDMARKS, dtype=bool)
     partial = None
     if wrist is not None:
-        norm = float(np.linalg.norm(wrist[3:]))
+        # Bound the components first: the norm of huge ones overflows (a RuntimeWarning) before it is refused.
+        norm = float(np.linalg.norm(wrist[3:])) if np.abs(wrist[3:]).max() <= 1.0 + _QUAT_NORM_TOL else np.inf
         if abs(norm - 1.0) > _QUAT_NORM_TOL:
             raise DecodeError("malformed", f"wrist quaternion has norm {norm:.3f}, expected 1")
         quat: np.ndarray | None = unity_to_openxr_quat(wrist[3:] / norm)
