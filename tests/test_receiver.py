@@ -433,6 +433,18 @@ def test_vrimit_send_takes_the_key_from_the_environment(tmp_path, monkeypatch: p
         assert "VRIMIT_KEY holds 5 bytes; a shared key needs at least 16" in err and "Traceback" not in err
 
 
+@pytest.mark.parametrize("command", [["send"], ["engine", "--headless"]])
+def test_a_key_on_the_command_line_is_refused_without_echoing_it(command: list[str],
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    secret = "do-not-print-this-secret-0123"
+    for args in (["--key", secret], [f"--key={secret}"]):  # --key is not taken as short for --key-file
+        with pytest.raises(SystemExit) as info:
+            main([*command, *args])
+        assert info.value.code == 2
+        err = capsys.readouterr().err
+        assert "never given on the command line" in err and "VRIMIT_KEY" in err and secret not in err
+
+
 @pytest.mark.parametrize("args", [["--rate", "500"], ["--to", "nowhere"], ["--noise-mm", "-1"],
                                   ["--path", "spiral"], ["--format", "xml"], ["--dropout-prob", "2"]])
 def test_vrimit_send_bad_values_exit_2(args: list[str], capsys: pytest.CaptureFixture[str]) -> None:

@@ -13,14 +13,27 @@ if TYPE_CHECKING:
     from vrimit_tui.engine.engine import EngineConfig
 
 
+def _no_key_on_the_command_line(_value: str) -> None:
+    raise argparse.ArgumentTypeError(
+        "a key is never given on the command line (every user sees it in ps, and shell histories keep it): "
+        "put it in a file for --key-file or VRIMIT_KEY_FILE, or in the VRIMIT_KEY environment variable"
+    )
+
+
+def add_key_options(parser: argparse.ArgumentParser, help_text: str) -> None:
+    """``--key-file PATH``, and a ``--key`` that refuses (without echoing the value) instead of
+    being taken by argparse as an abbreviation of ``--key-file``, which would print it in its error."""
+    parser.add_argument("--key-file", type=Path, metavar="PATH", help=help_text)
+    parser.add_argument("--key", type=_no_key_on_the_command_line, help=argparse.SUPPRESS)
+
+
 def add_engine_options(parser: argparse.ArgumentParser) -> None:
     """Listen address and access, control rate, hand, clutch, scale, orientation, lost timeout, scheduling."""
     add_listen_argument(parser)
     parser.add_argument("--allow", action="append", default=[], metavar="ADDR",
                         help="accept datagrams only from this source address (repeatable)")
-    parser.add_argument("--key-file", type=Path,
-                        help="file holding the shared key: require HMAC-SHA256 signed binary packets "
-                             "(or set VRIMIT_KEY_FILE, or VRIMIT_KEY to the key itself)")
+    add_key_options(parser, "file holding the shared key: require HMAC-SHA256 signed binary packets "
+                            "(or set VRIMIT_KEY_FILE, or VRIMIT_KEY to the key itself)")
     parser.add_argument("--max-skew", type=float_in(0.05, 60, "max skew"), default=2.0, metavar="S",
                         help="with a key: largest difference between a signed packet's time stamp and this "
                              "machine's clock [s] (2)")

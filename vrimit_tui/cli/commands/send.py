@@ -8,6 +8,7 @@ import math
 import sys
 
 from vrimit_tui.cli.args import DEFAULT_LISTEN, Endpoint, endpoint, float_in, int_in
+from vrimit_tui.cli.engine_options import add_key_options
 
 NAME = "send"
 HELP = "stream a synthetic hand over UDP or TCP (vrimit json/binary or Hand Tracking Streamer text)"
@@ -45,9 +46,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--latency-ms", type=float_in(0, 5_000, "latency"), default=0.0, help="added latency [ms]")
     parser.add_argument("--jitter-ms", type=float_in(0, 1_000, "jitter"), default=0.0,
                         help="std of extra random latency [ms]; large values reorder datagrams")
-    parser.add_argument("--key-file", metavar="PATH",
-                        help="file holding the shared HMAC key (binary format only; or set VRIMIT_KEY_FILE, "
-                             "or VRIMIT_KEY to the key itself); signed samples carry this machine's wall-clock time")
+    add_key_options(parser, "file holding the shared HMAC key (binary format only; or set VRIMIT_KEY_FILE, "
+                            "or VRIMIT_KEY to the key itself); signed samples carry this machine's wall-clock time")
     parser.add_argument("--seed", type=int_in(0, 2**32 - 1, "seed"), default=0, help="random seed (default 0)")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
 
