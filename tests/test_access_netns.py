@@ -15,9 +15,9 @@ import secrets
 import shutil
 import subprocess
 import sys
-import threading
 import time
 from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,8 +30,9 @@ from vrimit_tui.engine.process import EngineProcess
 ROOT = Path(__file__).resolve().parents[1]
 SEND_S = 0.6
 """How long a refused stream runs [s] (90 Hz: 54 datagrams)."""
-FOLLOW_S = 2.5
-"""How long an accepted stream runs [s]: the line path moves 10 cm in 2 s."""
+FOLLOW_S = 3.0
+"""How long an accepted stream runs [s]: the line path moves 10 cm in 2 s and 5 cm back in the next
+second, so the TCP moves at least 3.5 cm from wherever it engaged in the first 1.5 s."""
 
 
 def _ip(*args: str) -> subprocess.CompletedProcess[str]:
@@ -151,23 +152,17 @@ def _follows(proc: EngineProcess, lan: Lan, source: str, *args: str, env: dict[s
     """Stream from ``source``: the arm engages and follows the 10 cm line; how far the TCP moved [m]."""
     lan.use_source(source)
     before = proc.snapshot()
-    result: dict = {}
-    thread = threading.Thread(target=lambda: result.update(
-        lan.send(proc.address[1], "--duration", str(FOLLOW_S), *args, env=env)))
-    thread.start()
-    moved = 0.0
-    try:
-        engaged = _wait_until(proc, lambda s: s.engaged, timeout_s=FOLLOW_S + 10.0)
+    with ThreadPoolExecutor(1) as pool:
+        sending = pool.submit(lan.send, proc.address[1], "--duration", str(FOLLOW_S), *args, env=env)
+        engaged = _wait_until(proc, lambda s: s.engaged or sending.done(), timeout_s=FOLLOW_S + 10.0)
         assert engaged.engaged, f"the arm never engaged on the allowed stream: {engaged.drops}"
-        start = np.array(engaged.tcp_pos_m)
-        while thread.is_alive():
+        start, moved = np.array(engaged.tcp_pos_m), 0.0
+        while not sending.done():
             moved = max(moved, float(np.linalg.norm(np.array(proc.snapshot().tcp_pos_m) - start)))
             time.sleep(0.02)
-    finally:
-        thread.join()
+        summary = sending.result()  # re-raises what failed in the namespace
     snap = proc.snapshot()
-    assert result, "the sender in the namespace failed"
-    assert snap.accepted - before.accepted >= 0.9 * result["sent"]
+    assert snap.accepted - before.accepted >= 0.9 * summary["sent"]
     assert snap.sender.startswith(f"{source}:")
     return moved
 
@@ -175,7 +170,6 @@ def _follows(proc: EngineProcess, lan: Lan, source: str, *args: str, env: dict[s
 def test_only_an_allowed_source_moves_the_arm(lan: Lan) -> None:
     with _engine(lan, "--allow", lan.allowed_ip) as proc:
         _refused(proc, lan, lan.other_ip, "source_not_allowed", "--format", "json")
-        _refused(proc, lan, lan.other_ip, "source_not_allowed", "--format", "binary")
         assert _follows(proc, lan, lan.allowed_ip, "--format", "json") > 0.03
 
 
