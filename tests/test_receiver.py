@@ -6,8 +6,12 @@ import json
 import select
 import socket
 import struct
+import subprocess
+import sys
+import tempfile
 import time
 from collections.abc import Iterator
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -459,3 +463,20 @@ def test_binary_datagram_fields_on_the_wire() -> None:
     magic, layout, hand, flags, n, seq, t_ns = BINARY_HEADER.unpack_from(datagram)
     assert (magic, layout, hand, flags, n, seq, t_ns) == (b"VRH1", 0, 1, 0, 26, 7, 17_000_000_000)
     assert struct.unpack_from("<3f", datagram, 20) == pytest.approx(tuple(frame(7).joints_m[0]), abs=1e-6)
+
+
+def test_the_engines_synthetic_hand_signs_with_the_engines_key(tmp_path) -> None:
+    """`vrimit engine --key-file K --synthetic` streams signed datagrams the engine accepts; the key
+    reaches the sender through a private file it removes afterwards, never through its arguments."""
+    key_file = tmp_path / "key"
+    key_file.write_bytes(b"a-shared-key-of-32-bytes-exactly")
+    before = set(Path(tempfile.gettempdir()).glob("vrimit-key-*"))
+    out = subprocess.run(
+        [sys.executable, "-m", "vrimit_tui", "engine", "--headless", "--duration", "2", "--synthetic", "line",
+         "--json", "--listen", "127.0.0.1:0", "--key-file", str(key_file)],
+        capture_output=True, text=True, timeout=120,
+    )
+    assert out.returncode == 0, out.stderr
+    packets = json.loads(out.stdout)["packets"]
+    assert packets["accepted"] > 50 and packets["accepted"] == packets["received"]
+    assert set(Path(tempfile.gettempdir()).glob("vrimit-key-*")) == before

@@ -4,9 +4,11 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import os
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 from collections.abc import Sequence
 
@@ -24,22 +26,37 @@ class SyntheticSource:
     """Runs ``vrimit send`` towards ``target``; a stand-in for a headset on the same machine.
 
     Start it from a thread that lives as long as the source should (the main thread): on Linux the
-    sender is tied to that thread and ends with it.
+    sender is tied to that thread and ends with it. With the engine's ``key`` it signs its datagrams
+    (binary, the only signed format); the key goes to it in a private file (mode 0600, removed at
+    ``stop``) named by its environment, never in its arguments, which every user can read.
     """
 
-    def __init__(self, target: tuple[str, int], extra_args: Sequence[str] = (), transport: str = "udp") -> None:
+    def __init__(self, target: tuple[str, int], extra_args: Sequence[str] = (), transport: str = "udp",
+                 key: bytes | None = None) -> None:
         self.target = target
         self.extra_args = list(extra_args)
         self.transport = transport
+        self.key = key
         self._proc: subprocess.Popen[bytes] | None = None
+        self._key_path: str | None = None
 
     def start(self) -> None:
+        from vrimit_tui.hand.protocol import KEY_ENV, KEY_FILE_ENV
+
         host, port = self.target
         cmd = [sys.executable, "-m", "vrimit_tui", "send", "--to", f"{self.transport}://{host}:{port}",
                *self.extra_args]
+        env = None
+        if self.key is not None:
+            cmd += ["--format", "binary"]
+            fd, self._key_path = tempfile.mkstemp(prefix="vrimit-key-")
+            with os.fdopen(fd, "wb") as f:
+                f.write(self.key)
+            env = {k: v for k, v in os.environ.items() if k != KEY_ENV}
+            env[KEY_FILE_ENV] = self._key_path
         preexec = _die_with_parent if sys.platform.startswith("linux") else None
         self._proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                                      stdin=subprocess.DEVNULL, preexec_fn=preexec)
+                                      stdin=subprocess.DEVNULL, preexec_fn=preexec, env=env)
 
     def mute(self, seconds: float) -> None:
         """Freeze the sender for ``seconds`` (SIGSTOP, then SIGCONT), as a headset that stalls: it then
@@ -74,6 +91,10 @@ class SyntheticSource:
         if self._proc is not None and self._proc.stderr:
             self._proc.stderr.close()
         self._proc = None
+        if self._key_path is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(self._key_path)
+            self._key_path = None
 
     def __enter__(self) -> SyntheticSource:
         self.start()

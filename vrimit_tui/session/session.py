@@ -153,7 +153,7 @@ class TeleopSession:
         # Over TCP only the Hand Tracking Streamer text is framed (newline-terminated lines).
         fmt = "hts" if transport == "tcp" else syn.fmt
         args = replace(syn, fmt=fmt).sender_args(self.config.engine.hand)
-        self._source = SyntheticSource((host, port), args, transport=transport)
+        self._source = SyntheticSource((host, port), args, transport=transport, key=self.config.engine.receiver.key)
         self._source.start()
 
     def start(self, timeout_s: float = 60.0) -> None:

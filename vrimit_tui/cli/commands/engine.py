@@ -81,7 +81,8 @@ def _run_headless(args: argparse.Namespace, config) -> int:
               file=sys.stderr, flush=True)
         source = None
         if args.synthetic:
-            source = SyntheticSource(engine.receiver.address, _sender_args(args, args.duration), args.listen.transport)
+            source = SyntheticSource(engine.receiver.address, _sender_args(args, args.duration), args.listen.transport,
+                                     key=config.receiver.key)
             source.start()
         _say(engine.enter_realtime())  # after the sender started: it must not inherit the pinned CPU
         try:
@@ -159,7 +160,8 @@ def _run_live(args: argparse.Namespace, config) -> int:
         engine.start()  # inside the try: Ctrl-C or SIGTERM while it starts must still free its shared memory
         _say(engine.scheduling)
         if args.synthetic:
-            source = SyntheticSource(engine.address, _sender_args(args, args.duration), args.listen.transport)
+            source = SyntheticSource(engine.address, _sender_args(args, args.duration), args.listen.transport,
+                                     key=config.receiver.key)
             source.start()
         end = None if args.duration is None else time.monotonic() + args.duration
         with Live(panel(engine.snapshot()), console=console, refresh_per_second=10) as live:
