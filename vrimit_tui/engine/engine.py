@@ -1,8 +1,13 @@
 """The engine: one object owning the receiver, the stages and the simulator, ticked at a fixed rate.
 
-Each tick: drain UDP (latest wins) → Kalman smooth → clutch/retarget → placo IK → PyBullet step →
-telemetry. The engine is single-threaded and never blocks; a UI talks to it through
+Each tick: drain UDP (latest wins) → Kalman smooth → clutch/retarget → placo IK → limits → PyBullet
+step → telemetry. The engine is single-threaded and never blocks; a UI talks to it through
 ``EngineProcess`` (commands in, telemetry snapshots out) and never touches the simulator.
+
+Time: smoothing, latency and demo sampling run on the monotonic clock (``engine/clock.py``); the
+kernel's wall-clock receive stamps are brought onto it at each drain, so a step of the wall clock
+moves nothing. Safety: whatever the IK returns, the joint command stays within the joint limits and
+moves at most the joint speed limit per tick, ramped in over ``engage_ramp_s`` after each engage.
 """
 
 from __future__ import annotations
@@ -15,6 +20,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from vrimit_tui.engine.clock import SYSTEM_CLOCK, Clock, StampConverter
 from vrimit_tui.engine.rate import RateSchedule, Tick
 from vrimit_tui.engine.realtime import RealtimeConfig, Scheduling, enter_realtime, in_force
 from vrimit_tui.engine.runlog import RunLog
@@ -51,6 +57,10 @@ class EngineConfig:
     """Which hand drives the arm."""
     auto_engage: bool = True
     """Engage the clutch whenever the hand is tracked (else only on an ``engage`` command)."""
+    engage_ramp_s: float = 0.5
+    """After each engage (the first one after start included) the joint speed limit ramps in
+    linearly from 0 to the full limit over this long, so an engage with the hand already moving, or a
+    target the arm must catch up with, starts gently [s]; 0 = no ramp."""
     publish_period_s: float = 0.004
     """Publish the telemetry scalars at most this often (the rings get every tick); 250 Hz is far
     more than a 10–20 Hz UI reads, and each publish costs a forward-kinematics call."""
@@ -74,6 +84,8 @@ class EngineConfig:
             raise ConfigError(f"a spin of {self.realtime.spin_us} µs is longer than one period at {self.rate_hz} Hz")
         if not 0.0 <= self.publish_period_s <= 1.0:
             raise ConfigError(f"publish_period_s must be in [0, 1] s, got {self.publish_period_s}")
+        if not (isinstance(self.engage_ramp_s, int | float) and 0.0 <= self.engage_ramp_s <= 10.0):
+            raise ConfigError(f"engage_ramp_s must be in [0, 10] s, got {self.engage_ramp_s!r}")
 
 
 class Engine:
@@ -81,9 +93,14 @@ class Engine:
 
     def __init__(
         self, config: EngineConfig | None = None, telemetry: TelemetryBuffer | None = None, task: Task | None = None,
+        clock: Clock | None = None,
     ) -> None:
         self.config = config or EngineConfig()
         c = self.config
+        self.clock = clock or SYSTEM_CLOCK
+        """Where the engine reads the time (the system's clocks unless a test injects others)."""
+        self._stamps = StampConverter(self.clock)
+        self._rec_anchor_ns = 0
         self.dt_s = 1.0 / c.rate_hz
         self._period_ns = round(1e9 / c.rate_hz)
         self._publish_period_ns = round(c.publish_period_s * 1e9)
@@ -103,6 +120,16 @@ class Engine:
         self.task = task
         if task is not None:
             task.build(self.sim)
+        limits = self.ik.limits
+        self._q_lo, self._q_hi = limits.lower_rad.copy(), limits.upper_rad.copy()
+        speed = limits.velocity_radps if c.ik.max_joint_speed_radps is None else \
+            np.full(len(limits.names), c.ik.max_joint_speed_radps)
+        self.joint_step_max_rad = np.asarray(speed, dtype=np.float64) * self.dt_s
+        """The most each joint command may move in one tick at full speed (speed limit × period) [rad]."""
+        self._ramp_ticks = round(c.engage_ramp_s * c.rate_hz)
+        self._engaged_ticks = 0
+        self.limit_clamps = 0
+        """Ticks whose IK result the engine's own limits had to clamp (the IK keeps them itself: 0)."""
         self.recorder = EpisodeRecorder(c.recorder)
         self._sample_state = np.zeros(0)
         self.telemetry = telemetry or TelemetryBuffer(DROP_REASONS)
@@ -190,6 +217,9 @@ class Engine:
         names = self.task.state_names if self.task is not None else FREE_STATE_NAMES
         task_name = self.task.name if self.task is not None else "free"
         self.recorder.start(task_name, names, ACTION_NAMES, operator=operator, source=source, seed=seed)
+        # Recorded times are monotonic, shifted so that they read as the wall clock did at the start:
+        # they line up with ``created_unix_s`` and never step back within the episode.
+        self._rec_anchor_ns = self.clock.wall_ns() - self.clock.mono_ns()
         self.receiver.keep_raw = True
 
     def stop_recording(self) -> None:
@@ -246,10 +276,14 @@ class Engine:
         perf = time.perf_counter_ns
         t0 = perf()
         batch = self.receiver.drain()
+        stamps = self._stamps
+        now_ns = stamps.sync()
         frame = batch.latest.get(c.hand)
+        if frame is not None:
+            frame = replace(frame, t_recv_ns=stamps.to_mono(frame.t_recv_ns))
         t1 = perf()
 
-        hand = self.smoother.step(time.time_ns(), frame)
+        hand = self.smoother.step(now_ns, frame)
         self._hand = hand
         if frame is not None:
             self._wire = WIRE_FORMATS.index(frame.wire) if frame.wire in WIRE_FORMATS else 0
@@ -268,14 +302,18 @@ class Engine:
             # at the release (the IK may have lagged it): that is what a step measures from here.
             self._target_prev = tuple(tcp_pos)
             self._engage_requested = False
+            self._engaged_ticks = 0
             self.engage_events.append((self.tick_count, self.sim.tcp_pose()[0]))
         target = self.retargeter.step(hand)
         t3 = perf()
 
         if target.engaged:
-            q_new = self.ik.solve(target.pos_m, target.quat_xyzw, self.dt_s)
+            ramp = self.speed_scale
+            self._engaged_ticks += 1
+            # The IK bounds each joint's step by dt × its speed limit: a shorter dt ramps the speed in.
+            q_new = self.ik.solve(target.pos_m, target.quat_xyzw, self.dt_s * ramp)
             if np.all(np.isfinite(q_new)):
-                self.q_cmd_rad = q_new
+                self.q_cmd_rad = self._limited(q_new, ramp)
                 self.gripper_cmd = target.gripper_open
                 self._target_pos_m, self._target_quat = target.pos_m, target.quat_xyzw
             else:
@@ -285,7 +323,7 @@ class Engine:
 
         self.sim.command(self.q_cmd_rad, self.gripper_cmd)
         if hand.new_sample:
-            latency_ns = time.time_ns() - hand.t_last_sample_ns
+            latency_ns = self.clock.mono_ns() - hand.t_last_sample_ns
             self.telemetry.push_latency(latency_ns)
             if self.log is not None:
                 self.log.add_latency(latency_ns)
@@ -301,9 +339,10 @@ class Engine:
         if self.task is not None:
             self.task.on_tick(self.sim)
         if self.recorder.is_recording:
+            anchor = self._rec_anchor_ns
             if batch.raw:
-                self.recorder.on_packets(batch.raw)
-            t_ns = time.time_ns()
+                self.recorder.on_packets([(stamps.to_mono(t) + anchor, data) for t, data in batch.raw])
+            t_ns = self.clock.mono_ns() + anchor
             if t_ns >= self.recorder.next_sample_ns:  # the state is only read on demo-rate samples
                 self._sample_state = self._state()
             self.recorder.on_tick(
@@ -332,6 +371,25 @@ class Engine:
         else:
             self._last_publish_ns = 0
         self.tick_count += 1
+
+    @property
+    def speed_scale(self) -> float:
+        """Fraction of the joint speed limit the arm may use now: ramps from 0 to 1 over
+        ``engage_ramp_s`` after an engage."""
+        if self._engaged_ticks >= self._ramp_ticks:
+            return 1.0
+        return (self._engaged_ticks + 1) / (self._ramp_ticks + 1)
+
+    def _limited(self, q_new: np.ndarray, scale: float) -> np.ndarray:
+        """``q_new`` within the joint limits and at most ``scale`` × the speed limit × dt from the last
+        command. The IK keeps both limits itself; this guard holds whatever a solver returns."""
+        step = self.joint_step_max_rad * scale
+        q_prev = self.q_cmd_rad
+        q = np.minimum(np.maximum(q_new, np.maximum(q_prev - step, self._q_lo)), np.minimum(q_prev + step, self._q_hi))
+        if not np.array_equal(q, q_new) and float(np.max(np.abs(q - q_new))) > 1e-9:
+            self.limit_clamps += 1
+            self.ik.reset(q)  # the IK continues from the command that was sent, not from its own result
+        return q
 
     def _measure_steps(self, target_m: np.ndarray | None) -> None:
         tcp = tuple(self.sim.tcp_pose()[0])
@@ -378,7 +436,7 @@ class Engine:
             episode_seed=math.nan if self.episode_seed is None else self.episode_seed,
             has_episode=float(self.recorder.has_episode), recording_s=self.recorder.duration_s,
             success_now=success, pinch_m=self._pinch_m, fingers_tracked=float(hand.fingers_tracked),
-            last_sample_ns=hand.t_last_sample_ns,
+            last_sample_ns=self._stamps.to_wall(hand.t_last_sample_ns) if hand.t_last_sample_ns else 0,
             wire=self._wire, sender=self._sender[1], arm_points_m=self.sim.arm_points_m().reshape(-1),
             goal_pos_m=goal, object_pos_m=_NAN3 if obj is None else obj,
         )

@@ -11,11 +11,12 @@ filters are only advanced when a measurement arrives; a tick without one extrapo
 output ``p + v·h`` from the last fused state, which is exactly what per-tick prediction would
 output (for up to ``max_extrapolation_s``, then it holds), at a fraction of its cost.
 
-Time alignment: a frame is fused at the tick it is handed to ``step`` (``t_ns`` of that tick),
-not at its receive or sender time stamp. The sample's age at that tick (up to one control period,
-plus the sender's own latency) is not compensated: sender clocks are not ours, and the receive
-time stamp may come from another clock than the tick's. ``vrimit bench filter`` measures the
-lag this leaves.
+Time alignment: a frame is fused at the tick it is handed to ``step`` (``t_ns`` of that tick, on a
+monotonic clock: the engine passes ``CLOCK_MONOTONIC``, so a step of the wall clock never makes a
+prediction step negative or huge), not at its receive or sender time stamp. The sample's age at
+that tick (up to one control period, plus the sender's own latency) is not compensated: sender
+clocks are not ours. ``vrimit bench filter`` measures the lag this leaves. ``HandState.t_last_sample_ns``
+is the frame's ``t_recv_ns`` as the caller gave it (the engine brings it onto the monotonic base).
 """
 
 from __future__ import annotations
@@ -229,7 +230,7 @@ class HandSmoother:
         return True
 
     def step(self, t_ns: int, frame: HandFrame | None) -> HandState:
-        """Advance to tick ``t_ns`` [ns, the caller's monotonic-ish clock], fusing ``frame`` if it is new.
+        """Advance to tick ``t_ns`` [ns, the caller's monotonic clock], fusing ``frame`` if it is new.
 
         Passing the same frame object again is treated as no frame. A clock that steps back
         never predicts backwards: the state is held until time passes it again.

@@ -49,7 +49,8 @@ class Episode:
     lost: np.ndarray
     """(K,) bool: the hand was lost at some tick between sample k and sample k + 1."""
     traj_t_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-    """(N,) int64: time of every control tick, the engine's clock (``time.time_ns``) [ns]."""
+    """(N,) int64: time of every control tick [ns]: the engine's monotonic clock, shifted to read as the
+    wall clock did when the recording started (so it never steps back within an episode)."""
     traj_q_rad: np.ndarray | None = None
     """(N, J) measured joint angles at every tick [rad]; None = no full-rate trajectory."""
     traj_q_cmd_rad: np.ndarray | None = None
@@ -63,7 +64,7 @@ class Episode:
     raw_ends: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     """(P,) int64: exclusive end of each datagram in ``raw_bytes`` (episode-local offsets)."""
     raw_t_recv_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
-    """(P,) int64: receive time of each datagram (``time.time_ns`` clock) [ns]."""
+    """(P,) int64: receive time of each datagram [ns], on the same time base as ``traj_t_ns``."""
     operator: str = ""
     source: Source = "operator"
     success: bool | None = None
