@@ -16,6 +16,7 @@ marker), ``arrays`` (zarr), ``compaction`` (store copies and the swap), ``option
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import time
 from collections.abc import Callable, Iterable
@@ -32,6 +33,7 @@ from vrimit_tui.store.arrays import (
     append_rows,
     assemble_episode,
     check_widths,
+    chunk_files,
     create_episode_arrays,
     episode_blocks,
     flush_rows,
@@ -123,6 +125,23 @@ def _check_filters(status: str | None, success: str | None, source: str | None) 
         raise ConfigError(f"success filter must be yes, no or unknown, got {success!r}")
     if source is not None and source not in SOURCES:
         raise ConfigError(f"source filter must be one of {', '.join(SOURCES)}, got {source!r}")
+
+
+_METADATA_RESERVE_BYTES = 256 * 1024
+"""Room a save keeps for the metadata files it replaces (each array's, the marker, the commit) [bytes]."""
+
+
+def _mib(n: int) -> str:
+    return f"{n / 2**20:.2f} MiB"
+
+
+def save_failed(path: Path, exc: OSError) -> StoreError:
+    """The error of a save the file system refused, in words an operator can act on."""
+    if exc.errno in (errno.ENOSPC, errno.EDQUOT):
+        why = "no space left on the disk" if exc.errno == errno.ENOSPC else "the disk quota is exceeded"
+        return StoreError(f"saving to {path} failed: {why}. The store keeps its previous episodes and nothing "
+                          "of this one: free some space and save again, or save into a store on another disk")
+    return StoreError(f"saving to {path} failed ({exc.strerror or exc}); the store keeps its previous episodes")
 
 
 class DemoStore:
@@ -618,29 +637,71 @@ class DemoStore:
             )
         if current != schema or not (self.path / ARRAYS[0].key / ".zarray").exists():
             # The first episode of a (possibly emptied) store fixes the array widths.
-            create_episode_arrays(self.path, schema, self.options)
             self._arrays = None
-            if current != schema:
-                self._write_commit(self._next_commit(list(self._commit["episodes"]), schema=schema.to_json()))
+            try:
+                create_episode_arrays(self.path, schema, self.options)
+                if current != schema:
+                    self._write_commit(self._next_commit(list(self._commit["episodes"]), schema=schema.to_json()))
+            except OSError as exc:
+                raise save_failed(self.path, exc) from None
         starts = self._ends()
         serial = int(self._commit["next_serial"])
         episode_id = f"ep-{serial:05d}"
         blocks = episode_blocks(ep, starts)
         record = self._record(ep, episode_id, starts, blocks)
+        episodes = [*self._commit["episodes"], record]
+        commit = self._next_commit(episodes, next_serial=serial + 1)
+        self._check_space(starts, blocks)
         try:
             writes = self._write_rows(starts, blocks)
             self._write_pending(record, starts)
             if self.options.durable:
                 # Rows (and the pending marker) reach the disk before the commit that points at them.
                 flush_rows(self.path, self.options, writes)
+            self._write_commit(commit, changed=len(episodes) - 1)
         except OSError as exc:
-            with contextlib.suppress(Exception):
-                self._truncate_to_commit(keep_copy=False)  # the episode is still in the caller's hands
-            raise StoreError(f"saving to {self.path} failed ({exc}); the store keeps its previous episodes") from None
-        episodes = [*self._commit["episodes"], record]
-        self._write_commit(self._next_commit(episodes, next_serial=serial + 1), changed=len(episodes) - 1)
+            if not self._published(commit):
+                with contextlib.suppress(Exception):
+                    self._truncate_to_commit(keep_copy=False)  # the episode is still in the caller's hands
+                raise save_failed(self.path, exc) from None
+            # The commit was replaced; only syncing its folder failed: the episode is saved.
+            self._set_commit(commit, None, len(episodes) - 1)
         self._sync_mirrors()
         return episode_id
+
+    def _check_space(self, starts: Ends, blocks: dict[str, np.ndarray]) -> None:
+        """Refuse a save the disk has no room for before writing anything: a save that fails half-way on a
+        full disk leaves rows it may not have the room to cut back. The bound is generous: the rows
+        uncompressed, plus each partial chunk the save rewrites (old and new copies live at once), plus
+        the metadata files it replaces."""
+        try:
+            st = os.statvfs(self.path)
+        except OSError:
+            return
+        free = st.f_bavail * st.f_frsize
+        need = _METADATA_RESERVE_BYTES
+        arrays = self._zarrays()
+        for spec in ARRAYS:
+            rows = blocks.get(spec.key)
+            if rows is None or spec.key not in arrays:
+                continue
+            need += rows.nbytes
+            start = starts[SPACE_INDEX[spec.space]]
+            for _row, _name, file in chunk_files(arrays[spec.key], start, start + 1):
+                with contextlib.suppress(OSError):
+                    need += file.stat().st_size
+        if need > free:
+            raise StoreError(
+                f"saving to {self.path} needs up to {_mib(need)} and the disk has {_mib(free)} free: no space left "
+                "on the disk. Nothing was written and the store keeps its previous episodes: free some space and save "
+                "again, or save into a store on another disk"
+            )
+
+    def _published(self, commit: dict[str, Any]) -> bool:
+        """Whether the commit record on disk is ``commit`` (its atomic replace happened)."""
+        with contextlib.suppress(Exception):
+            return fsio.read_json(self.path / "meta" / ".zattrs")[COMMIT_KEY]["seq"] == commit["seq"]
+        return False
 
     def _record(self, ep: Episode, episode_id: str, starts: Ends, blocks: dict[str, np.ndarray]) -> dict[str, Any]:
         """The commit record of normalized ``ep`` saved as ``episode_id`` with its rows (``blocks``) at ``starts``."""
