@@ -128,7 +128,7 @@ class EngineProcess:
         if self._conn is not None:
             with contextlib.suppress(BrokenPipeError, OSError):
                 self._conn.send(("stop", {}))
-        if self._proc is not None:
+        if self._proc is not None and self._proc.pid is not None:  # started (a failed spawn never was)
             self._proc.join(timeout_s)
             if self._proc.is_alive():
                 self._proc.kill()
