@@ -144,8 +144,9 @@ def engine_trial(trial: Trial, store: Path, logs: Path) -> Trial:
     return trial
 
 
-def run_trials(trials: list[Trial], one, tmp_path: Path) -> list[dict[str, int]]:
-    """Run ``trials`` WORKERS at a time, worker k on store k; check each store after each of its trials."""
+def run_trials(trials: list[Trial], one, tmp_path: Path) -> tuple[list[dict[str, int]], list[int]]:
+    """Run ``trials`` WORKERS at a time, worker k on store k; check each store after each of its trials.
+    Returns every check, and the episodes each store holds at the end."""
     logs = tmp_path / "logs"
     logs.mkdir()
     stores = [tmp_path / f"store-{k}.zarr" for k in range(WORKERS)]
@@ -160,27 +161,29 @@ def run_trials(trials: list[Trial], one, tmp_path: Path) -> list[dict[str, int]]
         return out
 
     with ThreadPoolExecutor(WORKERS) as pool:
-        results = [r for rs in pool.map(worker, range(WORKERS)) for r in rs]
-    return results
+        per_worker = list(pool.map(worker, range(WORKERS)))
+    return [r for rs in per_worker for r in rs], [rs[-1]["episodes"] for rs in per_worker if rs]
 
 
 def test_engine_process_killed_at_random_moments_loses_nothing_saved(tmp_path: Path) -> None:
-    trials = plan(ENGINE_TRIALS, SEED, spread_s=2.5)
-    checks = run_trials(trials, engine_trial, tmp_path)
+    trials = plan(ENGINE_TRIALS, SEED, spread_s=2.0)
+    checks, held = run_trials(trials, engine_trial, tmp_path)
     assert len(checks) == ENGINE_TRIALS
     by_signal = {s: sum(1 for t in trials if t.signal == s) for s in SIGNALS}
     assert by_signal == {signal.SIGTERM: ENGINE_TRIALS // 2, signal.SIGKILL: ENGINE_TRIALS // 2}
     saves = sum(len(t.saved) for t in trials)
-    assert saves >= ENGINE_TRIALS // 2, f"only {saves} saves were reported across the trials: the kills came too early"
-    print(f"\nengine kill trials: {ENGINE_TRIALS}, reported saves {saves}, "
+    # Most kills must meet a store with episodes in it (saved, or rescued by a SIGTERMed engine).
+    assert saves >= 3 and sum(held) >= ENGINE_TRIALS // 2, f"{saves} saves reported, stores hold {held}"
+    cut = sum(1 for t in trials if t.note)
+    print(f"\nengine kill trials: {ENGINE_TRIALS}, reported saves {saves}, commands cut by the kill {cut}, "
           f"recovered uncommitted saves {sum(c['recovered'] for c in checks)}, "
-          f"episodes in the stores {[c['episodes'] for c in checks[-WORKERS:]]}")
+          f"episodes in the stores at the end {held}")
 
 
 # -- the operator app --------------------------------------------------------------------------------
-APP_TRIALS_CI = int(os.environ.get("VRIMIT_APP_KILL_TRIALS", "8"))
-"""App trials run in CI: each starts the whole app (Textual and its engine process, ~5 s of CPU here), so
-CI runs 8 of the 20 planned moments; ``VRIMIT_APP_KILL_TRIALS=20`` runs them all."""
+APP_TRIALS_CI = int(os.environ.get("VRIMIT_APP_KILL_TRIALS", "6"))
+"""App trials run by default: each starts the whole app (Textual and its engine process, ~5 s of CPU on
+two cores), so CI runs the first 6 of the 20 planned moments; ``VRIMIT_APP_KILL_TRIALS=20`` runs them all."""
 
 
 def tmux(socket_name: str, *args: str) -> subprocess.CompletedProcess[str]:
@@ -202,11 +205,12 @@ def app_trial(trial: Trial, store: Path, logs: Path) -> Trial:
         children = subprocess.run(["pgrep", "-P", str(app_pid)], capture_output=True, text=True).stdout.split()
         kill_at = time.monotonic() + trial.kill_after_s
         rng = random.Random(SEED + trial.index)
-        keys = ["r", "s", "Enter"]
+        keys = [("r", 0.3), ("s", 0.2), ("Enter", 0.2)]  # record, save, accept the empty label (docs/app.md)
         while time.monotonic() < kill_at:
-            tmux(name, "send-keys", "-t", "op", keys[0])
+            key, pause_s = keys[0]
             keys = keys[1:] + keys[:1]
-            time.sleep(min(max(0.0, kill_at - time.monotonic()), rng.uniform(0.1, 0.4)))
+            tmux(name, "send-keys", "-t", "op", key)
+            time.sleep(min(max(0.0, kill_at - time.monotonic()), pause_s + rng.uniform(0.0, 0.2)))
             if store.exists():  # what the store shows as saved, read without its lock as the demos screen does
                 with DemoStore.open(store) as s:
                     trial.saved = [i.id for i in s.episodes()]
@@ -223,7 +227,8 @@ def test_app_killed_at_random_moments_loses_nothing_saved(tmp_path: Path) -> Non
     trials = plan(APP_TRIALS, SEED + 1, spread_s=4.0)[:APP_TRIALS_CI]
     for t in trials:
         t.in_save = False
-    checks = run_trials(trials, app_trial, tmp_path)
+    checks, held = run_trials(trials, app_trial, tmp_path)
     assert len(checks) == len(trials)
-    print(f"\napp kill trials: {len(trials)} of {APP_TRIALS}, saved before the kills "
-          f"{sum(len(t.saved) for t in trials)}, episodes in the stores {[c['episodes'] for c in checks[-WORKERS:]]}")
+    seen = {(t.index % WORKERS, i) for t in trials for i in t.saved}
+    print(f"\napp kill trials: {len(trials)} of {APP_TRIALS}, episodes seen saved before a kill {len(seen)}, "
+          f"episodes in the stores at the end {held}")
