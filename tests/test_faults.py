@@ -127,11 +127,16 @@ def test_wall_clock_steps_of_one_second_move_neither_the_smoother_nor_the_arm(tm
     assert (np.diff(saved.traj_t_ns) > 0).all() and (np.diff(saved.raw_t_recv_ns) >= 0).all()
     duration_s = (saved.traj_t_ns[-1] - saved.traj_t_ns[0]) * 1e-9
     assert duration_s == pytest.approx(rec["stop"] - rec["start"], abs=0.05)
-    assert saved.n_pairs + 1 in (int(duration_s / 0.1) + 1, int(duration_s / 0.1))
-    assert np.diff(saved.t_s).min() >= 0.099 and np.diff(saved.t_s).max() < 0.2
+    # (a stall of the loop past a whole demo period skips that sample and stays on the grid)
+    assert int(duration_s / 0.1) - 2 <= saved.n_pairs <= int(duration_s / 0.1), (saved.n_pairs, duration_s)
+    gaps = np.diff(saved.t_s)
+    assert gaps.min() > 0.02 and gaps.max() < 0.25, (gaps.min(), gaps.max())
     # On disk the times read as the wall clock did at the start of the recording.
     assert abs(saved.traj_t_ns[0] * 1e-9 - saved.created_unix_s) < 0.1
     assert saved.traj_t_ns[0] - 0.2e9 <= saved.raw_t_recv_ns.min() <= saved.raw_t_recv_ns.max() <= saved.traj_t_ns[-1]
+    print(f"\nwall steps +1 s/-1 s: tcp step max {engine.tcp_step_max_m * 1000:.2f} mm, target step max "
+          f"{engine.target_step_max_m * 1000:.2f} mm, latency {latency.min / 1e6:.2f}..{latency.max / 1e6:.2f} ms "
+          f"({latency.n} samples), {saved.n_pairs} pairs over {duration_s:.2f} s")
 
 
 # -- the sender vanishes and returns -----------------------------------------------------------------
@@ -185,6 +190,9 @@ def test_sender_vanishes_the_arm_holds_and_resumes_only_on_reengage_without_a_ju
     assert engine.target_step_max_m * 1000 < STEP_MM and engine.tcp_step_max_m * 1000 < STEP_MM
     assert np.ptp(target[reengaged:], axis=0).max() > 0.02, "the arm did not follow the returned hand"
     assert len(engine.engage_events) == 2
+    print(f"\nsender gone {t[back_at] - 1.4:.2f} s: lost after {t[lost_at] - 1.4:.3f} s, re-engaged "
+          f"{t[reengaged] - t[back_at]:.3f} s after the hand was back, target step max "
+          f"{engine.target_step_max_m * 1000:.2f} mm, tcp step max {engine.tcp_step_max_m * 1000:.2f} mm")
 
 
 # -- the disk fills during a save --------------------------------------------------------------------

@@ -78,7 +78,9 @@ def test_joint_limits_speed_clamp_workspace_box_and_ramp_hold_under_extreme_hand
         hi_box = np.array(config.retarget.workspace_max_m)
         q_lo, q_hi = engine.ik.limits.lower_rad, engine.ik.limits.upper_rad
         step_max = engine.joint_step_max_rad
-        rows: list[tuple[np.ndarray, np.ndarray, np.ndarray, bool, float]] = []
+        # Row 0: before the first tick; row k + 1: after tick k (so row k → k + 1 is tick k's step).
+        rows = [(engine.q_cmd_rad.copy(), engine.q_rad.copy(), np.array(engine._target_pos_m), False,
+                 engine.speed_scale)]
 
         def tick() -> bool:
             rows.append((engine.q_cmd_rad.copy(), engine.q_rad.copy(), np.array(engine._target_pos_m),
@@ -101,13 +103,13 @@ def test_joint_limits_speed_clamp_workspace_box_and_ramp_hold_under_extreme_hand
     scale = np.array([r[4] for r in rows])
     assert sent["jitter"] > 0.8 * JITTER_S * 1000 and summary["packets"]["accepted"] > 500
     assert engaged.sum() > 0.5 * len(rows), "the extreme hand never drove the arm: the limits were not exercised"
+    dq = np.abs(np.diff(q_cmd, axis=0))  # dq[k]: tick k's step
 
     # Joint range, every tick: the command exactly, the simulated joint within a little physics slack.
     assert (q_cmd >= q_lo - 1e-9).all() and (q_cmd <= q_hi + 1e-9).all()
     assert (q >= q_lo - 0.02).all() and (q <= q_hi + 0.02).all()
     # Speed: each joint's command moves at most its limit × dt a tick, times the ramp after an engage.
     # (The speed scale recorded on a tick is the one the next tick's IK step uses.)
-    dq = np.abs(np.diff(q_cmd, axis=0))
     allowed = step_max * np.maximum(scale[:-1], scale[1:])[:, None] * (1 + 1e-9)
     assert (dq <= allowed + 1e-12).all(), f"joint step {dq.max():.5f} rad over the limit {step_max.max():.5f}"
     # The box: every engaged target lies inside it (the hand went metres outside).
@@ -120,7 +122,7 @@ def test_joint_limits_speed_clamp_workspace_box_and_ramp_hold_under_extreme_hand
     # to full over engage_ramp_s: the j-th engaged tick moves each joint at most (j+1)/(N+1) of its limit.
     ramp_ticks = round(config.engage_ramp_s * config.rate_hz)
     first = engages[0]
-    ramp_dq = (dq[first - 1:first - 1 + ramp_ticks] / step_max).max(axis=1)
+    ramp_dq = (dq[first:first + ramp_ticks] / step_max).max(axis=1)
     envelope = np.arange(1, ramp_ticks + 1) / (ramp_ticks + 1)
     assert (ramp_dq <= envelope + 1e-9).all(), "the arm moved faster than the ramp allows"
     fifth = ramp_ticks // 5
