@@ -111,7 +111,7 @@ def test_joint_limits_speed_clamp_workspace_box_and_ramp_hold_under_extreme_hand
     # Speed: each joint's command moves at most its limit × dt a tick, times the ramp after an engage.
     # (The speed scale recorded on a tick is the one the next tick's IK step uses.)
     allowed = step_max * np.maximum(scale[:-1], scale[1:])[:, None] * (1 + 1e-9)
-    assert (dq <= allowed + 1e-12).all(), f"joint step {dq.max():.5f} rad over the limit {step_max.max():.5f}"
+    assert (dq <= allowed + 1e-9).all(), f"joint step {dq.max():.5f} rad over the limit {step_max.max():.5f}"
     # The box: every engaged target lies inside it (the hand went metres outside).
     inside = (target[engaged] >= lo_box - 1e-9).all() and (target[engaged] <= hi_box + 1e-9).all()
     assert inside, f"target left the workspace box: {target[engaged].min(0)} .. {target[engaged].max(0)}"

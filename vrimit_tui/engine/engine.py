@@ -126,6 +126,8 @@ class Engine:
             np.full(len(limits.names), c.ik.max_joint_speed_radps)
         self.joint_step_max_rad = np.asarray(speed, dtype=np.float64) * self.dt_s
         """The most each joint command may move in one tick at full speed (speed limit × period) [rad]."""
+        self._step_max, self._lo_list, self._hi_list = (
+            self.joint_step_max_rad.tolist(), self._q_lo.tolist(), self._q_hi.tolist())
         self._ramp_ticks = round(c.engage_ramp_s * c.rate_hz)
         self._engaged_ticks = 0
         self.limit_clamps = 0
@@ -383,12 +385,21 @@ class Engine:
     def _limited(self, q_new: np.ndarray, scale: float) -> np.ndarray:
         """``q_new`` within the joint limits and at most ``scale`` × the speed limit × dt from the last
         command. The IK keeps both limits itself; this guard holds whatever a solver returns."""
+        # Plain floats first (~2 µs; numpy's element-wise calls cost ~10 µs on a 6-vector): the IK keeps
+        # its limits, so the clamp below runs only if a solver ever breaks them.
+        tol = 1e-9
+        for x, p, s, lo, hi in zip(q_new.tolist(), self.q_cmd_rad.tolist(), self._step_max, self._lo_list,
+                                   self._hi_list, strict=True):
+            s *= scale
+            if x - p > s + tol or p - x > s + tol or x < lo - tol or x > hi + tol:
+                break
+        else:
+            return q_new
         step = self.joint_step_max_rad * scale
         q_prev = self.q_cmd_rad
         q = np.minimum(np.maximum(q_new, np.maximum(q_prev - step, self._q_lo)), np.minimum(q_prev + step, self._q_hi))
-        if not np.array_equal(q, q_new) and float(np.max(np.abs(q - q_new))) > 1e-9:
-            self.limit_clamps += 1
-            self.ik.reset(q)  # the IK continues from the command that was sent, not from its own result
+        self.limit_clamps += 1
+        self.ik.reset(q)  # the IK continues from the command that was sent, not from its own result
         return q
 
     def _measure_steps(self, target_m: np.ndarray | None) -> None:
