@@ -82,7 +82,8 @@ class Panel(Vertical):
         return self.body.content.plain
 
     def show(self, t: Telemetry, force: bool = False) -> None:
-        if not force and self._last is not None and t.t_ns - self._shown_ns < self.min_interval_s * 1e9:
+        since_ns = t.t_ns - self._shown_ns  # negative after the wall clock stepped back: repaint, never freeze
+        if not force and self._last is not None and 0 <= since_ns < self.min_interval_s * 1e9:
             return
         content = self.compose_text(t)
         key = content.markup
