@@ -150,7 +150,10 @@ def _run(args: argparse.Namespace, n_bad: int, duration_s: float) -> dict:
             except Exception as exc:  # the figure this bench exists for: report it, never hide it
                 error = f"{type(exc).__name__}: {exc}"
             ticks_at_end = engine.tick_count
-            engine.run(duration_s=0.2)  # still ticking after everything was thrown at it
+            try:
+                engine.run(duration_s=0.2)  # still ticking after everything was thrown at it
+            except Exception as exc:
+                error = error or f"{type(exc).__name__}: {exc}"
             _drain(engine)
             stats = engine.receiver.stats
         finally:

@@ -330,6 +330,17 @@ def _rss_figures(rss: list[tuple[float, float]], duration_s: float) -> dict:
             "bound_mb": RSS_GROWTH_BOUND_MB, "samples": [[round(t, 1), round(m, 1)] for t, m in rss]}
 
 
+def _save_figures(save_ms: list[float]) -> dict:
+    """Median and max save time, and the medians of the first and last tenth of the saves: a save that
+    slows down as the store grows shows as the second above the first."""
+    if not save_ms:
+        return {"median": None, "max": None, "median_first_tenth": None, "median_last_tenth": None}
+    tenth = max(1, len(save_ms) // 10)
+    return {"median": round(float(np.median(save_ms)), 1), "max": round(max(save_ms), 1),
+            "median_first_tenth": round(float(np.median(save_ms[:tenth])), 1),
+            "median_last_tenth": round(float(np.median(save_ms[-tenth:])), 1)}
+
+
 def run(args: argparse.Namespace) -> dict:
     from vrimit_tui.engine.engine import Engine
 
@@ -377,8 +388,7 @@ def run(args: argparse.Namespace) -> dict:
         "receiver": {"received": stats.received, "accepted": stats.accepted, "dropped": dict(sorted(drops.items()))},
         "engine": {"ticks": ticks, "errors": soak.errors, "engage_count": len(engine.engage_events)},
         "episodes": {"saved": len(soak.saved), "save_errors": soak.save_errors,
-                     "save_ms": {"median": round(float(np.median(soak.save_ms)), 1) if soak.save_ms else None,
-                                 "max": round(max(soak.save_ms), 1) if soak.save_ms else None},
+                     "save_ms": _save_figures(soak.save_ms),
                      "store": store},
         "on_time_per_minute": minutes,
         "rss": rss,
