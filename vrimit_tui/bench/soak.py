@@ -7,7 +7,8 @@ second sender appearing for a while and leaving, garbage). The engine records an
 into a real zarr store from inside its loop (as the engine process does: the loop skips the ticks a
 save takes), runs on, then a bare ``RateSchedule`` loop runs a window on the same machine, and so
 on. It reports the resident memory every ``--rss-every`` s, the on-time fraction per minute of the
-engine and of the bare loop, and finally reopens the store, verifies every chunk of every episode
+engine and of the bare loop (both under normal scheduling, or with ``--realtime`` both under what the
+engine process asks for), and finally reopens the store, verifies every chunk of every episode
 against its checksums and reads each saved episode back.
 """
 
@@ -63,6 +64,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="wire format of the valid stream (binary)")
     parser.add_argument("--store", type=Path, default=None,
                         help="save the episodes into this store (default: a temporary one, removed at the end)")
+    parser.add_argument("--realtime", action="store_true",
+                        help="run the engine and the bare loop under the real-time scheduling the engine process "
+                             "asks for (SCHED_FIFO where permitted; default: normal scheduling, as `bench loop`'s "
+                             "default mode)")
     parser.add_argument("--seed", type=int, default=12, help="seed of the faults (12)")
 
 
@@ -272,7 +277,8 @@ class _Soak:
         self.windows.append((t_window, "engine", log.n, log.on_time, log.skipped, save_slots))
 
     def bare(self) -> None:
-        t_window = time.perf_counter() - self.t0
+        """One bare-loop window, counted in the minute of the engine window it follows (its cycle)."""
+        t_window = self.windows[-1][0] if self.windows else time.perf_counter() - self.t0
         ticks, on_time, skipped = _bare_window(self.args.rate, self.args.bare_s)
         self.windows.append((t_window, "bare", ticks, on_time, skipped, 0))
         self._sample_rss()
@@ -343,6 +349,7 @@ def _save_figures(save_ms: list[float]) -> dict:
 
 def run(args: argparse.Namespace) -> dict:
     from vrimit_tui.engine.engine import Engine
+    from vrimit_tui.engine.realtime import RealtimeConfig, demotions, realtime
 
     duration_s = args.seconds if args.seconds is not None else (args.duration_s or 600.0)
     tmp = None
@@ -361,9 +368,12 @@ def run(args: argparse.Namespace) -> dict:
                 conn.recv()
                 t0 = time.perf_counter()
                 soak = _Soak(engine, args, store_path, t0)
-                while time.perf_counter() - t0 < duration_s:
-                    soak.episode()
-                    soak.bare()
+                with realtime(RealtimeConfig(enabled=args.realtime)) as granted:  # the sender keeps its own
+                    scheduling = granted.to_json()
+                    while time.perf_counter() - t0 < duration_s:
+                        soak.episode()
+                        soak.bare()
+                    scheduling["watchdog_demotions"] = demotions()
                 conn.send("stop")
                 sent = conn.recv()[1] if conn.poll(10.0) else None
             finally:
@@ -381,7 +391,7 @@ def run(args: argparse.Namespace) -> dict:
     drops = {r: n for r, n in stats.dropped.items() if n}
     return {
         "seconds": round(elapsed_s, 1), "rate_hz": args.rate, "episode_s": args.episode_s, "bare_s": args.bare_s,
-        "stream_format": args.stream_format,
+        "stream_format": args.stream_format, "scheduling": scheduling,
         "faults": {"injected": dict(sorted(faults.items())), "total": sum(faults.values()),
                    "datagrams": sent["datagrams"] if sent else None,
                    "source_ports": sent["source_ports"] if sent else None},
