@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from hts_fixture import HTS_DOC_DATAGRAM
 
+from vrimit_tui.bench._mutations import MUTATIONS, mutate
 from vrimit_tui.errors import ConfigError, VrimitError
 from vrimit_tui.hand.layout import INDEX_TIP, MEDIAPIPE21_TO_OPENXR26, THUMB_TIP, WRIST
 from vrimit_tui.hand.protocol import (
@@ -295,29 +296,9 @@ def test_decode_error_is_a_vrimit_error() -> None:
 
 
 def _mutations(seed_datagrams: list[bytes], rng: random.Random, n: int):
+    """``n`` datagrams damaged by the reliability benches' own mutations (``vrimit bench fuzz``)."""
     for _ in range(n):
-        data = bytearray(rng.choice(seed_datagrams))
-        op = rng.randrange(6)
-        if op == 0 and data:  # flip bytes
-            for _ in range(rng.randint(1, 8)):
-                data[rng.randrange(len(data))] = rng.randrange(256)
-        elif op == 1:  # truncate
-            data = data[: rng.randrange(len(data) + 1)]
-        elif op == 2:  # insert random bytes
-            pos = rng.randrange(len(data) + 1)
-            data[pos:pos] = rng.randbytes(rng.randint(1, 16))
-        elif op == 3:  # splice a piece of another datagram
-            other = rng.choice(seed_datagrams)
-            a = rng.randrange(len(other))
-            data[rng.randrange(len(data) + 1):] = other[a: a + rng.randint(1, 64)]
-        elif op == 4:  # swap a text token for a troublesome one
-            token = rng.choice([b"NaN", b"Infinity", b"-1e999", b"true", b"null", b"[]", b"{}", b'"x"', b"1" * 400,
-                                b"\xff", b",", b"]", b"}", b"\n", b"| f = 9 | t = 9:"])
-            pos = rng.randrange(len(data) + 1)
-            data[pos: pos + rng.randint(0, 6)] = token
-        else:  # random bytes behind a valid prefix
-            data = data[: rng.randint(0, 8)] + bytearray(rng.randbytes(rng.randint(0, 300)))
-        yield bytes(data)
+        yield mutate(rng.choice(seed_datagrams), rng.choice(MUTATIONS), rng, seed_datagrams)
 
 
 def test_fuzz_decode_raises_only_decode_error() -> None:
