@@ -37,12 +37,13 @@ def toy_store(path: Path, demos: int = 3) -> Path:
 
 
 def fig4_config(store: Path, out: Path, *, equal_steps: bool = True):
-    """A Figure 4 at the smallest size that still trains, augments and evaluates every arm twice."""
+    """A Figure 4 at the smallest size that still trains, augments and evaluates every arm twice, and
+    tests each arm's chosen checkpoint on 2 held-out episodes (the default 100 cost a minute a run)."""
     from vrimit_tui.learning.fig4 import Fig4Config
     from vrimit_tui.learning.train import TrainConfig
 
     return Fig4Config(task="reach", out=out, store=store, demos=(2,), seeds=(0,), epochs=4, eval_every=2,
-                      episodes=2, per_state=2, stage1_epochs=4, equal_steps=equal_steps, workers=1,
+                      episodes=2, test_episodes=2, per_state=2, stage1_epochs=4, equal_steps=equal_steps, workers=1,
                       train=TrainConfig(hidden=(32, 32)))
 
 
