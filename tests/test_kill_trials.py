@@ -181,9 +181,9 @@ def test_engine_process_killed_at_random_moments_loses_nothing_saved(tmp_path: P
 
 
 # -- the operator app --------------------------------------------------------------------------------
-APP_TRIALS_CI = int(os.environ.get("VRIMIT_APP_KILL_TRIALS", "6"))
-"""App trials run by default: each starts the whole app (Textual and its engine process, ~5 s of CPU on
-two cores), so CI runs the first 6 of the 20 planned moments; ``VRIMIT_APP_KILL_TRIALS=20`` runs them all."""
+APP_TRIALS_CI = int(os.environ.get("VRIMIT_APP_KILL_TRIALS", str(APP_TRIALS)))
+"""App trials run: all 20 planned moments (about a minute: each starts the whole app, Textual and its
+engine process); ``VRIMIT_APP_KILL_TRIALS=N`` runs the first N, for a quicker look."""
 
 
 def tmux(socket_name: str, *args: str) -> subprocess.CompletedProcess[str]:
