@@ -227,9 +227,9 @@ def test_a_thousand_connections_are_refused_beyond_the_limit_and_the_headset_kee
                     rx.drain()
                     most_open = max(most_open, rx.stats.connections)
                     headset.sendall(sample("right", k))
-            # A connect the full accept queue turned away is retried by the kernel after 1, 3, 7, 15 s: on a
-            # busy machine the last few of the flood are still waiting for a retry when the wait ends.
-            drain_until(rx, lambda: rx.stats.dropped["connection_limit"] >= 997, timeout_s=20.0)
+            # A connect the full accept queue turned away is retried by the kernel after 1, 3, 7, 15 s: the
+            # last few of the flood may still be waiting for a retry when the wait ends.
+            drain_until(rx, lambda: rx.stats.dropped["connection_limit"] >= 997, timeout_s=12.0)
             # A tick busy accepting leaves its lines to the next; a sample handed over as two halves counts once.
             drain_until(rx, lambda: rx.stats.accepted - rx.stats.partial["landmarks_only"] >= 125)
             stats = rx.stats
