@@ -699,8 +699,8 @@ class DemoStore:
 
     def _published(self, commit: dict[str, Any]) -> bool:
         """Whether the commit record on disk is ``commit`` (its atomic replace happened)."""
-        with contextlib.suppress(Exception):
-            return fsio.read_json(self.path / "meta" / ".zattrs")[COMMIT_KEY]["seq"] == commit["seq"]
+        with contextlib.suppress(OSError, StoreError):
+            return parse_commit(fsio.read_json(self.path / "meta" / ".zattrs"), self.path)["seq"] == commit["seq"]
         return False
 
     def _record(self, ep: Episode, episode_id: str, starts: Ends, blocks: dict[str, np.ndarray]) -> dict[str, Any]:
