@@ -112,8 +112,9 @@ class _GcTimer:
             self.into.append(time.perf_counter_ns() - self._t0)
 
 
-def _reference_window(rate_hz: float, seconds: float, spin_ns: int) -> tuple[np.ndarray, np.ndarray, int]:
-    """A bare loop on the same schedule: each tick's lateness and start [ns], and the slots it skipped."""
+def reference_window(rate_hz: float, seconds: float, spin_ns: int) -> tuple[np.ndarray, np.ndarray, int]:
+    """A bare loop on the engine's schedule (spin included): each tick's lateness and start [ns], and the
+    slots it skipped; the reference that ``loop`` and ``soak`` measure the engine's on-time against."""
     from vrimit_tui.engine.rate import RateSchedule
 
     schedule = RateSchedule(rate_hz, spin_ns=spin_ns)
@@ -171,7 +172,7 @@ def run(args: argparse.Namespace) -> dict:
                         with realtime(mode.config) as scheduling:
                             mode.scheduling = scheduling.to_json()
                             _engine_window(engine, mode, args, timer)
-                            mode.reference.append(_reference_window(args.rate, args.window, mode.config.spin_us * 1000))
+                            mode.reference.append(reference_window(args.rate, args.window, mode.config.spin_us * 1000))
                 sender_error = sender.check()
             summary = engine.summary()
     finally:

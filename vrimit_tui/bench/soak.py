@@ -198,22 +198,6 @@ def _sender(conn: Connection, target: tuple[str, int], duration_s: float, fmt: s
                         "send_errors": faults.send_errors, "source_ports": len(faults.ports)}))
 
 
-def _bare_window(rate_hz: float, seconds: float) -> tuple[int, int, int]:
-    """A bare loop on the engine's schedule: (ticks, on-time ticks, skipped slots)."""
-    from vrimit_tui.engine.rate import RateSchedule
-
-    schedule = RateSchedule(rate_hz)
-    end = time.perf_counter_ns() + int(seconds * 1e9)
-    ticks = on_time = 0
-    while True:
-        tick = schedule.wait()
-        if tick.start_ns >= end:
-            break
-        ticks += 1
-        on_time += tick.on_time
-    return ticks, on_time, schedule.slots_skipped
-
-
 class _Soak:
     """The parent's side: engine windows with an episode each, bare windows, memory samples."""
 
@@ -278,8 +262,13 @@ class _Soak:
 
     def bare(self) -> None:
         """One bare-loop window, counted in the minute of the engine window it follows (its cycle)."""
+        from vrimit_tui.bench.loop import reference_window
+        from vrimit_tui.engine.rate import ON_TIME_NS
+
         t_window = self.windows[-1][0] if self.windows else time.perf_counter() - self.t0
-        ticks, on_time, skipped = _bare_window(self.args.rate, self.args.bare_s)
+        late_ns, _starts, skipped = reference_window(self.args.rate, self.args.bare_s,
+                                                     self.engine.config.realtime.spin_us * 1000)
+        ticks, on_time = late_ns.size, int(np.count_nonzero(late_ns < ON_TIME_NS))
         self.windows.append((t_window, "bare", ticks, on_time, skipped, 0))
         self._sample_rss()
 
