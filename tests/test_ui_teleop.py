@@ -140,6 +140,13 @@ async def test_switching_task_restarts_the_engine_on_the_same_port_into_the_task
         await wait_engaged(pilot)
         port = app.session.listen[1]
         assert app.session.store_path == tmp_path / "demos-reach.zarr"
+        await pilot.press("r")
+        await wait_until(pilot, lambda: app.telemetry.pair_count >= 4, 20, "four pairs recorded")
+        await pilot.press("s")
+        await wait_until(pilot, lambda: isinstance(app.screen, SaveDialog), 5, "the label prompt")
+        await pilot.press("enter")
+        panel = app.screen.query_one(RecordingPanel)
+        await wait_until(pilot, lambda: "last saved ep-00001" in panel.text, 20, "the save in the recording panel")
         await pilot.press("t")
         await pilot.press("2")
         await wait_until(pilot, lambda: app.session.task == "pick_place" and app.telemetry is not None
@@ -147,6 +154,14 @@ async def test_switching_task_restarts_the_engine_on_the_same_port_into_the_task
         assert app.session.listen[1] == port
         assert app.session.store_path == tmp_path / "demos-pick_place.zarr"
         await wait_until(pilot, lambda: app.telemetry.engaged, 20, "the hand to engage the new engine")
+        assert "last saved" not in panel.text  # that save went into the reach store, not this task's
+        # The engine the switch stopped is not an engine that died: no alarm while the app polled through it.
+        assert app.sub_title != "ENGINE STOPPED" and not app.session.engine_died
+
+        # One that really dies is said at once.
+        os.kill(app.session.engine.pid, signal.SIGKILL)
+        await wait_until(pilot, lambda: app.sub_title == "ENGINE STOPPED", 10, "the dead engine to be said")
+        assert app.session.engine_died
 
 
 def test_a_killed_app_leaves_the_episode_in_progress_saved_as_interrupted(tmp_path: Path) -> None:

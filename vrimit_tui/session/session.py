@@ -82,6 +82,7 @@ class TeleopSession:
         self.task = config.task
         self._engine = engine
         self._owns_engine = engine is None
+        self._switching = False
         self._source: Any = None
         self.seed: int | None = None
         """Scene seed of the current episode."""
@@ -94,6 +95,15 @@ class TeleopSession:
         if self._engine is None:
             raise RobotError("the engine is not running")
         return self._engine
+
+    @property
+    def engine_died(self) -> bool:
+        """The engine this session runs has stopped on its own: not the one a task switch stops and
+        replaces (the app polls from its own thread while the switch runs on the session's)."""
+        engine = self._engine
+        if engine is None or engine.alive:
+            return False
+        return not self._switching and engine is self._engine
 
     @property
     def store_path(self) -> Path:
@@ -272,13 +282,17 @@ class TeleopSession:
         if self._source is not None:
             self._source.stop()
             self._source = None
-        if self._engine is not None:
-            self._engine.stop()
-            self._engine = None
-        self.config = replace(self.config, task=task, engine=replace(
-            self.config.engine, receiver=replace(self.config.engine.receiver, host=host, port=port)))
-        self.task = task
-        self._start_engine_on_port(timeout_s)
+        self._switching = True
+        try:
+            if self._engine is not None:
+                self._engine.stop()
+                self._engine = None
+            self.config = replace(self.config, task=task, engine=replace(
+                self.config.engine, receiver=replace(self.config.engine.receiver, host=host, port=port)))
+            self.task = task
+            self._start_engine_on_port(timeout_s)
+        finally:
+            self._switching = False
         if had_source:
             self.start_source()
 

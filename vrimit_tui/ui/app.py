@@ -180,7 +180,7 @@ class VrimitApp(App[None]):
         except VrimitError:
             return  # between engines while the task switches
         self.telemetry = t
-        if not self.session.engine.alive and not self._stopping and not self._engine_lost:
+        if self.session.engine_died and not self._stopping and not self._engine_lost:
             self._engine_lost = True
             self.sub_title = "ENGINE STOPPED"
             self.notify("the engine process stopped; quit (q) and start vrimit again", severity="error",

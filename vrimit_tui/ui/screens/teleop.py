@@ -125,8 +125,10 @@ class TeleopScreen(Screen[None]):
             self._recording.show(t, force=True)
 
     def set_task(self, task: str) -> None:
+        """Show ``task``: its own store, so the last save shown (into the other task's store) goes."""
         self.task_name = task
         self._recording.task_name = task
+        self._recording.last_saved = ""
 
     def set_last_saved(self, text: str) -> None:
         self._recording.last_saved = text
