@@ -19,6 +19,8 @@ from vrimit_tui.cli.main import main
 from vrimit_tui.errors import ConfigError
 from vrimit_tui.store.errors import ForeignDirectoryError, UnknownEpisodeError
 from vrimit_tui.store.export import export_demos
+from vrimit_tui.store.export_lerobot import features
+from vrimit_tui.store.export_robomimic import unscale_actions
 from vrimit_tui.store.store import DemoStore
 
 # What lerobot/datasets/utils.py (lerobot 0.4.4) defines for codebase version v3.0.
@@ -29,6 +31,28 @@ LEROBOT_EPISODE_COLUMNS = {"episode_index", "tasks", "length", "data/chunk_index
                            "meta/episodes/file_index"}
 LEROBOT_STATS = {"min", "max", "mean", "std", "count", "q01", "q10", "q50", "q90", "q99"}
 ORDER = ["ep-00004", "ep-00001", "ep-00003"]  # not store order
+
+
+def lerobot_policy_features(feats: dict) -> dict[str, str]:
+    """LeRobot's ``dataset_to_policy_features`` (lerobot 0.7.1, ``datasets/utils.py``): each feature's type."""
+    kinds = {}
+    for key, ft in feats.items():
+        if ft["dtype"] in ("image", "video"):
+            kinds[key] = "VISUAL"
+        elif key == "observation.environment_state":
+            kinds[key] = "ENV"
+        elif key.startswith("observation"):
+            kinds[key] = "STATE"
+        elif key.startswith("action"):
+            kinds[key] = "ACTION"
+    return kinds
+
+
+def lerobot_policies_accept(feats: dict) -> bool:
+    """ACT's and Diffusion's ``validate_features``: "You must provide at least one image or the environment
+    state among the inputs"."""
+    kinds = set(lerobot_policy_features(feats).values())
+    return "VISUAL" in kinds or "ENV" in kinds
 
 
 @pytest.fixture
@@ -61,17 +85,21 @@ def test_lerobot_export_has_the_v3_layout_in_the_order_given(store_path: Path, t
     assert info["data_path"] == "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
     assert info["video_path"] is None and info["splits"] == {"train": "0:3"}
     feats = info["features"]
-    assert feats["observation.state"] == {"dtype": "float32", "shape": [9], "names": list(STATE_NAMES)}
+    assert feats["observation.state"] == {"dtype": "float32", "shape": [6], "names": list(STATE_NAMES[:6])}
+    assert feats["observation.environment_state"] == {"dtype": "float32", "shape": [3], "names": list(STATE_NAMES[6:])}
+    assert lerobot_policies_accept(feats)
     assert feats["action"] == {"dtype": "float32", "shape": [7], "names": list(ACTION_NAMES)}
     assert {k: feats[k]["dtype"] for k in LEROBOT_DEFAULT_FEATURES} == LEROBOT_DEFAULT_FEATURES
     assert all("/" not in name for name in feats)  # LeRobot refuses feature names with '/'
 
     data = pq.read_table(dest / "data" / "chunk-000" / "file-000.parquet")
     assert set(data.column_names) == set(feats)
-    kind = data.schema.field("observation.state").type  # datasets.Sequence(length=9, Value("float32"))
-    assert pa.types.is_fixed_size_list(kind) and kind.list_size == 9 and kind.value_type == pa.float32()
+    for name, width in (("observation.state", 6), ("observation.environment_state", 3)):
+        kind = data.schema.field(name).type  # datasets.Sequence(length=width, Value("float32"))
+        assert pa.types.is_fixed_size_list(kind) and kind.list_size == width and kind.value_type == pa.float32()
     state = np.array(data.column("observation.state").to_pylist(), dtype=np.float32)
-    np.testing.assert_array_equal(state, np.concatenate([e.state for e in eps]))
+    scene = np.array(data.column("observation.environment_state").to_pylist(), dtype=np.float32)
+    np.testing.assert_array_equal(np.hstack([state, scene]), np.concatenate([e.state for e in eps]))
     np.testing.assert_array_equal(np.array(data.column("action").to_pylist()), np.concatenate([e.action for e in eps]))
     assert data.column("lost").to_pylist() == np.concatenate([e.lost for e in eps]).tolist()
     assert data.column("index").to_pylist() == list(range(sum(lengths)))
@@ -91,27 +119,56 @@ def test_lerobot_export_has_the_v3_layout_in_the_order_given(store_path: Path, t
     assert meta["dataset_to_index"] == np.cumsum(lengths).tolist() and meta["length"] == lengths
     assert meta["vrimit/success"] == [e.success for e in eps] and meta["vrimit/label"] == [e.label for e in eps]
     assert {c.split("/")[-1] for c in meta if c.startswith("stats/action/")} == LEROBOT_STATS
-    np.testing.assert_allclose(meta["stats/observation.state/mean"][1], eps[1].state.mean(axis=0), rtol=1e-6)
+    np.testing.assert_allclose(meta["stats/observation.state/mean"][1], eps[1].state[:, :6].mean(axis=0), rtol=1e-6)
+    np.testing.assert_allclose(meta["stats/observation.environment_state/max"][1], eps[1].state[:, 6:].max(axis=0))
     stats = json.loads((dest / "meta" / "stats.json").read_text())
     assert set(stats["action"]) == LEROBOT_STATS and stats["action"]["count"] == [sum(lengths)]
 
 
+def test_lerobot_features_keep_the_robot_in_the_state_and_the_task_in_the_environment_state() -> None:
+    from vrimit_tui.tasks.registry import TASKS
+
+    for name, task in TASKS.items():
+        feats = features(task.state_names, ACTION_NAMES)
+        names = [*feats["observation.state"]["names"], *feats["observation.environment_state"]["names"]]
+        assert sorted(names) == sorted(task.state_names), name
+        assert feats["observation.state"]["names"][:6] == ["q1", "q2", "q3", "q4", "q5", "q6"], name
+        assert not {"target_x", "cube_x"} & set(feats["observation.state"]["names"]), name
+        assert lerobot_policies_accept(feats), name
+    feats = features(("q1", "q2", "q3", "q4", "q5", "q6", "target_x", "target_y", "target_z", "gripper_open",
+                      "cube_x", "cube_y", "cube_z"), ACTION_NAMES)
+    assert feats["observation.state"]["names"] == ["q1", "q2", "q3", "q4", "q5", "q6", "gripper_open"]
+    assert feats["observation.environment_state"]["names"] == ["target_x", "target_y", "target_z", "cube_x",
+                                                               "cube_y", "cube_z"]
+    # Joints alone: no scene state to give, and LeRobot's policies refuse such a dataset (as they would).
+    assert not lerobot_policies_accept(features(STATE_NAMES[:6], ACTION_NAMES))
+
+
 def test_robomimic_export_has_its_documented_structure(store_path: Path, tmp_path: Path) -> None:
     dest = tmp_path / "demos.hdf5"
-    with DemoStore.open(store_path) as store:
-        export_demos(store, dest, "robomimic", ids=ORDER)
-    eps = episodes(store_path, ORDER)
+    wide = make_episode(6)
+    wide.action[:, :6] *= 2.5  # joint targets beyond ±1 rad, as reach's demos have
+    with DemoStore.open(store_path, writable=True) as store:
+        order = [*ORDER, store.append_episode(wide)]
+        export_demos(store, dest, "robomimic", ids=order)
+    eps = episodes(store_path, order)
     with h5py.File(dest, "r") as f:
         data = f["data"]
         assert data.attrs["total"] == sum(e.n_pairs for e in eps)
         env_args = json.loads(data.attrs["env_args"])
         assert set(env_args) == {"env_name", "type", "env_kwargs"}
-        assert sorted(data.keys()) == ["demo_0", "demo_1", "demo_2"]
+        assert sorted(data.keys()) == ["demo_0", "demo_1", "demo_2", "demo_3"]
+        scale, offset = data.attrs["action_scale"], data.attrs["action_offset"]
+        assert scale.shape == offset.shape == (len(ACTION_NAMES),) and (scale > 0).all()
+        every = []
         for i, e in enumerate(eps):
             demo = data[f"demo_{i}"]
             n = e.n_pairs
-            assert demo.attrs["num_samples"] == n and demo.attrs["vrimit_id"] == ORDER[i]
-            np.testing.assert_array_equal(demo["actions"][:], e.action)
+            assert demo.attrs["num_samples"] == n and demo.attrs["vrimit_id"] == order[i]
+            scaled = demo["actions"][:]
+            assert scaled.min() >= -1.0 and scaled.max() <= 1.0  # robomimic's get_dataset_info bound check
+            np.testing.assert_array_equal(unscale_actions(scaled, scale, offset), e.action)  # bit for bit
+            every.append(scaled)
             np.testing.assert_array_equal(demo["states"][:], e.state)
             np.testing.assert_array_equal(demo["obs/q"][:], e.state[:, :6])
             np.testing.assert_array_equal(demo["obs/target"][:], e.state[:, 6:9])
@@ -119,6 +176,10 @@ def test_robomimic_export_has_its_documented_structure(store_path: Path, tmp_pat
             assert demo["dones"][:].tolist() == [0] * (n - 1) + [1]
             assert demo["rewards"][:].tolist() == [0.0] * (n - 1) + [1.0 if e.success else 0.0]
         masks = {k: sorted(v.decode() for v in f["mask"][k][:]) for k in f["mask"]}
+    # The store's actions run outside [-1, 1] (joint angles in radians); scaled, each column spans at least half.
+    assert np.abs(np.concatenate([e.action for e in eps])).max() > 1.0
+    spread = np.concatenate(every).max(axis=0) - np.concatenate(every).min(axis=0)
+    assert (spread[np.ptp(np.concatenate([e.action for e in eps]), axis=0) > 0] >= 1.0).all()
     want_success = sorted(f"demo_{i}" for i, e in enumerate(eps) if e.success)
     assert masks["success"] == want_success
     assert masks["failure"] == sorted(f"demo_{i}" for i, e in enumerate(eps) if e.success is False)

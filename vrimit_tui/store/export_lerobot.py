@@ -1,8 +1,11 @@
 """Demos as a LeRobot dataset, codebase version v3.0 (the layout ``lerobot.datasets.lerobot_dataset``
 reads from a local root), written with pyarrow alone: LeRobot itself needs another Python and torch.
 
-One frame per state-action pair: ``observation.state`` and ``action`` named by the store's column
-names, ``lost`` and ``next.done`` per frame, ``fps`` the demo rate. Episode-level metadata (vrimit id,
+One frame per state-action pair: ``observation.state`` holds the robot's own state (the joint
+angles, and the gripper opening a task measures), ``observation.environment_state`` the task's
+fields (target, cube, goal: LeRobot's key for low-dimensional scene state, which its policies need
+when there is no image), ``action`` the action; each named by the store's column names, ``lost``
+and ``next.done`` per frame, ``fps`` the demo rate. Episode-level metadata (vrimit id,
 success, label, operator, source, seed) sits in extra ``vrimit/…`` columns of the episodes table.
 """
 
@@ -30,12 +33,27 @@ _SCALARS: Final[dict[str, str]] = {
 }
 
 
+ROBOT_STATE_PREFIX: Final = "gripper"
+"""State fields after the joints that are the robot's own (``gripper_open``): they stay in ``observation.state``."""
+
+
+def split_state(state_names: tuple[str, ...], n_joints: int) -> tuple[list[int], list[int]]:
+    """The state columns of ``observation.state`` (the joints, a measured gripper opening) and those of
+    ``observation.environment_state`` (every other field: target, cube, goal)."""
+    robot = [i for i, name in enumerate(state_names) if i < n_joints or name.startswith(ROBOT_STATE_PREFIX)]
+    return robot, [i for i in range(len(state_names)) if i not in robot]
+
+
 def features(state_names: tuple[str, ...], action_names: tuple[str, ...]) -> dict[str, dict[str, Any]]:
     """LeRobot's feature dictionary (``info.json["features"]``) for a store's schema."""
+    robot, scene = split_state(state_names, len(action_names) - 1)
     out: dict[str, dict[str, Any]] = {
-        "observation.state": {"dtype": "float32", "shape": [len(state_names)], "names": list(state_names)},
-        "action": {"dtype": "float32", "shape": [len(action_names)], "names": list(action_names)},
+        "observation.state": {"dtype": "float32", "shape": [len(robot)], "names": [state_names[i] for i in robot]},
     }
+    if scene:
+        out["observation.environment_state"] = {"dtype": "float32", "shape": [len(scene)],
+                                                "names": [state_names[i] for i in scene]}
+    out["action"] = {"dtype": "float32", "shape": [len(action_names)], "names": list(action_names)}
     out.update({name: {"dtype": dtype, "shape": [1], "names": None} for name, dtype in _SCALARS.items()})
     return out
 
@@ -65,8 +83,13 @@ def _frame_columns(episodes: list[Episode], task_index: dict[str, int]) -> dict[
     ends = np.cumsum(lengths)
     done = np.zeros(int(ends[-1]), dtype=bool)
     done[ends - 1] = True
+    state = np.concatenate([e.state for e in episodes]).astype(np.float32)
+    robot, scene = split_state(episodes[0].state_names, len(episodes[0].action_names) - 1)
+    observations = {"observation.state": state[:, robot]}
+    if scene:
+        observations["observation.environment_state"] = state[:, scene]
     return {
-        "observation.state": np.concatenate([e.state for e in episodes]).astype(np.float32),
+        **observations,
         "action": np.concatenate([e.action for e in episodes]).astype(np.float32),
         "lost": np.concatenate([e.lost for e in episodes]).astype(bool),
         "next.done": done,

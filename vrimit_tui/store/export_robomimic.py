@@ -1,7 +1,8 @@
 """Demos as a robomimic hdf5 file (its documented dataset structure), written with h5py.
 
-``data`` carries ``total`` (state-action pairs) and ``env_args``; ``data/demo_i`` (in export order)
-carries ``num_samples``, ``actions``, ``states``, ``rewards`` (1 on the last step of a successful
+``data`` carries ``total`` (state-action pairs), ``env_args`` and the action scaling; ``data/demo_i``
+(in export order) carries ``num_samples``, ``actions`` (scaled into [-1, 1]: robomimic 0.3.0 has no
+action normalisation and its policies squash their output with tanh), ``states``, ``rewards`` (1 on the last step of a successful
 demo), ``dones`` (1 on the last step), ``obs/*`` and ``next_obs/*``; ``mask/*`` lists demos by
 success, failure and label, as robomimic's filter keys.
 """
@@ -48,6 +49,31 @@ def mask_keys(episodes: list[Episode]) -> dict[str, list[str]]:
     return masks
 
 
+def action_scaling(actions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-column ``(scale, offset)`` (float64) that map float32 ``actions`` into [-1, 1]: ``(a - offset) / scale``.
+
+    ``offset`` is each column's centre rounded to float32 and ``scale`` the power of two at or above
+    its largest distance from it, so every step is exact in float64 and ``scaled * scale + offset``
+    gives back the actions bit for bit. A column where that fails (values far smaller than its
+    centre) takes offset 0, which always is exact.
+    """
+    a = actions.astype(np.float64)
+    offset = ((a.min(axis=0) + a.max(axis=0)) / 2).astype(np.float32).astype(np.float64)
+    for _ in range(2):
+        reach = np.abs(a - offset).max(axis=0)
+        scale = np.exp2(np.ceil(np.log2(np.where(reach > 0, reach, 1.0))))
+        inexact = ((a - offset) / scale * scale + offset != a).any(axis=0)
+        if not inexact.any():
+            break
+        offset = np.where(inexact, 0.0, offset)
+    return scale, offset
+
+
+def unscale_actions(scaled: np.ndarray, scale: np.ndarray, offset: np.ndarray) -> np.ndarray:
+    """The store's float32 actions from a file's scaled ones and its ``action_scale``/``action_offset``."""
+    return (np.asarray(scaled, np.float64) * scale + offset).astype(np.float32)
+
+
 def write_robomimic(episodes: list[Episode], path: Path) -> None:
     """Write ``episodes`` (one schema) as a robomimic hdf5 file at the new file ``path``."""
     import h5py
@@ -63,6 +89,9 @@ def write_robomimic(episodes: list[Episode], path: Path) -> None:
         data.attrs["env_args"] = json.dumps(env_args)
         data.attrs["state_names"] = json.dumps(list(first.state_names))
         data.attrs["action_names"] = json.dumps(list(first.action_names))
+        scale, offset = action_scaling(np.concatenate([e.action for e in episodes]))
+        data.attrs["action_scale"] = scale
+        data.attrs["action_offset"] = offset
         for i, e in enumerate(episodes):
             demo = data.create_group(f"demo_{i}")
             n = e.n_pairs
@@ -74,7 +103,7 @@ def write_robomimic(episodes: list[Episode], path: Path) -> None:
             state = e.state.astype(np.float32)
             next_state = np.concatenate([state[1:], state[-1:]])  # the last pair's next state was not recorded
             demo.create_dataset("states", data=state)
-            demo.create_dataset("actions", data=e.action.astype(np.float32))
+            demo.create_dataset("actions", data=(e.action.astype(np.float64) - offset) / scale)
             rewards = np.zeros(n, dtype=np.float32)
             rewards[-1] = 1.0 if e.success else 0.0
             dones = np.zeros(n, dtype=np.int64)
