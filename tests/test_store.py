@@ -240,15 +240,23 @@ def test_missing_foreign_and_corrupt_directories_are_refused_and_never_touched(t
         DemoStore.open(path)
     attrs["vrimit_store"]["version"] = 1
     marker.write_text(json.dumps(attrs))
-    # Rows removed behind the store's back: the writer refuses and changes nothing.
+    # Rows removed behind the store's back: the writer refuses and changes nothing. (A shape short of the last
+    # episode's rows alone, with those rows there as saved, is a save stopped before its publish: see test_store_kill.)
     zarray = path / "traj" / "q_rad" / ".zarray"
     meta = json.loads(zarray.read_text())
-    meta["shape"][0] -= 5
-    zarray.write_text(json.dumps(meta))
-    before = _tree_digest(path)
-    with pytest.raises(StoreCorruptError, match="traj/q_rad holds"):
-        DemoStore.open(path, writable=True)
-    assert _tree_digest(path) == before
+    for cut, remove_chunk in ((5, True), (300, False)):  # rows of the last episode gone; rows of the first one
+        shorter = dict(meta, shape=[meta["shape"][0] - cut, *meta["shape"][1:]])
+        zarray.write_text(json.dumps(shorter))
+        chunk = path / "traj" / "q_rad" / "0.0"
+        if remove_chunk:
+            saved = chunk.read_bytes()
+            chunk.unlink()
+        before = _tree_digest(path)
+        with pytest.raises(StoreCorruptError, match="traj/q_rad holds"):
+            DemoStore.open(path, writable=True)
+        assert _tree_digest(path) == before
+        if remove_chunk:
+            chunk.write_bytes(saved)
 
 
 def test_one_writer_at_a_time_and_readers_need_no_lock(tmp_path: Path) -> None:

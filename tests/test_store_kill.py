@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 import zarr
 from store_helpers.episodes import make_episode, same_data
+from store_helpers.replay_buffer import open_replay_buffer
 
 from vrimit_tui.errors import StoreError
 from vrimit_tui.store.episode import Episode
@@ -80,10 +81,11 @@ def test_kill_at_every_step_of_a_save_and_of_a_compact(tmp_path: Path) -> None:
         for seed in (1, 2, 3):
             store.append_episode(make_episode(seed))
         store.discard("ep-00002")
-    points = {p: p for p in ("after-rows", "after-pending", "after-commit", "compact-before-swap",
+    points = {p: p for p in ("after-rows", "after-pending", "after-commit", "mid-publish", "compact-before-swap",
                              "compact-after-swap", "compact-fallback-between", "compact-fallback-ok")}
     points["after-pending-2"] = "after-pending"
     points["first-save-after-rows"] = "after-rows"
+    points["first-save-mid-publish"] = "mid-publish"
     empty = tmp_path / "empty.zarr"
     DemoStore.create(empty).close()
     runs = {}
@@ -101,20 +103,28 @@ def test_kill_at_every_step_of_a_save_and_of_a_compact(tmp_path: Path) -> None:
     def reopen(point: str, **kwargs: object) -> DemoStore:
         return DemoStore.open(runs[point][0], writable=True, **kwargs)
 
-    # Killed after the rows were written, before they were marked complete: the save is dropped.
+    # Diffusion Policy's ReplayBuffer opens the store as the kill left it, before any vrimit writer repaired
+    # it, at every point but one: inside the renames that publish the new shapes (docs/store.md).
+    dp_lengths = {"after-rows": 36, "after-pending": 36, "after-pending-2": 36, "after-commit": 36,
+                  "first-save-after-rows": None}
+    for point, length in dp_lengths.items():
+        assert set(open_replay_buffer(runs[point][0]).values()) <= {length}, point
+    for point in ("mid-publish", "first-save-mid-publish"):
+        with pytest.raises((AssertionError, IndexError)):
+            open_replay_buffer(runs[point][0])
+
+    # Killed after the rows were written beyond the arrays' shapes, before they were marked complete: no reader
+    # ever saw them, and the next save writes over them.
     with DemoStore.open(runs["after-rows"][0]) as reader:
         assert [i.seed for i in reader.episodes(status=None)] == [1, 2, 3], "readers see committed episodes only"
     with reopen("after-rows") as store:
-        (notice,) = [n for n in store.notices if "removed an incomplete save (12 pairs)" in n]
+        assert store.notices == []
         assert check_intact(store) == ["ep-00001", "ep-00002", "ep-00003"]
         assert store.append_episode(make_episode(9)) == "ep-00004"
-    # ... but what it cut is copied first, into a dated folder beside the store that the notice names.
-    kept = kept_rows(runs["after-rows"][0], notice, make_episode(4))
-    assert kept["rows"]["data/state"] == [36, 48] and kept["unfinished_save"] is None
+        assert check_intact(store)[-1] == "ep-00004"
     with reopen("first-save-after-rows") as store:
-        (notice,) = [n for n in store.notices if "interrupted first save" in n]
         assert check_intact(store) == [] and store.append_episode(make_episode(9)) == "ep-00001"
-    assert kept_rows(runs["first-save-after-rows"][0], notice, make_episode(1))["rows"]["traj/q_rad"] == [0, 260]
+        assert check_intact(store) == ["ep-00001"]
 
     # Killed with the rows complete but not committed: offered for recovery, or discarded.
     with DemoStore.open(runs["after-pending"][0]) as reader:
@@ -133,10 +143,16 @@ def test_kill_at_every_step_of_a_save_and_of_a_compact(tmp_path: Path) -> None:
     assert kept_rows(runs["after-pending-2"][0], notice, make_episode(4))["unfinished_save"]["record"]["id"] == \
         "ep-00004"
 
-    # Killed after the commit, before the episode_ends mirrors: the episode is saved, mirrors rebuilt.
-    with reopen("after-commit") as store:
-        assert any("rebuilt the episode_ends" in n for n in store.notices)
-        assert check_intact(store) == ["ep-00001", "ep-00002", "ep-00003", "ep-00004"]
+    # Killed after the commit, before its shapes were published: the episode is saved; the next writer, having
+    # checked its rows against the commit's checksums, publishes the shapes and the episode_ends.
+    for point in ("after-commit", "mid-publish"):
+        with reopen(point) as store:
+            assert any("before publishing its arrays' new lengths" in n for n in store.notices), point
+            assert check_intact(store) == ["ep-00001", "ep-00002", "ep-00003", "ep-00004"]
+        assert set(open_replay_buffer(runs[point][0]).values()) == {48}
+    with reopen("first-save-mid-publish") as store:
+        assert check_intact(store) == ["ep-00001"]
+    assert set(open_replay_buffer(runs["first-save-mid-publish"][0]).values()) == {12}
 
     # Compaction killed before the swap: the old store is untouched, the half copy removed.
     with reopen("compact-before-swap") as store:

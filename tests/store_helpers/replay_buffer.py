@@ -47,3 +47,29 @@ def read_episode(path: Path, index: int) -> dict[str, np.ndarray]:
     ends = root["meta"]["episode_ends"][:]
     start = int(ends[index - 1]) if index > 0 else 0
     return {key: arr[start:int(ends[index])] for key, arr in root["data"].arrays()}
+
+
+def open_replay_buffer(path: Path) -> dict[str, int]:
+    """Open ``path`` as ``ReplayBuffer.create_from_path(path, mode='r')`` does, its ``__init__`` assertions
+    included: every ``data/`` array as long as ``meta/episode_ends[-1]``. Returns each array's length."""
+    root = zarr.open_group(str(path), mode="r")
+    assert "data" in root
+    assert "meta" in root
+    assert "episode_ends" in root["meta"]
+    lengths = {}
+    for key, value in root["data"].arrays():
+        ends = root["meta"]["episode_ends"]
+        assert value.shape[0] == ends[-1], f"data/{key} has {value.shape[0]} rows, episode_ends[-1] is {ends[-1]}"
+        lengths[key] = value.shape[0]
+    return lengths
+
+
+def copy_from_path(path: Path) -> dict[str, dict[str, np.ndarray]]:
+    """``ReplayBuffer.copy_from_path(path)`` into memory: every ``meta/`` and ``data/`` array read whole, then the
+    ``__init__`` assertions on the copy."""
+    root = zarr.open_group(str(path), mode="r")
+    copy = {"meta": {k: v[:] for k, v in root["meta"].arrays()}, "data": {k: v[:] for k, v in root["data"].arrays()}}
+    for key, value in copy["data"].items():
+        assert value.shape[0] == copy["meta"]["episode_ends"][-1], \
+            f"data/{key} has {value.shape[0]} rows, episode_ends[-1] is {copy['meta']['episode_ends'][-1]}"
+    return copy

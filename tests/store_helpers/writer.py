@@ -2,7 +2,8 @@
 
 Mode ``hold STORE SECONDS`` holds the writer lock that long (as an engine's save does, only longer).
 Modes ``save-loop`` and ``compact-loop`` write until killed and print one line per committed
-step (flushed), so the parent knows what must survive. ``crash-POINT`` opens a prepared store
+step (flushed), so the parent knows what must survive; ``save-loop`` also prints ``saving`` as it
+starts each save, so the parent can kill it inside one. ``crash-POINT`` opens a prepared store
 and SIGKILLs itself at one exact point of a save or a compact, by wrapping the store function
 that runs next.
 """
@@ -39,7 +40,9 @@ def save_loop(store: DemoStore) -> None:
     seed = next_seed(store)
     say("ready")
     while True:
-        episode_id = store.append_episode(make_episode(seed))
+        episode = make_episode(seed)
+        say(f"saving {seed}")
+        episode_id = store.append_episode(episode)
         say(f"saved {episode_id} {seed}")
         seed += 1
 
@@ -64,7 +67,19 @@ def arm(point: str) -> None:
     elif point == "after-pending":
         store_mod.DemoStore._write_commit = lambda self, *a, **k: die()  # type: ignore[method-assign]
     elif point == "after-commit":
-        store_mod.DemoStore._sync_mirrors = lambda self, *a, **k: die()  # type: ignore[method-assign]
+        store_mod.DemoStore._publish = lambda self, *a, **k: die()  # type: ignore[method-assign]
+    elif point == "mid-publish":
+        real_replace = os.replace
+        done = []
+
+        def replace(src: object, dst: object) -> None:
+            if str(dst).endswith(".zarray"):
+                done.append(dst)
+                if len(done) == 3:  # data/state and data/action have their new shapes, data/t_s not yet
+                    die()
+            real_replace(src, dst)  # type: ignore[arg-type]
+
+        os.replace = replace  # type: ignore[assignment]
     elif point == "compact-before-swap":
         fsio.exchange_dirs = lambda a, b: die()  # type: ignore[assignment]
     elif point == "compact-after-swap":

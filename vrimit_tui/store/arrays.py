@@ -10,6 +10,7 @@ import asyncio
 import contextlib
 import functools
 import os
+import time
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -74,6 +75,16 @@ def init_layout(path: Path, *, generation: int, commit: dict[str, Any], created:
         fsio.fsync_tree(path)
 
 
+def _array_args(spec: ArraySpec, schema: Schema, options: StoreOptions) -> dict[str, Any]:
+    """What ``zarr.create_array`` is given for the empty episode array ``spec`` under ``schema``."""
+    names = {"state": list(schema.state_names), "action": list(schema.action_names)}
+    cols = column_count(spec, schema)
+    rows = options.chunk_rows(spec.space)
+    return {"name": spec.key, "shape": (0,) if cols is None else (0, cols),
+            "chunks": (rows,) if cols is None else (rows, cols), "dtype": spec.dtype, "compressors": _compressor(),
+            "zarr_format": 2, "attributes": {"names": names[spec.cols]} if spec.cols in names else {}}
+
+
 def create_episode_arrays(path: Path, schema: Schema, options: StoreOptions, keys: Sequence[str] | None = None) -> None:
     """Create (or replace) the empty episode arrays (only ``keys`` when given), their widths and column
     names taken from ``schema``."""
@@ -81,18 +92,29 @@ def create_episode_arrays(path: Path, schema: Schema, options: StoreOptions, key
     from zarr.storage import LocalStore
 
     zstore = LocalStore(path)
-    names = {"state": list(schema.state_names), "action": list(schema.action_names)}
     for spec in ARRAYS:
-        if keys is not None and spec.key not in keys:
-            continue
-        cols = column_count(spec, schema)
-        rows = options.chunk_rows(spec.space)
-        attributes = {"names": names[spec.cols]} if spec.cols in names else {}
-        zarr.create_array(
-            zstore, name=spec.key, shape=(0,) if cols is None else (0, cols),
-            chunks=(rows,) if cols is None else (rows, cols), dtype=spec.dtype, compressors=_compressor(),
-            zarr_format=2, attributes=attributes, overwrite=True,
-        )
+        if keys is None or spec.key in keys:
+            zarr.create_array(zstore, overwrite=True, **_array_args(spec, schema, options))
+
+
+def planned_episode_arrays(path: Path, schema: Schema, options: StoreOptions,
+                           keys: Sequence[str] | None = None) -> dict[str, AsyncArray]:
+    """The empty episode arrays ``create_episode_arrays`` makes, but with nothing written: rows written
+    through them land in chunk files no reader sees, since an array exists for zarr only once its
+    ``.zarray`` does, which ``publish_shapes`` writes."""
+    import zarr
+    from zarr.core.array import AsyncArray
+    from zarr.storage import MemoryStore, StorePath
+
+    zstore = _array_store_class()(path)
+    memory = MemoryStore()
+    out = {}
+    for spec in ARRAYS:
+        if keys is None or spec.key in keys:
+            metadata = zarr.create_array(memory, **_array_args(spec, schema, options)).metadata
+            out[spec.key] = AsyncArray(metadata=metadata, store_path=StorePath(zstore, spec.key),
+                                       config={"write_empty_chunks": True})
+    return out
 
 
 @functools.cache
@@ -148,6 +170,60 @@ async def append_rows(arrays: dict[str, AsyncArray], writes: Sequence[tuple[str,
         await arr.setitem(slice(start, start + len(rows)), rows)
 
     await asyncio.gather(*(one(*w) for w in writes))
+
+
+def grown(arr: AsyncArray, rows: int) -> AsyncArray:
+    """``arr`` as if it had ``rows`` rows, its stored metadata untouched: what is written through it
+    beyond the stored shape stays unseen by every reader until ``publish_shapes``."""
+    return type(arr)(metadata=arr.metadata.update_shape((rows, *arr.shape[1:])), store_path=arr.store_path,
+                     config=arr.config)
+
+
+async def write_beyond(arrays: dict[str, AsyncArray], writes: Sequence[tuple[str, int, np.ndarray]]
+                       ) -> dict[str, AsyncArray]:
+    """Write each ``(key, start, rows)`` through ``arrays[key]`` grown to ``start + len(rows)`` rows, the arrays
+    concurrently; returns the grown arrays, for ``publish_shapes``."""
+
+    async def one(key: str, start: int, rows: np.ndarray) -> AsyncArray:
+        view = grown(arrays[key], start + len(rows))
+        await view.setitem(slice(start, start + len(rows)), rows)
+        return view
+
+    views = await asyncio.gather(*(one(*w) for w in writes))
+    return {w[0]: v for w, v in zip(writes, views, strict=True)}
+
+
+def publish_shapes(views: Sequence[AsyncArray]) -> float:
+    """Write the metadata of each of ``views`` (its new shape; a new array's attributes too), in that order.
+
+    Every file is written to a temporary name first; then they are renamed into place back to back,
+    so a reader (or a kill) finds some shapes new and some old only within those renames. Returns
+    the seconds between the first and the last rename.
+    """
+    from zarr.core.buffer import default_buffer_prototype
+
+    attrs, shapes = [], []
+    try:
+        for view in views:
+            folder = Path(view.store_path.store.root) / view.store_path.path
+            files = view.metadata.to_buffer_dict(default_buffer_prototype())
+            for name, out in ((".zattrs", attrs), (".zarray", shapes)):
+                data = files[name].to_bytes()
+                target = folder / name
+                with contextlib.suppress(OSError):
+                    if name == ".zattrs" and target.read_bytes() == data:
+                        continue
+                tmp = folder / f"{name}.{os.getpid()}{fsio.TMP_SUFFIX}"
+                tmp.write_bytes(data)
+                out.append((tmp, target))
+        t0 = time.perf_counter()
+        for tmp, target in (*attrs, *shapes):
+            os.replace(tmp, target)
+        return time.perf_counter() - t0
+    finally:
+        for tmp, _target in (*attrs, *shapes):
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
 
 
 class RowsUnreadable(Exception):
@@ -264,25 +340,15 @@ def assemble_episode(info: EpisodeInfo, rec: dict[str, Any], schema: Schema, pat
     )
 
 
-def flush_rows(path: Path, options: StoreOptions, writes: list[tuple[str, int, np.ndarray]]) -> None:
-    """Flush the files a save wrote: one syncfs where Linux has it, else fsync each file."""
+def flush_rows(path: Path, arrays: dict[str, AsyncArray], writes: list[tuple[str, int, np.ndarray]]) -> None:
+    """Flush the chunk files a save wrote: one syncfs where Linux has it, else fsync each file."""
     if fsio.sync_filesystem(path):
         return
     for key, start, rows in writes:
-        _fsync_rows(path, options, key, start, start + len(rows))
-
-
-def _fsync_rows(path: Path, options: StoreOptions, key: str, start: int, end: int) -> None:
-    spec = next(s for s in ARRAYS if s.key == key)
-    c = options.chunk_rows(spec.space)
-    suffix = "" if spec.cols is None else ".0"
-    folder = path / key
-    for i in range(start // c, (end - 1) // c + 1):
-        # zarr skips chunks that are all fill value, so a chunk file may rightly be absent.
-        with contextlib.suppress(FileNotFoundError):
-            fsio.fsync_path(folder / f"{i}{suffix}")
-    fsio.fsync_path(folder / ".zarray")
-    fsio.fsync_path(folder)
+        for _row, _name, file in chunk_files(arrays[key], start, start + len(rows)):
+            with contextlib.suppress(FileNotFoundError):
+                fsio.fsync_path(file)
+        fsio.fsync_path(path / key)
 
 
 def remove_temp_files(path: Path) -> int:
@@ -290,7 +356,9 @@ def remove_temp_files(path: Path) -> int:
     count = 0
     dirs = [path] + [path / g for g in GROUPS]
     dirs += [path / k for k, _s in MIRRORS] + [path / s.key for s in ARRAYS]
-    for d in dirs:
+    with contextlib.suppress(OSError):
+        dirs += [d for d in (path / "data").iterdir() if d.is_dir()]  # other tools' arrays too
+    for d in dict.fromkeys(dirs):
         try:
             entries = list(os.scandir(d))
         except (FileNotFoundError, NotADirectoryError):

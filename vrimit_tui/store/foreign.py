@@ -12,6 +12,7 @@ raw stream, ``t_s`` and ``lost`` filled in (demo-rate times, never lost) where t
 from __future__ import annotations
 
 import itertools
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -81,7 +82,8 @@ def pending_hint(path: Path, committed: int) -> int:
     return max(0, count - committed) if type(count) is int else 0
 
 
-def _other_arrays(path: Path) -> tuple[str, ...]:
+def other_arrays(path: Path) -> tuple[str, ...]:
+    """The ``data/`` arrays of the store at ``path`` that vrimit does not own (another tool's keys)."""
     try:
         names = sorted(d.name for d in (path / "data").iterdir() if (d / ".zarray").is_file())
     except OSError:
@@ -97,7 +99,7 @@ def find_foreign(path: Path, arrays: dict[str, AsyncArray], committed_ends: list
     if mirror is None or mirror.shape[0] <= n:
         return None
     start = committed_ends[-1] if committed_ends else 0
-    others = _other_arrays(path)
+    others = other_arrays(path)
     try:
         listed = [int(e) for e in zsync(read_rows(arrays, [("meta/episode_ends", 0, mirror.shape[0])]))[0]]
     except RowsUnreadable as exc:
@@ -114,6 +116,28 @@ def find_foreign(path: Path, arrays: dict[str, AsyncArray], committed_ends: list
         if reason is None and have < ends[-1]:
             reason = f"{key} holds {have} rows, short of the {ends[-1]} they end at"
     return ForeignEpisodes(start, ends, reason, others)
+
+
+def fill_value(arr: AsyncArray) -> object:
+    """What vrimit writes into the rows it adds to an array it does not own: the array's zarr fill value
+    (what zarr reads for rows never written), 0 where it has none."""
+    value = getattr(arr.metadata, "fill_value", None)
+    return 0 if value is None else value
+
+
+def fill_writes(arrays: dict[str, AsyncArray], keys: Iterable[str], end: int) -> list[tuple[str, int, np.ndarray]]:
+    """The rows that bring each array ``keys`` (another tool's, in ``data/``) up to ``end`` rows: its fill value.
+
+    Diffusion Policy's ReplayBuffer asserts that every ``data/`` array is as long as the episodes; an
+    array vrimit did not extend would make it refuse the store after the next save."""
+    writes = []
+    for key in keys:
+        arr = arrays[key]
+        have = int(arr.shape[0])
+        if have < end:
+            dtype = np.dtype(arr.dtype)
+            writes.append((key, have, np.full((end - have, *arr.shape[1:]), fill_value(arr), dtype=dtype)))
+    return writes
 
 
 def _check_layout(path: Path, arrays: dict[str, AsyncArray], schema: Schema) -> None:
@@ -174,7 +198,7 @@ def adoption_details(found: ForeignEpisodes, ids: list[str], filled: list[str]) 
         text += (f"; wrote {' and '.join(filled)} (demo-rate times, never lost) where the other tool wrote none "
                  "or no times that advance")
     if found.other_arrays:
-        text += (f"; left {', '.join(found.other_arrays)} as it is (not a vrimit array: vrimit will not extend it, "
-                 "so a ReplayBuffer reader will find it shorter after the next save)")
+        text += (f"; {', '.join(found.other_arrays)} kept as the other tool wrote it (not a vrimit array: every "
+                 "later save extends it with its fill value, so a ReplayBuffer reader finds it as long as the others)")
     return text
 

@@ -37,11 +37,15 @@ from vrimit_tui.store.arrays import (
     create_episode_arrays,
     episode_blocks,
     flush_rows,
+    grown,
     init_layout,
     open_arrays,
+    planned_episode_arrays,
+    publish_shapes,
     read_rows,
     remove_temp_files,
     resize,
+    write_beyond,
     zsync,
 )
 from vrimit_tui.store.commit import (
@@ -75,7 +79,15 @@ from vrimit_tui.store.errors import (
     UnfinishedSaveError,
     UnknownEpisodeError,
 )
-from vrimit_tui.store.foreign import ForeignEpisodes, adoption_details, find_foreign, pending_hint, read_foreign
+from vrimit_tui.store.foreign import (
+    ForeignEpisodes,
+    adoption_details,
+    fill_writes,
+    find_foreign,
+    other_arrays,
+    pending_hint,
+    read_foreign,
+)
 from vrimit_tui.store.integrity import (
     CRC_KEY,
     DamagedEpisode,
@@ -84,8 +96,10 @@ from vrimit_tui.store.integrity import (
     episode_crc32,
     inspect_episode,
     mismatched,
+    record_crc32,
+    rows_crc32,
 )
-from vrimit_tui.store.layout import ARRAYS, COMMIT_KEY, MIRRORS, PENDING_KEY, WRITER_KEY
+from vrimit_tui.store.layout import ARRAYS, COMMIT_KEY, GROUPS, MIRRORS, PENDING_KEY, WRITER_KEY
 from vrimit_tui.store.options import StoreOptions
 from vrimit_tui.store.quality import compute_quality
 from vrimit_tui.store.salvage import keep_cut_rows
@@ -131,6 +145,12 @@ _METADATA_RESERVE_BYTES = 256 * 1024
 """Room a save keeps for the metadata files it replaces (each array's, the marker, the commit) [bytes]."""
 
 
+def _publish_order(key: str) -> tuple[int, bool, str]:
+    """Diffusion Policy's arrays first (``data/*``, then ``meta/episode_ends``), each group's ends after its rows."""
+    group = key.split("/", 1)[0]
+    return GROUPS.index(group) if group in GROUPS else len(GROUPS), key.endswith("/episode_ends"), key
+
+
 def _mib(n: int) -> str:
     return f"{n / 2**20:.2f} MiB"
 
@@ -172,6 +192,9 @@ class DemoStore:
         self._arrays_key: tuple[int, int] | None = None
         self._encoded: list[str] | None = None
         self._holder: fsio.Holder | None = None
+        self._unfinished_rows: dict[str, AsyncArray] = {}
+        self.last_publish_s: float | None = None
+        """Seconds between the first and the last rename of the shape files the last save published."""
 
     # -- opening -------------------------------------------------------------------------------
     @classmethod
@@ -424,6 +447,8 @@ class DemoStore:
         if self._arrays is None or (not self.writable and self._arrays_key != key):
             keys = [k for k, _s in MIRRORS]
             keys += [spec.key for spec in ARRAYS if (self.path / spec.key / ".zarray").exists()]
+            if self.writable:
+                keys += list(other_arrays(self.path))
             self._arrays = zsync(open_arrays(self.path, keys, read_only=not self.writable))
             self._arrays_key = key
         return self._arrays
@@ -472,14 +497,13 @@ class DemoStore:
         committed = self._ends()
         arrays = self._zarrays()
         rows = {k: a.shape[0] for k, a in arrays.items()}
-        if self._infos:
-            for spec in ARRAYS:
-                need = committed[SPACE_INDEX[spec.space]]
-                if rows.get(spec.key, 0) < need:
-                    raise StoreCorruptError(
-                        f"{self.path}: {spec.key} holds {rows.get(spec.key, 0)} rows but the saved episodes need "
-                        f"{need}; data was removed outside vrimit. The store was not modified"
-                    )
+        short = {s.key: committed[SPACE_INDEX[s.space]] for s in ARRAYS
+                 if self._infos and rows.get(s.key, 0) < committed[SPACE_INDEX[s.space]]}
+        if short:
+            self._publish_lagging(arrays, short)
+            self._arrays = None
+            arrays = self._zarrays()
+            rows = {k: a.shape[0] for k, a in arrays.items()}
         self.foreign = find_foreign(self.path, arrays, [i.spans.data[1] for i in self._infos])
         if self.foreign is not None:
             if foreign == "refuse" or self.foreign.unadoptable is not None:
@@ -508,9 +532,7 @@ class DemoStore:
         arrays = self._zarrays()
         rows = {k: a.shape[0] for k, a in arrays.items()}
         if self.unfinished is not None:
-            target = tuple(int(e) for e in self._pending["record"]["ends"])  # type: ignore[index]
-            complete = all(rows.get(s.key, 0) == target[SPACE_INDEX[s.space]] for s in ARRAYS)
-            if not complete:
+            if not self._unfinished_complete(arrays):
                 self.unfinished = None
             elif unfinished == "recover":
                 self.recover_unfinished()
@@ -534,7 +556,79 @@ class DemoStore:
             self.notices.append(f"{self.path}: removed an incomplete save ({pairs} pairs) left by an interrupted "
                                 f"writer; every saved episode is intact, and the rows cut are kept in {where}")
         if self.foreign is None:
+            self._extend_other_arrays(arrays)
             self._sync_mirrors(check=True)
+
+    def _grown_rows(self, arrays: dict[str, AsyncArray], ends: dict[str, int]) -> dict[str, AsyncArray]:
+        """Each array ``key`` grown to ``ends[key]`` rows without writing anything (see ``arrays.grown``); an
+        array whose ``.zarray`` was never written (a first save) as ``planned_episode_arrays`` makes it."""
+        missing = [k for k in ends if k not in arrays]
+        schema = self.schema
+        if missing and schema is None:
+            raise StoreCorruptError(f"{self.path}: {missing[0]} is missing and the commit has no schema; the store is "
+                                    "damaged. The store was not modified")
+        base = {**(planned_episode_arrays(self.path, schema, self.options, keys=missing) if missing else {}),
+                **{k: arrays[k] for k in ends if k in arrays}}
+        return {k: grown(base[k], n) for k, n in ends.items()}
+
+    def _rows_match(self, views: dict[str, AsyncArray],
+                    checks: list[tuple[str, int, int, dict[str, Any], int]]) -> bool:
+        """Whether each ``(key, a, b, record, raw_bytes_start)``'s rows ``[a, b)`` read through ``views`` have the
+        record's checksum (a record without checksums never matches)."""
+        try:
+            got = zsync(read_rows(views, [(k, a, b) for k, a, b, _r, _s in checks]))
+        except RowsUnreadable:
+            return False
+        return all(record_crc32(rec).get(k) == rows_crc32(k, rows, start)
+                   for (k, _a, _b, rec, start), rows in zip(checks, got, strict=True))
+
+    def _publish_lagging(self, arrays: dict[str, AsyncArray], short: dict[str, int]) -> None:
+        """Publish the shapes a writer killed between its commit and its ``_publish`` left short: only the last
+        saved episode's rows may lag, and they must read back with its checksums; else StoreCorruptError, and
+        nothing is changed."""
+        last = self._infos[-1]
+        rec = self._commit["episodes"][last.index]
+        checks = []
+        for spec in ARRAYS:
+            if spec.key in short:
+                a, b = getattr(last.spans, spec.space)
+                have = arrays[spec.key].shape[0] if spec.key in arrays else 0
+                checks.append((spec.key, a, b, rec, last.spans.raw_bytes[0]) if have >= a else None)
+        views = self._grown_rows(arrays, short)
+        if None in checks or not self._rows_match(views, [c for c in checks if c is not None and c[2] > c[1]]):
+            key = next(iter(short))
+            have = arrays[key].shape[0] if key in arrays else 0
+            raise StoreCorruptError(f"{self.path}: {key} holds {have} rows but the saved episodes need {short[key]}; "
+                                    "data was removed outside vrimit. The store was not modified")
+        self.last_publish_s = publish_shapes([views[k] for k in sorted(views, key=_publish_order)])
+        self.notices.append(f"{self.path}: a writer was stopped after committing {last.id} and before publishing its "
+                            f"arrays' new lengths; published them ({', '.join(sorted(short))})")
+
+    def _unfinished_complete(self, arrays: dict[str, AsyncArray]) -> bool:
+        """Whether every row of the unfinished save reads back with its record's checksums (its rows lie beyond
+        the arrays' shapes; a writer before this layout grew the shapes first). Keeps the grown arrays."""
+        rec = self._pending["record"]  # type: ignore[index]
+        starts = [int(e) for e in self._pending["starts"]]  # type: ignore[index]
+        target = [int(e) for e in rec["ends"]]
+        spans = {s.key: (starts[SPACE_INDEX[s.space]], target[SPACE_INDEX[s.space]]) for s in ARRAYS}
+        try:
+            views = self._grown_rows(arrays, {k: b for k, (_a, b) in spans.items()})
+        except StoreError:
+            return False
+        checks = [(k, a, b, rec, starts[3]) for k, (a, b) in spans.items() if b > a]
+        self._unfinished_rows = views
+        return self._rows_match(views, checks)
+
+    def _extend_other_arrays(self, arrays: dict[str, AsyncArray]) -> None:
+        """Bring other tools' ``data/`` arrays left shorter than the saved episodes up to their length with
+        their fill value (a vrimit before this one never extended them)."""
+        writes = fill_writes(arrays, other_arrays(self.path), self._ends()[0])
+        if writes:
+            zsync(append_rows(arrays, writes))
+            grown_by = ", ".join(f"{k} by {len(r)} rows" for k, _a, r in writes)
+            self.notices.append(f"{self.path}: extended {grown_by} to the saved episodes' length with their fill "
+                                "value (not vrimit's arrays; Diffusion Policy's ReplayBuffer refuses arrays of unequal "
+                                "length)")
 
     def _cut(self, arrays: dict[str, AsyncArray], tail: dict[str, int], rows: dict[str, int], reason: str) -> Path:
         """Cut each array ``key`` back to ``tail[key]`` rows, once the rows cut are copied into
@@ -591,6 +685,9 @@ class DemoStore:
         self._write_commit(self._next_commit(episodes, next_serial=serial))
         self.notices.append(f"{self.path}: recovered {self.unfinished.describe()} from an interrupted save")
         self.unfinished = None
+        views = self._unfinished_rows
+        self.last_publish_s = publish_shapes([views[k] for k in sorted(views, key=_publish_order)])
+        self._arrays = None
         self._sync_mirrors()
         return str(record["id"])
 
@@ -600,8 +697,18 @@ class DemoStore:
         if self.unfinished is None:
             raise StoreError(f"{self.path} has no unfinished save to discard")
         description = self.unfinished.describe()
+        starts = [int(e) for e in self._pending["starts"]]  # type: ignore[index]
+        views = self._unfinished_rows
+        cuts = {s.key: (starts[SPACE_INDEX[s.space]], int(views[s.key].shape[0])) for s in ARRAYS
+                if views[s.key].shape[0] > starts[SPACE_INDEX[s.space]]}
+        where = None
+        if cuts:
+            details = {"committed_ends": list(self._ends()), "commit_seq": int(self._commit["seq"]),
+                       "unfinished_save": self._pending}
+            where = keep_cut_rows(self.path, views, cuts, reason="an unfinished save was discarded", details=details,
+                                  durable=self.options.durable)
         self.unfinished = None
-        where = self._truncate_to_commit(keep_copy=True)
+        self._truncate_to_commit(keep_copy=False)  # a tail a writer before this layout left in the shapes
         kept = f"; its rows are kept in {where}" if where is not None else ""
         self.notices.append(f"{self.path}: discarded the unfinished save of {description}{kept}")
 
@@ -635,15 +742,17 @@ class DemoStore:
                 f"{list(current.action_names)}; this {ep.task!r} episode has state {list(schema.state_names)} and "
                 f"action {list(schema.action_names)}. Save it into another store"
             )
+        planned: dict[str, AsyncArray] = {}
         if current != schema or not (self.path / ARRAYS[0].key / ".zarray").exists():
-            # The first episode of a (possibly emptied) store fixes the array widths.
+            # The first episode of a (possibly emptied) store fixes the array widths; its arrays appear
+            # when it is published, so until then a reader sees a store without episode arrays.
             self._arrays = None
             try:
-                create_episode_arrays(self.path, schema, self.options)
                 if current != schema:
                     self._write_commit(self._next_commit(list(self._commit["episodes"]), schema=schema.to_json()))
             except OSError as exc:
                 raise save_failed(self.path, exc) from None
+            planned = planned_episode_arrays(self.path, schema, self.options)
         starts = self._ends()
         serial = int(self._commit["next_serial"])
         episode_id = f"ep-{serial:05d}"
@@ -653,11 +762,11 @@ class DemoStore:
         commit = self._next_commit(episodes, next_serial=serial + 1)
         self._check_space(starts, blocks)
         try:
-            writes = self._write_rows(starts, blocks)
+            views, writes = self._write_rows(starts, blocks, planned, record["ends"])
             self._write_pending(record, starts)
             if self.options.durable:
                 # Rows (and the pending marker) reach the disk before the commit that points at them.
-                flush_rows(self.path, self.options, writes)
+                flush_rows(self.path, views, writes)
             self._write_commit(commit, changed=len(episodes) - 1)
         except OSError as exc:
             if not self._published(commit):
@@ -666,8 +775,35 @@ class DemoStore:
                 raise save_failed(self.path, exc) from None
             # The commit was replaced; only syncing its folder failed: the episode is saved.
             self._set_commit(commit, None, len(episodes) - 1)
-        self._sync_mirrors()
+        self._publish(views)
         return episode_id
+
+    def _write_rows(self, starts: Ends, blocks: dict[str, np.ndarray], planned: dict[str, AsyncArray],
+                    ends: list[int]) -> tuple[dict[str, AsyncArray], list[tuple[str, int, np.ndarray]]]:
+        """Write a save beyond the arrays' shapes, where no reader looks: the episode's rows, fill rows for
+        other tools' ``data/`` arrays, and its end in each ``episode_ends``. Returns the arrays grown to
+        their new lengths (what ``_publish`` makes visible) and the writes."""
+        arrays = {**self._zarrays(), **planned}
+        writes = [(spec.key, starts[SPACE_INDEX[spec.space]], blocks[spec.key]) for spec in ARRAYS
+                  if len(blocks[spec.key])]
+        writes += fill_writes(arrays, other_arrays(self.path), ends[0])
+        n = len(self._infos)
+        writes += [(key, n, np.array([ends[SPACE_INDEX[space]]], np.int64)) for key, space in MIRRORS]
+        views = zsync(write_beyond(arrays, writes))
+        return {**planned, **views}, writes
+
+    def _publish(self, views: dict[str, AsyncArray]) -> None:
+        """Make a committed save visible to plain zarr readers: its arrays' new shapes and its
+        ``episode_ends``, last and together (``publish_shapes``), then drop the pending marker."""
+        try:
+            self.last_publish_s = publish_shapes([views[k] for k in sorted(views, key=_publish_order)])
+        except OSError as exc:
+            self._arrays = None
+            self.notices.append(f"{self.path}: the episode is saved, but the new shapes of its arrays could not be "
+                                f"written ({exc}); the next writer to open the store writes them")
+            return
+        self._zarrays().update(views)
+        self._clear_pending()
 
     def _check_space(self, starts: Ends, blocks: dict[str, np.ndarray]) -> None:
         """Refuse a save the disk has no room for before writing anything: a save that fails half-way on a
@@ -777,16 +913,6 @@ class DemoStore:
         ids = [str(r["id"]) for r in records]
         self.notices.append(f"{self.path}: {adoption_details(found, ids, filled)}")
         return ids
-
-    def _write_rows(self, starts: Ends, blocks: dict[str, np.ndarray]) -> list[tuple[str, int, np.ndarray]]:
-        arrays = self._zarrays()
-        writes = []
-        for spec in ARRAYS:
-            rows = blocks[spec.key]
-            if len(rows):
-                writes.append((spec.key, starts[SPACE_INDEX[spec.space]], rows))
-        zsync(append_rows(arrays, writes))
-        return writes
 
     # -- metadata updates ----------------------------------------------------------------------
     def _update(self, episode_id: str, **changes: Any) -> EpisodeInfo:
