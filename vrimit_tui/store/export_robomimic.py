@@ -3,8 +3,8 @@
 ``data`` carries ``total`` (state-action pairs), ``env_args`` and the action scaling; ``data/demo_i``
 (in export order) carries ``num_samples``, ``actions`` (scaled into [-1, 1]: robomimic 0.3.0 has no
 action normalisation and its policies squash their output with tanh), ``states``, ``rewards`` (1 on
-the last step of a successful demo), ``dones`` (1 on the last step), ``obs/*`` and ``next_obs/*``; ``mask/*`` lists demos by
-success, failure and label, as robomimic's filter keys.
+the last step of a successful demo), ``dones`` (1 on the last step), ``obs/*`` and ``next_obs/*``;
+``mask/*`` lists demos by success, failure and label, as robomimic's filter keys.
 """
 
 from __future__ import annotations
