@@ -81,11 +81,13 @@ def test_kill_at_every_step_of_a_save_and_of_a_compact(tmp_path: Path) -> None:
         for seed in (1, 2, 3):
             store.append_episode(make_episode(seed))
         store.discard("ep-00002")
-    points = {p: p for p in ("after-rows", "after-pending", "after-commit", "mid-publish", "compact-before-swap",
+    points = {p: p for p in ("after-rows", "after-pending", "after-commit", "after-switch", "mid-publish",
+                             "compact-before-swap",
                              "compact-after-swap", "compact-fallback-between", "compact-fallback-ok")}
     points["after-pending-2"] = "after-pending"
     points["first-save-after-rows"] = "after-rows"
     points["first-save-mid-publish"] = "mid-publish"
+    points["first-save-after-switch"] = "after-switch"
     empty = tmp_path / "empty.zarr"
     DemoStore.create(empty).close()
     runs = {}
@@ -104,9 +106,10 @@ def test_kill_at_every_step_of_a_save_and_of_a_compact(tmp_path: Path) -> None:
         return DemoStore.open(runs[point][0], writable=True, **kwargs)
 
     # Diffusion Policy's ReplayBuffer opens the store as the kill left it, before any vrimit writer repaired
-    # it, at every point but one: inside the renames that publish the new shapes (docs/store.md).
+    # it, at every point; only where the file system has no symlinks, a kill inside the renames that publish
+    # the new shapes one by one leaves them out of step (docs/store.md).
     dp_lengths = {"after-rows": 36, "after-pending": 36, "after-pending-2": 36, "after-commit": 36,
-                  "first-save-after-rows": None}
+                  "after-switch": 48, "first-save-after-rows": None, "first-save-after-switch": 12}
     for point, length in dp_lengths.items():
         assert set(open_replay_buffer(runs[point][0]).values()) <= {length}, point
     for point in ("mid-publish", "first-save-mid-publish"):
@@ -153,6 +156,11 @@ def test_kill_at_every_step_of_a_save_and_of_a_compact(tmp_path: Path) -> None:
     with reopen("first-save-mid-publish") as store:
         assert check_intact(store) == ["ep-00001"]
     assert set(open_replay_buffer(runs["first-save-mid-publish"][0]).values()) == {12}
+    # Killed right after the one rename that published the shapes: saved, nothing to repair.
+    with reopen("after-switch") as store:
+        assert store.notices == [] and check_intact(store)[-1] == "ep-00004"
+    with reopen("first-save-after-switch") as store:
+        assert store.notices == [] and check_intact(store) == ["ep-00001"]
 
     # Compaction killed before the swap: the old store is untouched, the half copy removed.
     with reopen("compact-before-swap") as store:
@@ -240,3 +248,49 @@ def test_the_lock_names_the_writer_process_and_dies_with_it(tmp_path: Path) -> N
     with DemoStore.open(path, writable=True, unfinished="recover") as store:
         assert store.writer().pid == os.getpid()
         check_intact(store)
+
+
+DP_KILLS = 20
+
+
+def test_diffusion_policy_opens_the_store_after_every_kill_inside_a_save(tmp_path: Path) -> None:
+    """SIGKILL a saving writer at seeded moments inside its saves; after each kill, before any vrimit writer
+    has touched the store, open it as Diffusion Policy's ReplayBuffer does (its length assertion included)."""
+    path = tmp_path / "dp.zarr"
+    rng = random.Random(20261224)
+    proc = spawn("save-loop", path)
+    expect_line(proc, "ready")
+    durations = []
+    for _ in range(4):  # how long a save takes on this machine, right now
+        expect_line(proc, "saving")
+        started = time.monotonic()
+        expect_line(proc, "saved")
+        durations.append(time.monotonic() - started)
+    proc.kill()
+    proc.communicate(timeout=30)
+    save_s = sorted(durations)[len(durations) // 2]
+    reported: set[str] = set()
+    opened, inside, refusals = 0, 0, []
+    for k in range(DP_KILLS):
+        proc = spawn("save-loop", path)
+        expect_line(proc, "ready")
+        expect_line(proc, "saving")
+        time.sleep(rng.uniform(0.0, save_s))
+        proc.send_signal(signal.SIGKILL)
+        out, _err = proc.communicate(timeout=30)
+        lines = out.splitlines()
+        inside += not lines or lines[-1].startswith("saving")  # no "saved" after the last "saving": killed mid-save
+        reported |= {line.split()[1] for line in lines if line.startswith("saved")}
+        try:
+            open_replay_buffer(path)
+            opened += 1
+        except (AssertionError, IndexError) as exc:
+            refusals.append(f"kill {k}: {exc}")
+        with DemoStore.open(path, writable=True, unfinished="recover") as store:
+            ids = check_intact(store)
+        assert reported <= set(ids), f"lost saved episodes {reported - set(ids)}"
+        open_replay_buffer(path)
+    print(f"Diffusion Policy opened the store after {opened}/{DP_KILLS} SIGKILLs ({inside} inside a save; "
+          f"median save {save_s * 1000:.1f} ms)")
+    assert inside >= DP_KILLS // 2, f"only {inside} of {DP_KILLS} kills landed inside a save"
+    assert opened == DP_KILLS, refusals

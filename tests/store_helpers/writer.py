@@ -18,7 +18,7 @@ import time
 from pathlib import Path
 
 from store_helpers.episodes import make_episode
-from vrimit_tui.store import fsio
+from vrimit_tui.store import fsio, shapes
 from vrimit_tui.store import store as store_mod
 from vrimit_tui.store.store import DemoStore
 
@@ -68,7 +68,18 @@ def arm(point: str) -> None:
         store_mod.DemoStore._write_commit = lambda self, *a, **k: die()  # type: ignore[method-assign]
     elif point == "after-commit":
         store_mod.DemoStore._publish = lambda self, *a, **k: die()  # type: ignore[method-assign]
+    elif point == "after-switch":
+        real_switch = store_mod.switch
+
+        def switch_then_die(prepared: shapes.Prepared) -> float:
+            real_switch(prepared)
+            die()
+            return 0.0
+
+        store_mod.switch = switch_then_die  # type: ignore[assignment]
     elif point == "mid-publish":
+        # Where the file system has no symlinks, the shapes are renamed into place one by one.
+        shapes.link_arrays = lambda *a, **k: False  # type: ignore[assignment]
         real_replace = os.replace
         done = []
 

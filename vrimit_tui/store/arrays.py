@@ -356,6 +356,7 @@ def remove_temp_files(path: Path) -> int:
     count = 0
     dirs = [path] + [path / g for g in GROUPS]
     dirs += [path / k for k, _s in MIRRORS] + [path / s.key for s in ARRAYS]
+    dirs.append(path / "meta" / "episode_ends" / ".vrimit-shapes")
     with contextlib.suppress(OSError):
         dirs += [d for d in (path / "data").iterdir() if d.is_dir()]  # other tools' arrays too
     for d in dict.fromkeys(dirs):

@@ -103,6 +103,7 @@ from vrimit_tui.store.layout import ARRAYS, COMMIT_KEY, GROUPS, MIRRORS, PENDING
 from vrimit_tui.store.options import StoreOptions
 from vrimit_tui.store.quality import compute_quality
 from vrimit_tui.store.salvage import keep_cut_rows
+from vrimit_tui.store.shapes import Prepared, prepare, switch
 
 if TYPE_CHECKING:
     from zarr import AsyncArray
@@ -600,7 +601,7 @@ class DemoStore:
             have = arrays[key].shape[0] if key in arrays else 0
             raise StoreCorruptError(f"{self.path}: {key} holds {have} rows but the saved episodes need {short[key]}; "
                                     "data was removed outside vrimit. The store was not modified")
-        self.last_publish_s = publish_shapes([views[k] for k in sorted(views, key=_publish_order)])
+        self._publish_now(views)
         self.notices.append(f"{self.path}: a writer was stopped after committing {last.id} and before publishing its "
                             f"arrays' new lengths; published them ({', '.join(sorted(short))})")
 
@@ -685,8 +686,7 @@ class DemoStore:
         self._write_commit(self._next_commit(episodes, next_serial=serial))
         self.notices.append(f"{self.path}: recovered {self.unfinished.describe()} from an interrupted save")
         self.unfinished = None
-        views = self._unfinished_rows
-        self.last_publish_s = publish_shapes([views[k] for k in sorted(views, key=_publish_order)])
+        self._publish_now(self._unfinished_rows)
         self._arrays = None
         self._sync_mirrors()
         return str(record["id"])
@@ -763,6 +763,7 @@ class DemoStore:
         self._check_space(starts, blocks)
         try:
             views, writes = self._write_rows(starts, blocks, planned, record["ends"])
+            prepared = prepare(self.path, {**self._zarrays(), **views})
             self._write_pending(record, starts)
             if self.options.durable:
                 # Rows (and the pending marker) reach the disk before the commit that points at them.
@@ -775,7 +776,7 @@ class DemoStore:
                 raise save_failed(self.path, exc) from None
             # The commit was replaced; only syncing its folder failed: the episode is saved.
             self._set_commit(commit, None, len(episodes) - 1)
-        self._publish(views)
+        self._publish(views, prepared)
         return episode_id
 
     def _write_rows(self, starts: Ends, blocks: dict[str, np.ndarray], planned: dict[str, AsyncArray],
@@ -792,11 +793,14 @@ class DemoStore:
         views = zsync(write_beyond(arrays, writes))
         return {**planned, **views}, writes
 
-    def _publish(self, views: dict[str, AsyncArray]) -> None:
+    def _publish(self, views: dict[str, AsyncArray], prepared: Prepared | None) -> None:
         """Make a committed save visible to plain zarr readers: its arrays' new shapes and its
-        ``episode_ends``, last and together (``publish_shapes``), then drop the pending marker."""
+        ``episode_ends``, last and in one rename (``shapes.switch``), then drop the pending marker."""
         try:
-            self.last_publish_s = publish_shapes([views[k] for k in sorted(views, key=_publish_order)])
+            if prepared is not None:
+                self.last_publish_s = switch(prepared)
+            else:
+                self.last_publish_s = publish_shapes([views[k] for k in sorted(views, key=_publish_order)])
         except OSError as exc:
             self._arrays = None
             self.notices.append(f"{self.path}: the episode is saved, but the new shapes of its arrays could not be "
@@ -804,6 +808,17 @@ class DemoStore:
             return
         self._zarrays().update(views)
         self._clear_pending()
+
+    def _publish_now(self, views: dict[str, AsyncArray]) -> None:
+        """Publish ``views`` (arrays grown by a recovery) at once; the new generation is flushed first when
+        durable, since no later flush covers it."""
+        prepared = prepare(self.path, {**self._zarrays(), **views})
+        if prepared is None:
+            self.last_publish_s = publish_shapes([views[k] for k in sorted(views, key=_publish_order)])
+            return
+        if self.options.durable and not fsio.sync_filesystem(self.path):
+            fsio.fsync_tree(prepared.root / prepared.name)
+        self.last_publish_s = switch(prepared)
 
     def _check_space(self, starts: Ends, blocks: dict[str, np.ndarray]) -> None:
         """Refuse a save the disk has no room for before writing anything: a save that fails half-way on a
