@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 import zarr
 from store_helpers.episodes import ACTION_NAMES, STATE_NAMES, make_episode
-from store_helpers.replay_buffer import add_episode, read_episode
+from store_helpers.replay_buffer import add_episode, copy_from_path, open_replay_buffer, read_episode
 
 from vrimit_tui.cli.main import main
 from vrimit_tui.store.episode import Episode
@@ -169,3 +169,79 @@ def test_ends_that_are_not_whole_episodes_are_refused_even_by_adopt(tmp_path: Pa
     ends[0] = 10  # the other tool rewrote rows vrimit saved
     code, _, err = vrimit(capsys, "demos", "adopt", "--store", str(path))
     assert code == 1 and "disagree with the episodes vrimit saved" in err
+
+
+def test_an_array_another_tool_added_grows_with_every_save(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "demos.zarr"
+    with DemoStore.create(path) as store:
+        for seed in (1, 2):
+            store.append_episode(make_episode(seed))
+    rows = foreign_rows(13, 5, full=True)
+    reward = np.linspace(0, 1, 13, dtype=np.float32)
+    add_episode(path, {**rows, "reward": reward})  # Diffusion Policy's add_episode with a key vrimit does not know
+    code, _, err = vrimit(capsys, "demos", "adopt", "--store", str(path))
+    assert code == 0 and "data/reward kept as the other tool wrote it" in err and "fill value" in err
+    code, _, err = vrimit(capsys, "demos", "adopt", "--store", str(path))  # nothing left to take in
+    assert code == 0
+    with DemoStore.open(path, writable=True) as store:
+        assert store.append_episode(make_episode(3)) == "ep-00004"
+        assert store.append_episode(make_episode(4)) == "ep-00005"
+    # ReplayBuffer.copy_from_path: every data/ array as long as the episodes, reward included.
+    copy = copy_from_path(path)
+    assert copy["meta"]["episode_ends"].tolist() == [12, 24, 37, 49, 61]
+    keys = ["action", "lost", "reward", "state", "t_s"]
+    assert {k: len(v) for k, v in copy["data"].items()} == dict.fromkeys(keys, 61)
+    fill = zarr.open_group(str(path), mode="r")["data/reward"].fill_value
+    np.testing.assert_array_equal(copy["data"]["reward"][24:37], reward)  # the other tool's rows as written
+    assert (copy["data"]["reward"][37:] == fill).all() and fill == 0  # vrimit's rows: the array's fill value
+    assert open_replay_buffer(path)["reward"] == 61
+
+
+def test_a_store_an_earlier_vrimit_left_with_a_short_foreign_array_is_brought_level(tmp_path: Path) -> None:
+    path = tmp_path / "demos.zarr"
+    with DemoStore.create(path) as store:
+        store.append_episode(make_episode(1))
+    add_episode(path, {**foreign_rows(8, 2, full=True), "reward": np.ones(8, np.float32)})
+    with DemoStore.open(path, writable=True, foreign="keep") as store:
+        store.adopt_foreign()
+    # What a vrimit before this one left: the saves after the adoption did not extend data/reward.
+    reward = zarr.open_group(str(path), mode="a")["data/reward"]
+    with DemoStore.open(path, writable=True) as store:
+        store.append_episode(make_episode(3))
+    reward.resize((20,))
+    with pytest.raises(AssertionError, match="data/reward has 20 rows"):
+        open_replay_buffer(path)
+    with DemoStore.open(path, writable=True) as store:
+        assert any("extended data/reward by 12 rows" in n for n in store.notices)
+    assert open_replay_buffer(path)["reward"] == 32
+
+
+def test_a_refused_foreign_episode_names_its_bad_rows_and_can_be_set_aside(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = tmp_path / "demos.zarr"
+    with DemoStore.create(path) as store:
+        store.append_episode(make_episode(1))
+    bad = foreign_rows(10, 3)
+    bad["action"][[3, 4, 5, 8], -1] = 1.7  # gripper openings beyond [0, 1]
+    add_episode(path, {**bad, "reward": np.ones(10, np.float32)})
+    before = tree_digest(path)
+    code, _, err = vrimit(capsys, "demos", "adopt", "--store", str(path))
+    assert code == 1 and "rows 12–21 of data/ cannot be taken in" in err
+    assert "data/action rows 15–17, 20 have a gripper opening outside [0, 1] (1.7 … 1.7)" in err
+    assert f"vrimit demos adopt --store {path} --set-aside" in err and "drop_episode()" in err
+    assert tree_digest(path) == before
+    code, _, err = vrimit(capsys, "demos", "label", "--store", str(path), "ep-00001", "x")
+    assert code == 1 and "another tool appended" in err  # still unwritable: the way out is the set-aside
+
+    code, _, err = vrimit(capsys, "demos", "adopt", "--store", str(path), "--set-aside", "--json")
+    assert code == 0 and "set aside 1 episode (rows 12–21 of data/)" in err
+    folder = Path(err.split(" are kept in ", 1)[1].split(" (", 1)[0])
+    assert folder.parent == tmp_path / "demos.zarr.recovered"
+    np.testing.assert_array_equal(np.load(folder / "data-action.npy"), bad["action"])
+    np.testing.assert_array_equal(np.load(folder / "data-reward.npy"), np.ones(10, np.float32))
+    assert np.load(folder / "meta-episode_ends.npy").tolist() == [22]
+    assert "set aside" in json.loads((folder / "info.json").read_text())["reason"]
+    assert open_replay_buffer(path) == dict.fromkeys(["action", "lost", "reward", "state", "t_s"], 12)
+    with DemoStore.open(path, writable=True) as store:
+        assert store.notices == [] and store.append_episode(make_episode(2)) == "ep-00002"
+    assert open_replay_buffer(path)["reward"] == 24

@@ -184,6 +184,8 @@ def _save_kills(path: Path, rng: random.Random, rounds: int) -> int:
     for _ in range(rounds):
         proc = spawn("save-loop", path)
         expect_line(proc, "ready")
+        expect_line(proc, "saving")
+        reported.add(expect_line(proc, "saved").split()[1])  # one save per round, however slow the machine is
         time.sleep(rng.uniform(0.05, 0.35))
         proc.send_signal(signal.SIGKILL)
         out, _err = proc.communicate(timeout=30)

@@ -63,12 +63,58 @@ class ForeignEpisodes:
                  "(Diffusion Policy's ReplayBuffer.add_episode writes this way). Nothing was changed. ")
         if self.unadoptable is None:
             return found + f"Take {them} in as vrimit episodes with `vrimit demos adopt --store {path}`"
-        return found + (f"vrimit cannot take {them} in: {self.unadoptable}. Move {them} out with the tool that "
-                        f"wrote {them}, or work on a copy of the store")
+        return found + f"vrimit cannot take {them} in: {self.unadoptable}. " + way_out(path)
 
     def to_json(self) -> dict[str, object]:
         return {"episodes": len(self.ends), "start": self.start, "ends": list(self.ends),
                 "unadoptable": self.unadoptable, "other_arrays": list(self.other_arrays)}
+
+
+def way_out(path: Path) -> str:
+    """What to do with episodes another tool appended that vrimit cannot take in."""
+    return (f"Set them aside with `vrimit demos adopt --store {path} --set-aside` (their rows are copied into "
+            f"{path.name}.recovered/ beside the store, then cut from it), or drop them with Diffusion Policy's "
+            "ReplayBuffer.drop_episode()")
+
+
+def _row_ranges(rows: np.ndarray, offset: int, most: int = 6) -> str:
+    """Row numbers as ranges (``12–17, 20``), the first ``most`` of them."""
+    idx = (np.flatnonzero(rows) + offset).tolist()
+    spans: list[list[int]] = []
+    for i in idx:
+        if spans and i == spans[-1][1] + 1:
+            spans[-1][1] = i
+        else:
+            spans.append([i, i])
+    text = ", ".join(f"{a}–{b}" if b > a else f"{a}" for a, b in spans[:most])
+    return text + (f" and {len(spans) - most} more ranges" if len(spans) > most else "")
+
+
+def bad_rows(part: dict[str, np.ndarray], lo: int) -> str:
+    """Which rows (numbered in ``data/``) of one foreign episode break which rule, as far as the rows alone tell."""
+    found = []
+    for key in ("data/state", "data/action", "data/t_s"):
+        if key in part and part[key].size:
+            rows = part[key].reshape(len(part[key]), -1)
+            bad = ~np.isfinite(rows).all(axis=1)
+            if bad.any():
+                found.append(f"{key} rows {_row_ranges(bad, lo)} hold NaN or inf")
+    action = part.get("data/action")
+    if action is not None and action.ndim == 2 and action.shape[1] >= 2:
+        grip = action[:, -1]
+        bad = (grip < 0) | (grip > 1)
+        if bad.any():
+            found.append(f"data/action rows {_row_ranges(bad, lo)} have a gripper opening outside [0, 1] "
+                         f"({grip[bad].min():.4g} … {grip[bad].max():.4g})")
+        bad = (np.abs(action[:, :-1]) > 2 * np.pi).any(axis=1)
+        if bad.any():
+            found.append(f"data/action rows {_row_ranges(bad, lo)} have joint targets beyond ±2π rad")
+    t_s = part.get("data/t_s")
+    if t_s is not None and len(t_s) > 1:
+        bad = np.concatenate([[False], np.diff(t_s) < 0])
+        if bad.any():
+            found.append(f"data/t_s goes back in time at rows {_row_ranges(bad, lo)}")
+    return "; ".join(found)
 
 
 def pending_hint(path: Path, committed: int) -> int:
@@ -151,7 +197,7 @@ def _check_layout(path: Path, arrays: dict[str, AsyncArray], schema: Schema) -> 
             raise ForeignEpisodesError(
                 f"{path}: {spec.key} holds {arr.dtype} rows of shape {tuple(arr.shape[1:])}, where the store's "
                 f"layout has {spec.dtype} of shape {want}: the episodes another tool appended cannot be taken in; "
-                "nothing was changed")
+                f"nothing was changed. {way_out(path)}")
 
 
 def read_foreign(path: Path, arrays: dict[str, AsyncArray], found: ForeignEpisodes, schema: Schema, *, task: str,
@@ -166,7 +212,7 @@ def read_foreign(path: Path, arrays: dict[str, AsyncArray], found: ForeignEpisod
         rows = dict(zip(present, zsync(read_rows(arrays, [(k, a, b) for k in present])), strict=True))
     except RowsUnreadable as exc:
         raise ForeignEpisodesError(f"{path}: the rows another tool appended do not decode ({exc}); "
-                                   "nothing was changed") from None
+                                   f"nothing was changed. {way_out(path)}") from None
     episodes = []
     for lo, hi in itertools.pairwise((a, *found.ends)):
         k = hi - lo
@@ -186,8 +232,10 @@ def read_foreign(path: Path, arrays: dict[str, AsyncArray], found: ForeignEpisod
         try:
             episodes.append(normalized(ep))
         except EpisodeError as exc:
+            rows_named = bad_rows(part, lo)
             raise EpisodeError(f"{path}: the episode another tool appended at rows {lo}–{hi - 1} of data/ cannot "
-                               f"be taken in: {exc.message}; nothing was changed") from None
+                               f"be taken in: {exc.message}{f' ({rows_named})' if rows_named else ''}; nothing was "
+                               f"changed. {way_out(path)}") from None
     return episodes, filled
 
 

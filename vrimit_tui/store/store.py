@@ -112,7 +112,7 @@ __all__ = ["CompactReport", "DemoStore", "Foreign", "ForeignEpisodes", "Schema",
            "Unfinished", "UnfinishedSave", "VerifyReport"]
 
 Unfinished = Literal["keep", "recover", "discard"]
-Foreign = Literal["refuse", "keep"]
+Foreign = Literal["refuse", "keep", "set-aside"]
 SuccessFilter = Literal["yes", "no", "unknown"]
 
 
@@ -241,12 +241,13 @@ class DemoStore:
         ``recover`` it, or ``discard`` it. Incomplete leftovers are cut, after a copy into
         ``<store>.recovered/`` that the notice names. ``foreign``: what a writer does when another
         tool appended whole episodes: ``refuse`` to open (ForeignEpisodesError, nothing changed), or
-        ``keep`` them waiting (``foreign`` is set; saving is refused until ``adopt_foreign``).
+        ``keep`` them waiting (``foreign`` is set; saving is refused until ``adopt_foreign``), or ``set-aside``:
+        copy their rows into ``<store>.recovered/`` and cut them (the way out when they cannot be taken in).
         """
         if unfinished not in ("keep", "recover", "discard"):
             raise ConfigError(f"unfinished must be keep, recover or discard, got {unfinished!r}")
-        if foreign not in ("refuse", "keep"):
-            raise ConfigError(f"foreign must be refuse or keep, got {foreign!r}")
+        if foreign not in ("refuse", "keep", "set-aside"):
+            raise ConfigError(f"foreign must be refuse, keep or set-aside, got {foreign!r}")
         if create and not writable:
             raise ConfigError("create=True needs writable=True")
         path = Path(path)
@@ -506,7 +507,12 @@ class DemoStore:
             arrays = self._zarrays()
             rows = {k: a.shape[0] for k, a in arrays.items()}
         self.foreign = find_foreign(self.path, arrays, [i.spans.data[1] for i in self._infos])
-        if self.foreign is not None:
+        if self.foreign is not None and foreign == "set-aside":
+            self._set_aside_foreign(arrays, rows)
+            self._arrays = None
+            arrays = self._zarrays()
+            rows = {k: a.shape[0] for k, a in arrays.items()}
+        elif self.foreign is not None:
             if foreign == "refuse" or self.foreign.unadoptable is not None:
                 raise ForeignEpisodesError(self.foreign.refusal(self.path))
             self.unfinished = None  # the other tool wrote its rows where the unfinished save's were
@@ -559,6 +565,22 @@ class DemoStore:
         if self.foreign is None:
             self._extend_other_arrays(arrays)
             self._sync_mirrors(check=True)
+
+    def _set_aside_foreign(self, arrays: dict[str, AsyncArray], rows: dict[str, int]) -> None:
+        """Copy every ``data/`` row past the saved episodes and the ends another tool appended to
+        ``meta/episode_ends`` into ``<store>.recovered/``, then cut them."""
+        found = self.foreign
+        assert found is not None
+        end = self._ends()[0]
+        tail = {k: end for k in arrays if k.startswith("data/") and rows[k] > end}
+        if rows.get("meta/episode_ends", 0) > len(self._infos):
+            tail["meta/episode_ends"] = len(self._infos)
+        where = self._cut(arrays, tail, rows, "episodes another tool appended, set aside (vrimit demos adopt "
+                          f"--set-aside): {found.describe()}" + (f"; {found.unadoptable}" if found.unadoptable else ""))
+        self.foreign = None
+        self.unfinished = None
+        self.notices.append(f"{self.path}: set aside {found.describe()}: their rows are kept in {where} (one .npy per "
+                            "array, meta-episode_ends.npy their ends) and were cut from the store")
 
     def _grown_rows(self, arrays: dict[str, AsyncArray], ends: dict[str, int]) -> dict[str, AsyncArray]:
         """Each array ``key`` grown to ``ends[key]`` rows without writing anything (see ``arrays.grown``); an

@@ -121,6 +121,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--demo-rate", type=float_in(0.1, 10_000, "demo rate"), default=None, metavar="HZ",
                    help="rate of their state-action pairs [Hz] (default: the store's, else 10)")
     p.add_argument("--operator", default="", help="who recorded them (default: none)")
+    p.add_argument("--set-aside", action="store_true",
+                   help="instead of taking them in, copy their rows into <store>.recovered/ and cut them from the "
+                        "store (the way out when they cannot be taken in)")
     p.add_argument("--json", action="store_true")
 
 
@@ -379,6 +382,14 @@ def _adopt(args: argparse.Namespace) -> int:
     from vrimit_tui.store.commit import Schema
     from vrimit_tui.store.store import DemoStore
 
+    if args.set_aside:
+        with DemoStore.open(args.store, writable=True, foreign="set-aside") as store:
+            set_aside = [n for n in store.notices if ": set aside " in n]
+            _notices(store)
+        _emit(args, {"adopted": [], "set_aside": bool(set_aside)},
+              "set aside the episodes another tool appended" if set_aside
+              else "no episodes another tool appended: nothing to set aside")
+        return 0
     with DemoStore.open(args.store, writable=True, foreign="keep") as store:
         found = store.foreign
         if found is None:
