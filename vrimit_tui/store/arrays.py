@@ -365,7 +365,7 @@ def remove_temp_files(path: Path) -> int:
         except (FileNotFoundError, NotADirectoryError):
             continue
         for entry in entries:
-            if entry.name.endswith((fsio.TMP_SUFFIX, ".partial")) and entry.is_file():
+            if entry.name.endswith((fsio.TMP_SUFFIX, ".partial")) and not entry.is_dir(follow_symlinks=False):
                 with contextlib.suppress(FileNotFoundError):
                     os.unlink(entry.path)
                     count += 1
