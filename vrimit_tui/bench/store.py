@@ -117,6 +117,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         ep0 = templates[0]
         options = StoreOptions(durable=not args.no_durable)
         saves: list[float] = []
+        publishes: list[float] = []
         rss: dict[int, float] = {}
         with DemoStore.create(path, options=options) as store:
             for k in range(args.episodes):
@@ -125,6 +126,8 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 start = time.perf_counter()
                 store.append_episode(episode)
                 saves.append(time.perf_counter() - start)
+                if store.last_publish_s is not None:
+                    publishes.append(store.last_publish_s)
                 if (k + 1) % max(1, args.episodes // 10) == 0:
                     rss[k + 1] = round(_rss_mb(), 1)
             start = time.perf_counter()
@@ -172,6 +175,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                            "p99": round(float(np.percentile(tick_ns, 99)) / 1e3, 3),
                            "note": "per call, including ~0.1 µs of perf_counter_ns around it"},
             "save_ms": save_ms,
+            "publish_us": {**_stats_ms([p * 1e3 for p in publishes]),
+                           "note": "the one rename that publishes all of a save's shapes at once"}
+            if publishes else None,
             "open_and_list": listing,
             "get_episode_ms": _stats_ms(get_s),
             "verify": verify,
