@@ -148,6 +148,11 @@ def test_kill_at_every_step_of_a_save_and_of_a_compact(tmp_path: Path) -> None:
 
     # Killed after the commit, before its shapes were published: the episode is saved; the next writer, having
     # checked its rows against the commit's checksums, publishes the shapes and the episode_ends.
+    for point in ("after-commit", "mid-publish", "first-save-mid-publish"):  # a reader reads the saved rows already
+        with DemoStore.open(runs[point][0]) as reader:
+            last = reader.episodes()[-1]
+            assert same_data(reader.get_episode(last.id), make_episode(last.seed)) == [], point
+            assert reader.verify().damaged == (), point
     for point in ("after-commit", "mid-publish"):
         with reopen(point) as store:
             assert any("before publishing its arrays' new lengths" in n for n in store.notices), point

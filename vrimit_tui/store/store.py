@@ -453,6 +453,14 @@ class DemoStore:
                 keys += list(other_arrays(self.path))
             self._arrays = zsync(open_arrays(self.path, keys, read_only=not self.writable))
             self._arrays_key = key
+            if not self.writable and self._infos:
+                # A writer between its commit and its publish: the rows are on disk beyond the old shapes.
+                ends = self._ends()
+                have = {k: a.shape[0] for k, a in self._arrays.items()}
+                lagging = {s.key: ends[SPACE_INDEX[s.space]] for s in ARRAYS
+                           if ends[SPACE_INDEX[s.space]] > have.get(s.key, 0)}
+                if lagging:
+                    self._arrays.update(self._grown_rows(self._arrays, lagging))
         return self._arrays
 
     def _inspect_pending(self) -> None:
