@@ -1,16 +1,19 @@
 """The demo store: episodes in a zarr format 2 directory, Diffusion Policy ReplayBuffer layout.
 
 Crash safety rests on one rule: the commit record (``meta/.zattrs``, replaced atomically) is
-the only truth. A save appends rows beyond the committed ends, marks them complete
-(``data/.zattrs``), then publishes a new commit; rows past the committed ends are an unfinished
-save, which the next writer recovers or truncates. Compact and export build a complete new store
+the only truth. A save writes its rows beyond the committed ends and beyond the arrays' shapes
+(unseen by any reader), marks them complete (``data/.zattrs``), publishes a new commit, and only
+then the arrays' new shapes, all in one rename (``shapes``), so a plain zarr reader such as
+Diffusion Policy's never finds them out of step; rows past the committed ends are an unfinished
+save, which the next writer recovers or drops. Compact and export build a complete new store
 beside the old one and swap it in with one atomic rename. One writer holds a ``flock`` on the
 store directory; readers take no lock and check the generation so a swap never mixes two stores.
 Listing reads two small JSON files and no zarr at all (zarr is imported only to touch arrays).
 
 This module holds ``DemoStore`` (opening, the commit it holds, saving, recovery, queries,
 metadata updates); the parts it rests on live beside it: ``commit`` (the commit record and the
-marker), ``arrays`` (zarr), ``compaction`` (store copies and the swap), ``options``, ``fsio``.
+marker), ``arrays`` (zarr), ``shapes`` (publishing), ``compaction`` (store copies and the swap),
+``options``, ``fsio``.
 """
 
 from __future__ import annotations
