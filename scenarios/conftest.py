@@ -26,6 +26,8 @@ class ScenarioItem(pytest.Item):
     def __init__(self, *, scenario, **kwargs) -> None:
         super().__init__(**kwargs)
         self.scenario = scenario
+        for tier in ("app", "engine", "slow"):  # the tiers of tests/conftest.py: the live app over a real engine
+            self.add_marker(tier)
 
     def runtest(self) -> None:
         from vrimit_tui.ui.scenario import run_scenario

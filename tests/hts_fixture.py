@@ -1,12 +1,6 @@
-"""The one real Hand Tracking Streamer datagram we have: the example of HTS's CONNECTIONS.md
-(also shared/fixtures/hts_right_hand.txt), kept here so the tests run from a bare checkout."""
+"""The one real Hand Tracking Streamer datagram we have: the example of HTS's CONNECTIONS.md, a byte copy of
+shared/fixtures/hts_right_hand.txt in tests/fixtures, so the tests run from a bare checkout."""
 
-HTS_DOC_DATAGRAM = (
-    b"Right wrist:, 0.2502, 1.0635, 0.2540, 0.194, -0.116, 0.094, -0.970\n"
-    b"Right landmarks:, 0.0000, 0.0000, 0.0000, -0.0275, -0.0197, 0.0362, -0.0438, -0.0335, 0.0608, -0.0418, "
-    b"-0.0480, 0.0913, -0.0329, -0.0595, 0.1111, -0.0236, -0.0073, 0.0960, -0.0179, -0.0226, 0.1302, -0.0150, "
-    b"-0.0428, 0.1435, -0.0116, -0.0633, 0.1518, -0.0017, -0.0025, 0.0956, 0.0054, -0.0226, 0.1329, 0.0081, "
-    b"-0.0456, 0.1478, 0.0100, -0.0680, 0.1589, 0.0175, -0.0065, 0.0887, 0.0252, -0.0222, 0.1236, 0.0279, "
-    b"-0.0407, 0.1424, 0.0282, -0.0595, 0.1580, 0.0230, -0.0094, 0.0341, 0.0351, -0.0137, 0.0779, 0.0433, "
-    b"-0.0227, 0.1061, 0.0477, -0.0342, 0.1223"
-)
+from pathlib import Path
+
+HTS_DOC_DATAGRAM = (Path(__file__).resolve().parent / "fixtures" / "hts_right_hand.txt").read_bytes()

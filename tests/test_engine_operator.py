@@ -18,7 +18,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from store_helpers.episodes import make_episode
-from waiting import wait_for
 
 from vrimit_tui.engine.engine import Engine, EngineConfig
 from vrimit_tui.engine.process import INTERRUPTED_LABEL, EngineProcess
@@ -32,6 +31,7 @@ from vrimit_tui.robot.model import HOME_Q_RAD
 from vrimit_tui.robot.sim import ARM_POINTS
 from vrimit_tui.store.store import DemoStore
 from vrimit_tui.tasks.registry import make_task
+from vrimit_tui.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 LOOPBACK = EngineConfig(receiver=ReceiverConfig(port=0))

@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
+from processes import sigint_at_default
 from store_helpers.toy import toy_demo_store
 
 from vrimit_tui.learning.checkpoint import load_checkpoint
@@ -28,7 +29,8 @@ def _start(*args: str) -> tuple[subprocess.Popen[str], list[str]]:
     """`vrimit ARGS` in a session of its own (so a signal to its group is a terminal's Ctrl-C); its
     stderr lines gather in the returned list as they come."""
     proc = subprocess.Popen([sys.executable, "-m", "vrimit_tui", *args], cwd=REPO, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=sigint_at_default)
     lines: list[str] = []
     threading.Thread(target=lambda: lines.extend(proc.stderr), daemon=True).start()
     return proc, lines

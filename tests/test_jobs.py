@@ -12,7 +12,6 @@ from pathlib import Path
 
 import pytest
 from store_helpers.episodes import make_episode
-from waiting import wait_for
 
 from vrimit_tui.cli.main import build_parser
 from vrimit_tui.errors import ConfigError
@@ -24,6 +23,7 @@ from vrimit_tui.jobs.specs import BEST_CHECKPOINT, TRAIN_CHECKPOINT, AugmentSpec
 from vrimit_tui.jobs.status import JobWatcher
 from vrimit_tui.learning import run as learning_run
 from vrimit_tui.store.store import DemoStore
+from vrimit_tui.waiting import wait_for
 
 JOB_TIMEOUT_S = 120.0
 

@@ -22,7 +22,6 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import pytest
-from waiting import wait_for
 
 from vrimit_tui.engine.engine import EngineConfig
 from vrimit_tui.engine.process import EngineProcess
@@ -33,6 +32,7 @@ from vrimit_tui.hand.sender import HandSender, SenderConfig
 from vrimit_tui.hand.synthetic import DEFAULT_CENTER_M, CirclePath
 from vrimit_tui.store.errors import StoreLockedError
 from vrimit_tui.store.store import DemoStore
+from vrimit_tui.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[1]
 SEED = 1207

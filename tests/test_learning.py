@@ -232,12 +232,13 @@ def test_toy_reach_policy_beats_a_random_one() -> None:
 
 
 def test_first_ctrl_c_requests_a_stop_and_the_second_interrupts() -> None:
+    before = signal.getsignal(signal.SIGINT)  # ignored when the suite runs as a background job
     with deferred_interrupt() as stop:
         os.kill(os.getpid(), signal.SIGINT)
         assert stop.requested
         with pytest.raises(KeyboardInterrupt):
             os.kill(os.getpid(), signal.SIGINT)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is before
 
 
 @pytest.mark.parametrize("bad", [

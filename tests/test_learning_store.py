@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from processes import sigint_at_default
 
 from vrimit_tui.cli.main import main
 from vrimit_tui.learning.checkpoint import load_checkpoint
@@ -167,7 +168,8 @@ def test_ctrl_c_stops_training_with_a_valid_resumable_checkpoint(store: Path, tm
     run_dir = tmp_path / "run"
     cmd = [sys.executable, "-m", "vrimit_tui", "train", "--store", str(store), "--task", "reach",
            "--epochs", "1000000", "--eval-every", "0", "--checkpoint-every", "25", "--out", str(run_dir), "--json"]
-    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=sigint_at_default)
     try:
         deadline = time.monotonic() + 60
         while not (run_dir / "checkpoint.pt").exists() and time.monotonic() < deadline and proc.poll() is None:

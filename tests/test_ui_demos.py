@@ -9,7 +9,7 @@ import pytest
 from store_helpers.episodes import make_episode, same_data
 from store_helpers.writer import hold_lock
 from textual.widgets import DataTable
-from ui_helpers import wait_until
+from ui_helpers import wait_screen, wait_until
 from ui_screens_helpers import demo_store, notifications, open_screen, replay_app, type_into
 
 from vrimit_tui.store.store import DemoStore
@@ -57,7 +57,7 @@ async def test_label_discard_and_restore_change_exactly_that_in_the_store(tmp_pa
         screen = await demos_screen(pilot, 5)
         await pilot.press("n")
         await pilot.press("l")
-        dialog = await wait_until(pilot, lambda: isinstance(app.screen, LineDialog) and app.screen, 5, "the label")
+        dialog = await wait_screen(pilot, LineDialog, 5, "the label")
         await type_into(pilot, dialog.query_one("Input"), "fine grasp")
         await pilot.press("enter")
         await wait_until(pilot, lambda: records(store)["ep-00002"]["label"] == "fine grasp", WAIT_S, "the label saved")
@@ -86,7 +86,7 @@ async def test_compact_says_what_goes_then_drops_exactly_the_discarded(tmp_path:
             await wait_until(pilot, lambda t=target: records(store)[t]["status"] == "discarded", WAIT_S, "a discard")
             await pilot.press("n")
         await pilot.press("c")
-        dialog = await wait_until(pilot, lambda: isinstance(app.screen, ChoiceDialog) and app.screen, WAIT_S, "the ask")
+        dialog = await wait_screen(pilot, ChoiceDialog, WAIT_S, "the ask")
         assert "2 discarded episode(s) (ep-00002, ep-00004)" in dialog.question and "kB go for good" in dialog.question
         assert "3 kept stay" in dialog.question
         await pilot.press("y")
@@ -107,7 +107,7 @@ async def test_a_write_waits_while_the_engine_holds_the_lock_for_a_save(tmp_path
         await pilot.press("x")
         await wait_until(pilot, lambda: records(store)["ep-00001"]["status"] == "discarded", 15, "the discard")
         holder.wait(10)
-        assert not [n for n in app._notifications if n.severity == "error"], notifications(pilot)
+        assert not [n for n in app.notices if n.severity == "error"], notifications(pilot)
 
 
 async def test_filter_sort_and_export_of_the_kept_episodes(tmp_path: Path, runs: Path) -> None:
@@ -118,12 +118,12 @@ async def test_filter_sort_and_export_of_the_kept_episodes(tmp_path: Path, runs:
     async with app.run_test(size=(120, 40)) as pilot:
         screen = await demos_screen(pilot, 5)
         await pilot.press("f")
-        dialog = await wait_until(pilot, lambda: isinstance(app.screen, FilterDialog) and app.screen, 5, "filter")
+        dialog = await wait_screen(pilot, FilterDialog, 5, "filter")
         await type_into(pilot, dialog.query_one("#status"), "discarded")
         await pilot.press("enter")
         await wait_until(pilot, lambda: rows(screen) == ["ep-00004"], WAIT_S, "only the discarded one")
         await pilot.press("f")
-        dialog = await wait_until(pilot, lambda: isinstance(app.screen, FilterDialog) and app.screen, 5, "filter")
+        dialog = await wait_screen(pilot, FilterDialog, 5, "filter")
         await type_into(pilot, dialog.query_one("#status"), "kept")
         await pilot.press("enter")
         await wait_until(pilot, lambda: len(rows(screen)) == 4, WAIT_S, "the kept ones")
@@ -131,7 +131,7 @@ async def test_filter_sort_and_export_of_the_kept_episodes(tmp_path: Path, runs:
         await wait_until(pilot, lambda: "sort: ok ▼" in screen.query_one("#demos-summary").text, 5, "the sort")
         assert [r for r in rows(screen)] == ["ep-00001", "ep-00002", "ep-00005", "ep-00003"], "yes before no"
         await pilot.press("w")
-        dialog = await wait_until(pilot, lambda: isinstance(app.screen, LineDialog) and app.screen, 5, "export")
+        dialog = await wait_screen(pilot, LineDialog, 5, "export")
         dest = tmp_path / "export.zarr"
         await type_into(pilot, dialog.query_one("Input"), str(dest))
         await pilot.press("enter")
@@ -146,8 +146,7 @@ async def test_details_plot_the_joints_and_replay_the_scene_at_real_speed(tmp_pa
     async with app.run_test(size=(100, 30)) as pilot:
         await demos_screen(pilot, 2)
         await pilot.press("i")
-        details = await wait_until(pilot, lambda: isinstance(app.screen, DemoDetailsScreen) and app.screen, 10,
-                                   "the details")
+        details = await wait_screen(pilot, DemoDetailsScreen, 10, "the details")
         assert "seed 7" in details.query_one("#episode-meta").text
         plot = details.query_one("#joint-plot", PlotPanel)
         await wait_until(pilot, lambda: "t [s]" in plot.text, WAIT_S, "the joint plot")
@@ -164,4 +163,4 @@ async def test_details_plot_the_joints_and_replay_the_scene_at_real_speed(tmp_pa
         await wait_until(pilot, lambda: not details.playing, WAIT_S, "the replay to end")
         assert details.frame == len(details.frames) - 1
         await pilot.press("b")
-        await wait_until(pilot, lambda: isinstance(app.screen, DemosScreen), 5, "the demos again")
+        await wait_screen(pilot, DemosScreen, 5, "the demos again")

@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from ui_helpers import wait_until
+from ui_helpers import wait_screen, wait_until
 from ui_screens_helpers import demo_store, open_screen, replay_app, type_into
 
 from vrimit_tui.jobs.board import JobBoard
@@ -40,7 +40,7 @@ async def test_a_tiny_training_started_from_the_menu_runs_to_completion_and_draw
     async with app.run_test(size=(120, 40)) as pilot:
         screen = await open_screen(pilot, "j", JobsScreen)
         await pilot.press("t")
-        form = await wait_until(pilot, lambda: isinstance(app.screen, TrainForm) and app.screen, 10, "the form")
+        form = await wait_screen(pilot, TrainForm, 10, "the form")
         assert form.query_one("#store").value == str(store) and form.query_one("#task").value == "reach"
         await type_into(pilot, form.query_one("#epochs"), "50")
         await type_into(pilot, form.query_one("#eval_every"), "25")
@@ -91,7 +91,7 @@ def test_a_job_outlives_its_app_and_a_new_app_reattaches_cancels_and_resumes(tmp
             await wait_until(pilot, lambda: screen.selected and screen.selected.record.id == job_id
                              and screen.selected.state == "running", 20, "the job, running")
             await pilot.press("c")
-            await wait_until(pilot, lambda: isinstance(app.screen, ChoiceDialog), 5, "the question")
+            await wait_screen(pilot, ChoiceDialog, 5, "the question")
             await pilot.press("y")
             await wait_until(pilot, lambda: screen.selected.state == "cancelled", 60, "the job to stop")
             assert screen.selected.resumable
@@ -104,7 +104,7 @@ def test_a_job_outlives_its_app_and_a_new_app_reattaches_cancels_and_resumes(tmp
             await wait_until(pilot, lambda: screen.selected.epoch, JOB_TIMEOUT_S, "the resumed job's epochs")
             assert screen.selected.epoch[0] > saved_epoch, "it went on from the checkpoint, not from scratch"
             await pilot.press("c")
-            await wait_until(pilot, lambda: isinstance(app.screen, ChoiceDialog), 5, "the question")
+            await wait_screen(pilot, ChoiceDialog, 5, "the question")
             await pilot.press("k")
             await wait_until(pilot, lambda: not is_running(resumed), 30, "the killed job to end")
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 from store_helpers.episodes import make_episode
 from textual.widgets import DataTable
-from ui_helpers import wait_until
+from ui_helpers import wait_screen, wait_until
 from ui_screens_helpers import open_screen, replay_app
 
 from vrimit_tui.jobs.record import EXIT_JSON, PROGRESS_JSONL, STDERR_NAME, JobRecord, jobs_dir, write_record
@@ -107,8 +107,7 @@ def test_episode_details_screen(snap_compare, here: Path, size: tuple[int, int])
     async def run_before(pilot) -> None:
         await settle(pilot, DemosScreen, "d")
         await pilot.press("n", "i")
-        details = await wait_until(pilot, lambda: isinstance(pilot.app.screen, DemoDetailsScreen) and
-                                   pilot.app.screen, 10, "the details")
+        details = await wait_screen(pilot, DemoDetailsScreen, 10, "the details")
         await wait_until(pilot, lambda: details.frames is not None and details.episode is not None, 60, "the replay")
         await pilot.pause(0.5)
 
@@ -133,7 +132,7 @@ def test_train_form(snap_compare, here: Path, size: tuple[int, int]) -> None:
         screen = await open_screen(pilot, "j", JobsScreen)
         await engine_line(pilot, screen)
         await pilot.press("t")
-        await wait_until(pilot, lambda: isinstance(pilot.app.screen, TrainForm), 10, "the form")
+        await wait_screen(pilot, TrainForm, 10, "the form")
         await pilot.pause(0.3)
 
     assert snap_compare(replay_app(Path("demos.zarr")), terminal_size=size, run_before=run_before)

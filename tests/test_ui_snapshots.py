@@ -3,29 +3,17 @@ they are the same on every run. ``pytest --snapshot-update`` rewrites them after
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pytest
+from ui_screens_helpers import on_teleop as teleop_ready
+from ui_screens_helpers import replay_app
 
-from vrimit_tui.engine.telemetry import Telemetry
-from vrimit_tui.session.config import SessionConfig
-from vrimit_tui.session.session import ReplayEngine
-from vrimit_tui.ui import AppConfig, make_app
-from vrimit_tui.ui.screens.teleop import TeleopScreen
-
-FIXTURES = Path(__file__).resolve().parent / "fixtures"
 STORE = Path("snapshot-store-that-does-not-exist.zarr")
 
 
-def replay_app(fixture: str, task: str):
-    telemetry = Telemetry.from_json(json.loads((FIXTURES / fixture).read_text()))
-    return make_app(AppConfig(session=SessionConfig(task=task)), engine=ReplayEngine(telemetry), store=STORE)
-
-
 async def on_teleop(pilot) -> None:
-    while not isinstance(pilot.app.screen, TeleopScreen) or pilot.app.store_summary is None:
-        await pilot.pause(0.05)
+    await teleop_ready(pilot)
     await pilot.pause(0.3)
 
 
@@ -34,15 +22,15 @@ async def on_teleop(pilot) -> None:
                                                 ("telemetry-pick-idle.json", "pick_place")], ids=["reach", "pick"])
 def test_teleop_screen(snap_compare, fixture: str, task: str, size: tuple[int, int]) -> None:
     assert not STORE.exists()
-    assert snap_compare(replay_app(fixture, task), terminal_size=size, run_before=on_teleop)
+    assert snap_compare(replay_app(STORE, task, fixture), terminal_size=size, run_before=on_teleop)
 
 
 @pytest.mark.parametrize("panel_presses", [["l"], ["l", "l"]], ids=["latency", "connection"])
 def test_small_terminal_cycles_the_side_panel(snap_compare, panel_presses: list[str]) -> None:
-    assert snap_compare(replay_app("telemetry-reach-recording.json", "reach"), terminal_size=(80, 24),
+    assert snap_compare(replay_app(STORE), terminal_size=(80, 24),
                         run_before=on_teleop, press=panel_presses)
 
 
 def test_help_lists_every_key(snap_compare) -> None:
-    assert snap_compare(replay_app("telemetry-reach-recording.json", "reach"), terminal_size=(80, 24),
+    assert snap_compare(replay_app(STORE), terminal_size=(80, 24),
                         run_before=on_teleop, press=["question_mark"])

@@ -11,7 +11,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from ui_helpers import START_TIMEOUT_S, app_config, wait_engaged, wait_until
+from ui_helpers import START_TIMEOUT_S, app_config, wait_engaged, wait_screen, wait_until
 
 from vrimit_tui.engine.process import INTERRUPTED_LABEL
 from vrimit_tui.store.store import DemoStore
@@ -54,7 +54,7 @@ async def test_record_then_save_puts_the_episode_with_its_label_in_the_store(tmp
         await pilot.press("r")
         await wait_until(pilot, lambda: app.telemetry.pair_count >= 8, 20, "eight pairs recorded")
         await pilot.press("s")
-        await wait_until(pilot, lambda: isinstance(app.screen, SaveDialog), 5, "the label prompt")
+        await wait_screen(pilot, SaveDialog, 5, "the label prompt")
         await wait_until(pilot, lambda: not app.telemetry.recording, 5, "the recording to stop for the prompt")
         await pilot.press(*"good reach")
         await pilot.press("enter")
@@ -79,7 +79,7 @@ async def test_discard_leaves_the_store_unchanged_and_keeps_the_scene(tmp_path: 
         await pilot.press("r")
         await wait_until(pilot, lambda: app.telemetry.pair_count >= 3, 20, "three pairs")
         await pilot.press("x")
-        await wait_until(pilot, lambda: isinstance(app.screen, ChoiceDialog), 5, "the discard question")
+        await wait_screen(pilot, ChoiceDialog, 5, "the discard question")
         await pilot.press("y")
         await wait_until(pilot, lambda: not app.telemetry.has_episode, 10, "the episode to be dropped")
         assert app.telemetry.episode_seed == 5  # the same scene, to try again
@@ -95,12 +95,12 @@ async def test_quitting_while_recording_asks_and_save_stores_the_episode(tmp_pat
         await pilot.press("r")
         await wait_until(pilot, lambda: app.telemetry.pair_count >= 3, 20, "three pairs")
         await pilot.press("q")
-        await wait_until(pilot, lambda: isinstance(app.screen, ChoiceDialog), 5, "the quit question")
+        await wait_screen(pilot, ChoiceDialog, 5, "the quit question")
         await pilot.press("escape")  # stay
-        await wait_until(pilot, lambda: isinstance(app.screen, TeleopScreen), 5, "the teleop screen again")
+        await wait_screen(pilot, TeleopScreen, 5, "the teleop screen again")
         assert app.telemetry.recording and app.is_running
         await pilot.press("ctrl+q")  # Textual's own quit key asks too
-        await wait_until(pilot, lambda: isinstance(app.screen, ChoiceDialog), 5, "the quit question")
+        await wait_screen(pilot, ChoiceDialog, 5, "the quit question")
         await pilot.press("s")
         await wait_until(pilot, lambda: not app.is_running, 30, "the app to exit")
     [info] = episodes(store)
@@ -115,13 +115,13 @@ async def test_a_store_of_another_task_is_refused_before_anything_is_recorded(tm
         await pilot.press("r")
         await wait_until(pilot, lambda: app.telemetry.pair_count >= 3, 20, "three pairs")
         await pilot.press("s")
-        await wait_until(pilot, lambda: isinstance(app.screen, SaveDialog), 5, "the label prompt")
+        await wait_screen(pilot, SaveDialog, 5, "the label prompt")
         await pilot.press("enter")
         await wait_until(pilot, lambda: episodes(store), 20, "the reach episode")
         # Switching to pick-and-place with this explicit store is refused, and the engine keeps running.
         await pilot.press("t")
         await pilot.press("2")
-        await wait_until(pilot, lambda: any("holds reach demos" in str(n.message) for n in app._notifications),
+        await wait_until(pilot, lambda: any("holds reach demos" in str(n.message) for n in app.notices),
                          20, "the refusal")
         assert app.session.task == "reach" and app.session.engine.alive
     pick = make_app(app_config(store, task="pick_place", path=None))
@@ -143,7 +143,7 @@ async def test_switching_task_restarts_the_engine_on_the_same_port_into_the_task
         await pilot.press("r")
         await wait_until(pilot, lambda: app.telemetry.pair_count >= 4, 20, "four pairs recorded")
         await pilot.press("s")
-        await wait_until(pilot, lambda: isinstance(app.screen, SaveDialog), 5, "the label prompt")
+        await wait_screen(pilot, SaveDialog, 5, "the label prompt")
         await pilot.press("enter")
         panel = app.screen.query_one(RecordingPanel)
         await wait_until(pilot, lambda: "last saved ep-00001" in panel.text, 20, "the save in the recording panel")

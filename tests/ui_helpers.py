@@ -3,12 +3,14 @@ UDP on loopback, a real store in a temporary folder, and Textual's Pilot pressin
 
 from __future__ import annotations
 
-import time
 from collections.abc import Callable
 from pathlib import Path
 
+from textual.app import App
 from textual.pilot import Pilot
+from textual.screen import Screen
 
+from vrimit_tui import waiting
 from vrimit_tui.engine.engine import EngineConfig
 from vrimit_tui.hand.receiver import ReceiverConfig
 from vrimit_tui.session.config import SessionConfig, SyntheticConfig
@@ -28,17 +30,29 @@ def app_config(store: Path | None, *, task: str = "reach", path: str | None = "c
 
 
 async def wait_until(pilot: Pilot, predicate: Callable[[], object], timeout_s: float, what: str) -> object:
-    """Let the app run until ``predicate()`` is truthy; fail the test with ``what`` after ``timeout_s``."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        await pilot.pause(0.05)
+    """Let the app run until ``predicate()`` is truthy (`vrimit_tui.waiting.wait_until` over Pilot's pause);
+    a timeout names ``what`` and the last telemetry seen."""
+    return await waiting.wait_until(predicate, timeout_s, what, pause=pilot.pause, seen=lambda: _seen(pilot))
+
+
+def _seen(pilot: Pilot) -> str:
     t = getattr(pilot.app, "telemetry", None)
-    seen = "no telemetry" if t is None else (f"engaged={t.engaged} tracked={t.tracked} recording={t.recording} "
-                                             f"pairs={t.pair_count} received={t.received}")
-    raise AssertionError(f"timed out after {timeout_s} s waiting for {what} (last seen: {seen})")
+    if t is None:
+        return "no telemetry"
+    return f"engaged={t.engaged} tracked={t.tracked} recording={t.recording} pairs={t.pair_count} received={t.received}"
+
+
+def composed(app: App, screen_type: type[Screen]) -> Screen | None:
+    """The screen on top if it is a ``screen_type`` with its widgets mounted, else None: a screen is on top as
+    soon as it is pushed, before it has composed, and a query then finds nothing."""
+    screen = app.screen
+    return screen if isinstance(screen, screen_type) and screen.is_mounted else None
+
+
+async def wait_screen(pilot: Pilot, screen_type: type[Screen], timeout_s: float, what: str | None = None) -> Screen:
+    """Let the app run until a composed ``screen_type`` is on top; return it."""
+    return await wait_until(pilot, lambda: composed(pilot.app, screen_type), timeout_s,
+                            what or f"the {screen_type.__name__}")
 
 
 async def wait_engaged(pilot: Pilot) -> None:

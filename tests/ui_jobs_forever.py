@@ -7,7 +7,7 @@ import asyncio
 import sys
 from pathlib import Path
 
-from ui_helpers import wait_until
+from ui_helpers import wait_screen, wait_until
 from ui_screens_helpers import open_screen, replay_app, type_into
 
 from vrimit_tui.ui.screens.job_forms import TrainForm
@@ -19,7 +19,7 @@ async def main(store: Path) -> None:
     async with app.run_test(size=(100, 30)) as pilot:
         screen = await open_screen(pilot, "j", JobsScreen)
         await pilot.press("t")
-        form = await wait_until(pilot, lambda: isinstance(app.screen, TrainForm) and app.screen, 10, "the form")
+        form = await wait_screen(pilot, TrainForm, 10, "the form")
         await type_into(pilot, form.query_one("#epochs"), "10000000")
         await type_into(pilot, form.query_one("#eval_every"), "0")
         await pilot.press("enter")

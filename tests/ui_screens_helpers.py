@@ -9,7 +9,7 @@ from pathlib import Path
 from store_helpers.episodes import make_episode
 from textual.pilot import Pilot
 from textual.widgets import Input
-from ui_helpers import wait_until
+from ui_helpers import composed, wait_screen, wait_until
 
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.session.config import SessionConfig
@@ -36,7 +36,7 @@ def demo_store(path: Path, seeds: range = range(1, 6)) -> Path:
 
 
 async def on_teleop(pilot: Pilot) -> None:
-    await wait_until(pilot, lambda: isinstance(pilot.app.screen, TeleopScreen) and pilot.app.store_summary,
+    await wait_until(pilot, lambda: composed(pilot.app, TeleopScreen) and pilot.app.store_summary,
                      SCREEN_TIMEOUT_S, "the teleop screen")
 
 
@@ -44,8 +44,7 @@ async def open_screen(pilot: Pilot, key: str, screen_type: type) -> object:
     """Press ``key`` on the teleop screen and wait for ``screen_type`` on top."""
     await on_teleop(pilot)
     await pilot.press(key)
-    return await wait_until(pilot, lambda: isinstance(pilot.app.screen, screen_type) and pilot.app.screen,
-                            SCREEN_TIMEOUT_S, f"the {screen_type.__name__}")
+    return await wait_screen(pilot, screen_type, SCREEN_TIMEOUT_S, f"the {screen_type.__name__}")
 
 
 async def type_into(pilot: Pilot, field: Input, text: str) -> None:
@@ -56,4 +55,4 @@ async def type_into(pilot: Pilot, field: Input, text: str) -> None:
 
 
 def notifications(pilot: Pilot) -> list[str]:
-    return [str(n.message) for n in pilot.app._notifications]
+    return [str(n.message) for n in pilot.app.notices]

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from vrimit_tui.cli.args import float_in, int_in
+from vrimit_tui.waiting import wait_until
 
 NAME = "jobs"
 HELP = "seconds from pressing train in the app to the first loss and success points; engine on-time meanwhile"
@@ -61,12 +62,8 @@ def _record_demos(path: Path, count: int) -> Path:
 
 async def _until(pilot: Any, predicate: Any, timeout_s: float, what: str) -> float:
     """Let the app run until ``predicate()``; the ``time.monotonic()`` it first held."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return time.monotonic()
-        await pilot.pause(0.02)
-    raise TimeoutError(f"vrimit bench jobs: no {what} within {timeout_s:g} s")
+    await wait_until(predicate, timeout_s, f"vrimit bench jobs: {what}", pause=pilot.pause, poll_s=0.02)
+    return time.monotonic()
 
 
 async def _press_train(store: Path, args: argparse.Namespace) -> dict[str, Any]:

@@ -8,19 +8,21 @@ so a save or a task switch never blocks drawing and two keys never race in the e
 from __future__ import annotations
 
 import asyncio
+import collections
 import concurrent.futures
 import contextlib
 import json
 import os
 import threading
 from collections.abc import Callable, Iterable
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from multiprocessing import resource_tracker
 from pathlib import Path
 from typing import Any, ClassVar
 
 from textual.app import App, ComposeResult, SystemCommand
 from textual.binding import Binding, BindingType
+from textual.notifications import SeverityLevel
 from textual.screen import ModalScreen, Screen
 from textual.widgets import Footer, Header, Static
 
@@ -45,6 +47,16 @@ where the engine could not get real-time scheduling. Only this thread: engines a
 session thread starts later (a task switch) keep their normal priority."""
 STORE_POLL_S = 2.0
 """How often the store's episode counts are re-read [s] (other tools may write between saves)."""
+NOTICES_KEPT = 200
+"""How many of the app's toasts ``VrimitApp.notices`` keeps."""
+
+
+@dataclass(frozen=True)
+class Notice:
+    """One toast the app showed: its text and its severity (information, warning, error)."""
+
+    message: str
+    severity: str
 
 _ACTIONS: tuple[tuple[str, str, str], ...] = (
     ("e", "clutch", "clutch: engage / release (the arm follows only when engaged)"),
@@ -88,6 +100,14 @@ class VrimitApp(App[None]):
         self._stopping = False
         self._engine_lost = False
         self._stats_failed = False
+        self.notices: collections.deque[Notice] = collections.deque(maxlen=NOTICES_KEPT)
+        """What the app told the operator in toasts, newest last (the scenario runner and the tests read it)."""
+
+    def notify(self, message: str, *, title: str = "", severity: SeverityLevel = "information",
+               timeout: float | None = None, markup: bool = True) -> None:
+        """Textual's toast, and a line in ``notices``."""
+        self.notices.append(Notice(str(message), severity))
+        super().notify(message, title=title, severity=severity, timeout=timeout, markup=markup)
 
     # -- start-up and shutdown -----------------------------------------------------------------
     def compose(self) -> ComposeResult:
@@ -156,7 +176,7 @@ class VrimitApp(App[None]):
             else:
                 self.notify(exc.message, title=f"{exc.title} ({what})", severity="error", timeout=8)
             return
-        if done is not None:
+        if done is not None and self.is_running:  # not while shutting down: the screens' widgets are going
             done(result)
 
     def _stop_and_exit(self) -> None:
@@ -172,8 +192,9 @@ class VrimitApp(App[None]):
 
     # -- polling -------------------------------------------------------------------------------
     def poll(self) -> None:
-        """Take a snapshot and hand it to the screen on top (10–20 times a second)."""
-        if self._stopping:
+        """Take a snapshot and hand it to the screen on top (10–20 times a second); not once the app shuts
+        down, when the screen on top may have lost its widgets (a query would fail)."""
+        if self._stopping or not self.is_running:
             return
         try:
             t = self.session.snapshot()

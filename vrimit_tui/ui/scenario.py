@@ -32,6 +32,7 @@ from vrimit_tui.session.config import SessionConfig, SyntheticConfig
 from vrimit_tui.ui.app import VrimitApp, make_app
 from vrimit_tui.ui.config import AppConfig
 from vrimit_tui.ui.screens.teleop import TeleopScreen
+from vrimit_tui.waiting import WaitTimeout, wait_until
 
 START_TIMEOUT_S = 120.0
 """The engine loads PyBullet and placo in a fresh process first."""
@@ -69,7 +70,7 @@ class _Facts:
     def gather(self, names: tuple[str, ...]) -> dict[str, Any]:
         t = self.app.telemetry
         facts: dict[str, Any] = {"app_running": self.app.is_running, "screen": self._screen(),
-                                 "notifications": " | ".join(str(n.message) for n in self.app._notifications),
+                                 "notifications": " | ".join(n.message for n in self.app.notices),
                                  "hand_done": self.operator is not None and self.operator.finished,
                                  "garbage_sent": sum(getattr(f, "sent", 0) for f in self.faults)}
         if t is not None:
@@ -249,12 +250,12 @@ async def _pause(pilot: Any, seconds: float) -> None:
 
 
 async def _until(pilot: Any, predicate: Any, timeout_s: float) -> bool:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        await _pause(pilot, POLL_S)
-    return bool(predicate())
+    """Whether ``predicate()`` came to hold within ``timeout_s`` (a step's outcome, not an error)."""
+    try:
+        await wait_until(predicate, timeout_s, "a scenario step", pause=lambda s: _pause(pilot, s), poll_s=POLL_S)
+    except WaitTimeout:
+        return False
+    return True
 
 
 async def _timed_fault(run: _Run, fault: FaultSpec) -> None:
@@ -313,14 +314,15 @@ async def _run_step(run: _Run, pilot: Any, step: Step) -> StepResult:
         seen = facts.gather(names)
         ok = predicate.holds(seen)
         return done(ok, "" if ok else f"saw {_shown(seen, names)}; {_telemetry_line(app.telemetry)}")
-    seen: dict[str, Any] = {}
-    deadline = time.monotonic() + step.timeout_s
-    while time.monotonic() < deadline:
-        seen = facts.gather(names)
-        if predicate.holds(seen):
-            return done(True)
-        await _pause(pilot, POLL_S)
-    return done(False, f"timed out; last saw {_shown(seen, names)}; {_telemetry_line(app.telemetry)}")
+    last: dict[str, Any] = {}
+
+    def holds() -> bool:
+        last.update(facts.gather(names))
+        return predicate.holds(last)
+
+    if await _until(pilot, holds, step.timeout_s):
+        return done(True)
+    return done(False, f"timed out; last saw {_shown(last, names)}; {_telemetry_line(app.telemetry)}")
 
 
 def _shown(facts: dict[str, Any], names: tuple[str, ...]) -> str:

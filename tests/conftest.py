@@ -1,0 +1,39 @@
+"""The suite's tiers and its one rule for CI.
+
+Every test gets the markers of what it runs (``engine``: a real engine, PyBullet and placo, in this process or
+another; ``app``: the real Textual app under Pilot; ``subprocess``: a child process the test starts, signals or
+kills; ``slow``: longer than a few seconds on a quiet machine for another reason), by its file or by the fixtures
+it uses; a test with none of them is ``fast``: pure logic, ``python3 -m pytest -q -m fast`` in under a minute.
+Under ``CI=true`` a skipped test is a failure: `.ci/run` installs what every test needs, so a skip there means a
+test silently proved nothing.
+"""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+from tiers import MARKS_BY_FILE, MARKS_BY_FIXTURE, TIERS
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    for item in items:
+        marks = set(MARKS_BY_FILE.get(item.path.name, ()))
+        for fixture in getattr(item, "fixturenames", ()):
+            marks.update(MARKS_BY_FIXTURE.get(fixture, ()))
+        for mark in sorted(marks):
+            item.add_marker(mark)
+        if not any(item.get_closest_marker(tier) for tier in TIERS):
+            item.add_marker("fast")
+
+
+@pytest.hookimpl(hookwrapper=True)
+def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]):
+    outcome = yield
+    report = outcome.get_result()
+    if os.environ.get("CI") == "true" and report.skipped and not hasattr(report, "wasxfail"):
+        reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
+        reason = reason.removeprefix("Skipped: ")
+        report.outcome = "failed"
+        report.longrepr = (f"skipped in CI ({reason}); CI runs every test: install what it needs in .ci/run, "
+                           f"or make it not need it")
