@@ -9,7 +9,6 @@ import pytest
 
 from vrimit_tui.cli.main import main
 from vrimit_tui.engine.engine import Engine
-from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE
 from vrimit_tui.hand.synthetic import DEFAULT_CENTER_M
 from vrimit_tui.operators.collect import collect, engine_config_for
 from vrimit_tui.operators.plan import PLACE_LOOK_INDEX
@@ -17,6 +16,7 @@ from vrimit_tui.operators.scripted import OperatorConfig, ScriptedOperator
 from vrimit_tui.robot.model import HOME_TCP_POS_M
 from vrimit_tui.store.store import DemoStore
 from vrimit_tui.tasks import make_task
+from vrimit_tui.tasks.seeds import EVAL_SEED_BASE
 from vrimit_tui.transforms import R_BASE_XR
 
 MIN_PAIRS, MAX_PAIRS = 32, 78

@@ -23,14 +23,13 @@ from vrimit_tui.engine.engine import Engine, EngineConfig
 from vrimit_tui.engine.process import INTERRUPTED_LABEL, EngineProcess
 from vrimit_tui.engine.source import SyntheticSource
 from vrimit_tui.errors import ConfigError
-from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE, HOLDOUT_SEED_BASE
 from vrimit_tui.hand.receiver import ReceiverConfig
 from vrimit_tui.learning.data import load_demos
 from vrimit_tui.learning.errors import DataError
-from vrimit_tui.robot.model import HOME_Q_RAD
-from vrimit_tui.robot.sim import ARM_POINTS
+from vrimit_tui.robot.model import ARM_POINTS, HOME_Q_RAD
 from vrimit_tui.store.store import DemoStore
 from vrimit_tui.tasks.registry import make_task
+from vrimit_tui.tasks.seeds import EVAL_SEED_BASE, HOLDOUT_SEED_BASE
 from vrimit_tui.waiting import wait_for
 
 REPO = Path(__file__).resolve().parents[1]

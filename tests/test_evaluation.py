@@ -12,8 +12,8 @@ from vrimit_tui.errors import ConfigError
 from vrimit_tui.evaluation.parallel import run_episodes, summarize
 from vrimit_tui.evaluation.policies import ExpertPolicy, Policy, RandomPolicy, load_policy
 from vrimit_tui.evaluation.rollout import RolloutConfig, RolloutWorld
-from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE, HOLDOUT_SEED_BASE, demo_seeds, eval_seeds, holdout_seeds
 from vrimit_tui.evaluation.stats import wilson_interval
+from vrimit_tui.tasks.seeds import EVAL_SEED_BASE, HOLDOUT_SEED_BASE, demo_seeds, eval_seeds, holdout_seeds
 
 
 @pytest.fixture(scope="module")

@@ -13,8 +13,8 @@ from vrimit_tui.cli.main import main
 @pytest.mark.slow
 def test_a_policy_trained_on_collected_demos_reaches_their_targets_and_closes_in_on_new_ones(tmp_path, capsys) -> None:
     from vrimit_tui.evaluation.parallel import run_episodes, summarize
-    from vrimit_tui.evaluation.seeds import eval_seeds
     from vrimit_tui.store.store import DemoStore
+    from vrimit_tui.tasks.seeds import eval_seeds
 
     store = tmp_path / "demos"
     assert main(["collect", "--task", "reach", "--episodes", "6", "--store", str(store), "--json"]) == 0

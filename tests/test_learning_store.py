@@ -98,8 +98,8 @@ def test_augment_writes_linked_pairs_into_a_store_of_their_own(store: Path, tmp_
 def test_train_evaluates_logs_and_resumes(store: Path, tmp_path: Path, capsys) -> None:
     from vrimit_tui.evaluation.parallel import run_episodes
     from vrimit_tui.evaluation.policies import load_policy
-    from vrimit_tui.evaluation.seeds import holdout_seeds
     from vrimit_tui.tasks import make_task
+    from vrimit_tui.tasks.seeds import holdout_seeds
 
     run_dir = tmp_path / "run"
     argv = ["train", "--store", str(store), "--task", "reach", "--epochs", "40", "--eval-every", "20",
@@ -188,10 +188,10 @@ def test_ctrl_c_stops_training_with_a_valid_resumable_checkpoint(store: Path, tm
 
 
 def test_fig4_runs_all_three_conditions_and_writes_curves_and_plot(store: Path, tmp_path: Path) -> None:
-    from vrimit_tui.evaluation.seeds import holdout_seeds
     from vrimit_tui.learning.fig4 import CONDITIONS, Fig4Config, run_fig4
     from vrimit_tui.learning.results import scan
     from vrimit_tui.learning.train import TrainConfig
+    from vrimit_tui.tasks.seeds import holdout_seeds
 
     config = Fig4Config(task="reach", out=tmp_path / "fig4", store=store, demos=(2,), seeds=(0,), epochs=4,
                         eval_every=2, episodes=1, per_state=2, stage1_epochs=4, test_episodes=2, train=TrainConfig())

@@ -16,8 +16,8 @@ ray = pytest.importorskip("ray")
 from vrimit_tui.cli.main import main  # noqa: E402
 from vrimit_tui.evaluation.backends import LocalBackend  # noqa: E402
 from vrimit_tui.evaluation.ray_backend import RayBackend, _episodes_on_worker, _job_on_worker  # noqa: E402
-from vrimit_tui.evaluation.seeds import eval_seeds  # noqa: E402
 from vrimit_tui.learning.checkpoint import load_checkpoint  # noqa: E402
+from vrimit_tui.tasks.seeds import eval_seeds  # noqa: E402
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ cluster_utils = pytest.importorskip("ray.cluster_utils")
 
 from vrimit_tui.evaluation.backends import LocalBackend  # noqa: E402
 from vrimit_tui.evaluation.ray_backend import RayBackend  # noqa: E402
-from vrimit_tui.evaluation.seeds import eval_seeds  # noqa: E402
+from vrimit_tui.tasks.seeds import eval_seeds  # noqa: E402
 
 NODE = {"num_cpus": 1, "object_store_memory": RAY_INIT["object_store_memory"]}
 

@@ -6,7 +6,8 @@ import json
 from pathlib import Path
 
 from vrimit_tui.cli.main import main
-from vrimit_tui.learning.results import BEST_NOTE, RUNS_ENV, load, runs_root, scan
+from vrimit_tui.learning.results import BEST_NOTE, load, scan
+from vrimit_tui.paths import RUNS_ENV, runs_root
 
 
 def _eval(epoch: int, rate: float) -> str:

@@ -7,8 +7,9 @@ from pathlib import Path
 import pytest
 from store_helpers.episodes import STATE_NAMES, make_episode
 
+from vrimit_tui.paths import default_store_path
 from vrimit_tui.store.errors import ForeignDirectoryError, SchemaMismatchError
-from vrimit_tui.store.fit import check_store_fits, default_store_path, store_task
+from vrimit_tui.store.fit import check_store_fits, store_task
 from vrimit_tui.store.store import DemoStore
 from vrimit_tui.tasks.registry import make_task
 

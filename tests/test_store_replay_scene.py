@@ -14,7 +14,7 @@ import pytest
 from vrimit_tui.cli.main import main
 from vrimit_tui.engine.engine import Engine
 from vrimit_tui.operators.collect import collect, engine_config_for
-from vrimit_tui.robot.sim import ARM_POINTS
+from vrimit_tui.robot.model import ARM_POINTS
 from vrimit_tui.store.replay import replay_episode, replay_frames
 from vrimit_tui.store.store import DemoStore
 from vrimit_tui.tasks import make_task

@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> dict:
     from vrimit_tui.evaluation.parallel import default_workers
     from vrimit_tui.evaluation.policies import check_policy_spec
     from vrimit_tui.evaluation.ray_backend import RayBackend
-    from vrimit_tui.evaluation.seeds import eval_seeds
+    from vrimit_tui.tasks.seeds import eval_seeds
 
     check_policy_spec(args.policy)
     if len(args.episodes) != 2 or args.episodes[0] >= args.episodes[1]:

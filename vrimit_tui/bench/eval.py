@@ -74,7 +74,7 @@ def _world_step_cost(n_robots: int, steps: int = 1000) -> dict[str, float]:
 def run(args: argparse.Namespace) -> dict:
     from vrimit_tui.evaluation.parallel import default_workers, run_episodes, summarize
     from vrimit_tui.evaluation.policies import check_policy_spec
-    from vrimit_tui.evaluation.seeds import eval_seeds
+    from vrimit_tui.tasks.seeds import eval_seeds
 
     check_policy_spec(args.policy)
     workers = args.workers or default_workers()

@@ -56,7 +56,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> dict:
     from vrimit_tui.evaluation.parallel import default_workers
     from vrimit_tui.learning.fig4 import Fig4Config, run_fig4
-    from vrimit_tui.learning.results import runs_root
+    from vrimit_tui.paths import runs_root
 
     config = Fig4Config(
         task=args.task, out=args.out or runs_root() / f"fig4-{args.task}", store=args.store, demos=args.demos,

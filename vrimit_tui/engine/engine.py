@@ -26,7 +26,6 @@ from vrimit_tui.engine.realtime import RealtimeConfig, Scheduling, enter_realtim
 from vrimit_tui.engine.runlog import RunLog
 from vrimit_tui.engine.telemetry import STAGES, WIRE_FORMATS, TelemetryBuffer
 from vrimit_tui.errors import ConfigError
-from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE
 from vrimit_tui.hand.protocol import DROP_REASONS
 from vrimit_tui.hand.receiver import ReceiverConfig, open_receiver
 from vrimit_tui.robot.ik import IKConfig, IKSolver
@@ -35,6 +34,7 @@ from vrimit_tui.robot.sim import Sim, SimConfig
 from vrimit_tui.smooth.kalman import HandSmoother, SmootherConfig
 from vrimit_tui.store.recorder import EpisodeRecorder, RecorderConfig
 from vrimit_tui.tasks.base import ACTION_NAMES, JOINT_STATE_NAMES, sim_config_for
+from vrimit_tui.tasks.seeds import EVAL_SEED_BASE
 from vrimit_tui.teleop.retarget import RetargetConfig, Retargeter
 from vrimit_tui.types import Hand, HandState
 

@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from vrimit_tui.robot.sim import ARM_POINTS
+from vrimit_tui.robot.model import ARM_POINTS
 
 STAGES: tuple[str, ...] = ("receive", "smooth", "retarget", "ik", "sim", "record", "publish")
 RING = 4096

@@ -1,6 +1,6 @@
 """A job's folder on disk: what was started (``job.json``), how it ended (``exit.json``), what it printed.
 
-Every job has a folder ``RUNS/jobs/<id>/`` (``RUNS`` is ``learning.results.runs_root()``), so any
+Every job has a folder ``RUNS/jobs/<id>/`` (``RUNS`` is ``paths.runs_root()``), so any
 later instance of the app, on any terminal, finds running and finished jobs and reattaches to
 them: the record names the process (pid and its start time, which tells a reused pid from the
 job's), the command line, and the run folder the job writes as it goes. Every file is replaced

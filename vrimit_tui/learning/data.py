@@ -149,7 +149,7 @@ def load_demos(store_path: str | Path, task: str, *, demos: int | None = None, i
 
 def _check_demo_seeds(store_path: str | Path, infos: list) -> None:
     """DataError if a demo shows an evaluation or held-out scene: training on it would inflate every score."""
-    from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE
+    from vrimit_tui.tasks.seeds import EVAL_SEED_BASE
 
     bad = [f"{i.id} (seed {i.seed})" for i in infos if i.seed is not None and not 0 <= i.seed < EVAL_SEED_BASE]
     if bad:

@@ -1,7 +1,7 @@
 """Finished and running learning results on disk, read back as plain success-vs-training curves.
 
 This is the contract the TUI's evaluation screen reads and ``vrimit results`` prints. Results
-live in folders under a runs root (``$VRIMIT_RUNS``, else ``./runs``): ``vrimit bench fig4``
+live in folders under a runs root (``paths.runs_root()``: ``$VRIMIT_RUNS``, else ``./runs``): ``vrimit bench fig4``
 writes ``fig4.json`` and ``fig4.png`` into its folder, ``vrimit train`` writes ``run.json`` and
 ``metrics.jsonl`` into its own. A folder that is half written or malformed is reported as a
 ``Problem`` with its reason; reading never raises for what is on disk.
@@ -10,13 +10,11 @@ writes ``fig4.json`` and ``fig4.png`` into its folder, ``vrimit train`` writes `
 from __future__ import annotations
 
 import json
-import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-RUNS_ENV = "VRIMIT_RUNS"
 FIG4_JSON = "fig4.json"
 FIG4_PNG = "fig4.png"
 RUN_JSON = "run.json"
@@ -29,12 +27,6 @@ BEST_NOTE = ("best is selection-biased: the highest of several evaluations on th
 HELD_OUT_NOTE = ("held-out: the checkpoint each run's best evaluation picked (best.pt), rolled out on seeds no "
                  "evaluation used; for Figure 4 the mean over its training seeds")
 """What a curve's ``held_out`` is, shown beside ``BEST_NOTE``."""
-
-
-def runs_root(environ: Mapping[str, str] | None = None) -> Path:
-    """Where training runs and benches write by default and where the evaluation screen looks."""
-    env = os.environ if environ is None else environ
-    return Path(env.get(RUNS_ENV) or "runs")
 
 
 @dataclass(frozen=True)

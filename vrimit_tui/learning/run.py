@@ -226,7 +226,7 @@ class TrainRun:
 
         The ``test`` record names the checkpoint file and holds every episode's outcome, so the run
         folder itself shows which policy met which held-out scenes."""
-        from vrimit_tui.evaluation.seeds import holdout_seeds
+        from vrimit_tui.tasks.seeds import holdout_seeds
 
         c = self.config
         n = c.test_episodes if episodes is None else episodes
@@ -242,7 +242,7 @@ class TrainRun:
         An evaluation cut short (``partial`` in the record) changes neither the best checkpoint nor
         the epoch of the latest evaluation, so a resumed run evaluates that epoch again.
         """
-        from vrimit_tui.evaluation.seeds import eval_seeds
+        from vrimit_tui.tasks.seeds import eval_seeds
 
         c = self.config
         self.save()

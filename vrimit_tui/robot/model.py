@@ -45,6 +45,18 @@ TCP placed at an object's centre grasps it centrally; with the TCP at the centre
 resting on the table the fingertips clear the table by about 3 mm.
 """
 
+ARM_POINTS: tuple[str, ...] = (
+    "base", "shoulder", "elbow", "wrist", "flange", "gripper", "finger_left", "finger_right", "tcp",
+)
+"""The points ``Sim.arm_points_m`` returns, telemetry carries and the app draws, in order: the arm's chain
+base → flange → gripper, the two fingers (their centres of mass, which open and close with the gripper) and
+the TCP; enough to draw the arm as a stick figure. A fact of the model, so the app needs no simulator."""
+ARM_POINT_LINKS: tuple[tuple[str, bool], ...] = (
+    ("link_base", False), ("link1", False), ("link3", False), ("link4", False), ("link6", False),
+    (GRIPPER_BASE_LINK, False), ("left_finger", True), ("right_finger", True), (TCP_LINK, False),
+)
+"""(link, use its centre of mass instead of its frame origin) for each of ``ARM_POINTS``."""
+
 TOP_DOWN_QUAT_XYZW: tuple[float, float, float, float] = (1.0, 0.0, 0.0, 0.0)
 """TCP orientation with the gripper pointing down (−Z): a half turn about base X. The fingers
 then close along the base Y axis."""

@@ -18,6 +18,7 @@ from vrimit_tui.errors import ConfigError, RobotError
 from vrimit_tui.robot.bullet import pybullet_module
 from vrimit_tui.robot.model import (
     ARM_JOINTS,
+    ARM_POINT_LINKS,
     GRIPPER_JOINTS,
     HOME_Q_RAD,
     TCP_LINK,
@@ -29,17 +30,6 @@ from vrimit_tui.robot.model import (
 
 TABLE_TOP_Z_M = 0.0
 """Height of the table surface the robot stands on [m] (base frame)."""
-ARM_POINTS: tuple[str, ...] = (
-    "base", "shoulder", "elbow", "wrist", "flange", "gripper", "finger_left", "finger_right", "tcp",
-)
-"""The points ``Sim.arm_points_m`` returns, in order: the arm's chain base → flange → gripper, the two
-fingers (their centres of mass, which open and close with the gripper) and the TCP; enough to draw
-the arm as a stick figure."""
-_ARM_POINT_LINKS: tuple[tuple[str, bool], ...] = (
-    ("link_base", False), ("link1", False), ("link3", False), ("link4", False), ("link6", False),
-    ("xarm_gripper_base_link", False), ("left_finger", True), ("right_finger", True), (TCP_LINK, False),
-)
-"""(link, use its centre of mass instead of its frame origin) for each of ``ARM_POINTS``."""
 _MIMIC_MAX_FORCE_NM = 100.0
 _MIMIC_ERP = 0.8
 
@@ -157,10 +147,10 @@ class Sim:
             raise RobotError(f"robot model {path} lacks joint or link {exc}") from exc
         self.finger_link_ids: list[int] = [index["link:left_finger"], index["link:right_finger"]]
         try:
-            self._point_links = [index["link:" + name] for name, _com in _ARM_POINT_LINKS]
+            self._point_links = [index["link:" + name] for name, _com in ARM_POINT_LINKS]
         except KeyError as exc:
             raise RobotError(f"robot model {path} lacks link {exc}") from exc
-        self._point_com = [com for _name, com in _ARM_POINT_LINKS]
+        self._point_com = [com for _name, com in ARM_POINT_LINKS]
         for link in self.finger_link_ids:
             pb.changeDynamics(self.robot_id, link, lateralFriction=cfg.finger_friction, physicsClientId=cid)
 

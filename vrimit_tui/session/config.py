@@ -8,10 +8,10 @@ from pathlib import Path
 
 from vrimit_tui.engine.engine import EngineConfig
 from vrimit_tui.errors import ConfigError
-from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE
 from vrimit_tui.hand.synthetic import PATH_NAMES
-from vrimit_tui.store.fit import default_store_path
+from vrimit_tui.paths import default_store_path
 from vrimit_tui.tasks.registry import TASK_NAMES
+from vrimit_tui.tasks.seeds import EVAL_SEED_BASE
 
 WIRE_FORMATS: tuple[str, ...] = ("json", "binary", "hts")
 

@@ -15,10 +15,10 @@ from typing import Any, Protocol
 
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.errors import ConfigError, RobotError, StoreError
-from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE
 from vrimit_tui.session.config import SessionConfig
 from vrimit_tui.store.fit import check_store_fits
 from vrimit_tui.tasks.registry import make_task
+from vrimit_tui.tasks.seeds import EVAL_SEED_BASE
 
 
 class EngineLike(Protocol):

@@ -14,13 +14,6 @@ from pathlib import Path
 from vrimit_tui.store.errors import SchemaMismatchError
 
 
-def default_store_path(task: str, runs: Path | None = None) -> Path:
-    """The store a task's demos go to when no ``--store`` is given: ``RUNS/demos-TASK.zarr``."""
-    from vrimit_tui.learning.results import runs_root
-
-    return (runs if runs is not None else runs_root()) / f"demos-{task}.zarr"
-
-
 def store_task(path: str | os.PathLike[str]) -> tuple[str | None, tuple[str, ...] | None]:
     """(task of the store's episodes, its state names); (None, None) for an absent or empty store.
 

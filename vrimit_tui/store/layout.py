@@ -9,13 +9,10 @@ plain zarr reader sees only groups and arrays.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Literal
 
 FORMAT_NAME = "vrimit-demo-store"
 FORMAT_VERSION = 1
-DEFAULT_STORE_PATH = Path("runs") / "demos.zarr"
-"""Where ``vrimit demos`` looks without ``--store``."""
 
 MARKER_KEY = "vrimit_store"
 """Root ``.zattrs``: format name, version, generation (bumped by every compact), creation time."""

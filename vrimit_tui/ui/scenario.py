@@ -138,7 +138,7 @@ def _store_facts(path: Path, with_lost: bool) -> dict[str, Any]:
 def _job_facts() -> dict[str, Any]:
     """The jobs the app started, read from their folders as the jobs screen reads them."""
     from vrimit_tui.jobs.board import JobBoard
-    from vrimit_tui.learning.results import runs_root
+    from vrimit_tui.paths import runs_root
 
     statuses = sorted(JobBoard(runs_root()).refresh(), key=lambda s: s.record.created_unix_s)
     facts: dict[str, Any] = {"jobs": len(statuses), "jobs_running": sum(s.active for s in statuses),
@@ -181,7 +181,7 @@ async def run_scenario(scenario: Scenario, screenshots: Path | None = None, echo
 @contextlib.contextmanager
 def _runs_root(path: Path) -> Iterator[None]:
     """Jobs and their run folders go to the scenario's temporary folder, never into the checkout."""
-    from vrimit_tui.learning.results import RUNS_ENV
+    from vrimit_tui.paths import RUNS_ENV
 
     before = os.environ.get(RUNS_ENV)
     os.environ[RUNS_ENV] = str(path)

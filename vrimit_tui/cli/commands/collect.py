@@ -34,13 +34,14 @@ def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from vrimit_tui.engine.engine import Engine
-    from vrimit_tui.evaluation.seeds import demo_seeds
     from vrimit_tui.evaluation.stats import wilson_interval
     from vrimit_tui.operators.collect import collect, engine_config_for
     from vrimit_tui.operators.scripted import OperatorConfig
-    from vrimit_tui.store.fit import check_store_fits, default_store_path
+    from vrimit_tui.paths import default_store_path
+    from vrimit_tui.store.fit import check_store_fits
     from vrimit_tui.store.store import DemoStore
     from vrimit_tui.tasks import make_task
+    from vrimit_tui.tasks.seeds import demo_seeds
 
     seeds = demo_seeds(args.seed, args.episodes)
     task = make_task(args.task)

@@ -17,8 +17,8 @@ from pathlib import Path
 from typing import Any
 
 from vrimit_tui.cli.args import float_in, int_in
+from vrimit_tui.paths import DEFAULT_STORE_PATH
 from vrimit_tui.store.episode import SOURCES
-from vrimit_tui.store.layout import DEFAULT_STORE_PATH
 
 NAME = "demos"
 HELP = "list, show, label, discard, restore, compact, export, replay, verify or adopt recorded demos"

@@ -39,8 +39,8 @@ def run(args: argparse.Namespace) -> int:
     from vrimit_tui.evaluation.parallel import EvaluationInterrupted, default_workers, summarize
     from vrimit_tui.evaluation.policies import check_policy_spec
     from vrimit_tui.evaluation.rollout import RolloutConfig
-    from vrimit_tui.evaluation.seeds import eval_seeds
     from vrimit_tui.jobs.progress import ProgressLog
+    from vrimit_tui.tasks.seeds import eval_seeds
 
     check_policy_spec(args.policy)
     config = RolloutConfig(demo_rate_hz=args.demo_rate, control_rate_hz=args.rate, time_limit_s=args.time_limit)

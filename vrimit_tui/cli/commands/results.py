@@ -31,7 +31,8 @@ def _fact(key: str, value: object) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from vrimit_tui.learning.results import BEST_NOTE, HELD_OUT_NOTE, runs_root, scan
+    from vrimit_tui.learning.results import BEST_NOTE, HELD_OUT_NOTE, scan
+    from vrimit_tui.paths import runs_root
 
     roots = args.runs or [runs_root()]
     results, problems = scan(roots)  # an absent folder holds no results, as an empty one

@@ -135,8 +135,8 @@ def table(summary: dict) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from vrimit_tui.evaluation.parallel import default_workers
-    from vrimit_tui.learning.results import runs_root
     from vrimit_tui.learning.sweep import SweepConfig, run_sweep
+    from vrimit_tui.paths import runs_root
 
     workers = args.workers or default_workers()
     config = SweepConfig(store=args.store, task=args.task, root=args.runs or runs_root(),

@@ -121,9 +121,9 @@ def run(args: argparse.Namespace) -> int:
     from vrimit_tui.errors import ConfigError
     from vrimit_tui.evaluation.parallel import default_workers
     from vrimit_tui.jobs.progress import ProgressLog
-    from vrimit_tui.learning.results import runs_root
     from vrimit_tui.learning.run import RunConfig, TrainRun
     from vrimit_tui.learning.train import deferred_interrupt
+    from vrimit_tui.paths import runs_root
 
     if args.resume and args.out is None:
         raise ConfigError("--resume needs --out, the folder of the run to continue")

@@ -19,7 +19,7 @@ from textual.app import ComposeResult
 from textual.widgets import DataTable, Footer, Header
 
 from vrimit_tui.errors import StoreError
-from vrimit_tui.learning.results import runs_root
+from vrimit_tui.paths import runs_root
 from vrimit_tui.store.episode import EpisodeInfo
 from vrimit_tui.store.maintenance import reclaimable_bytes, writing
 from vrimit_tui.store.store import DemoStore

@@ -23,7 +23,7 @@ from vrimit_tui.jobs.board import JobBoard
 from vrimit_tui.jobs.record import JobRecord
 from vrimit_tui.jobs.specs import AUGMENTED_STORE, Checkpoint, JobSpec, find_checkpoints
 from vrimit_tui.jobs.status import JobStatus
-from vrimit_tui.learning.results import runs_root
+from vrimit_tui.paths import runs_root
 from vrimit_tui.ui.format import duration
 from vrimit_tui.ui.modals import ChoiceDialog
 from vrimit_tui.ui.screens.base import ROW_KEYS, Key, OperatorScreen, bindings, cut

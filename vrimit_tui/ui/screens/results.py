@@ -29,9 +29,9 @@ from vrimit_tui.learning.results import (
     Result,
     ResultError,
     fig4_seed_curves,
-    runs_root,
     scan,
 )
+from vrimit_tui.paths import runs_root
 from vrimit_tui.ui.screens.base import ROW_KEYS, Key, OperatorScreen, bindings
 from vrimit_tui.ui.widgets.plot import PlotPanel, Series, success_series
 from vrimit_tui.ui.widgets.textbox import TextBox

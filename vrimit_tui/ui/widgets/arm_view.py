@@ -15,7 +15,7 @@ import numpy as np
 from rich.text import Text
 
 from vrimit_tui.engine.telemetry import Telemetry
-from vrimit_tui.robot.sim import ARM_POINTS
+from vrimit_tui.robot.model import ARM_POINTS
 from vrimit_tui.ui.canvas import BrailleCanvas
 from vrimit_tui.ui.widgets.panel import Panel
 
