@@ -17,17 +17,16 @@ import numpy as np
 
 from vrimit_tui.hand.protocol import (
     BINARY_MAGIC,
+    CODECS,
+    FORMAT_NAMES,
     DecodeError,
     HtsWristMemory,
     decode,
-    encode_binary,
-    encode_hts,
-    encode_json,
 )
 from vrimit_tui.hand.synthetic import DEFAULT_CENTER_M, SyntheticHand
 from vrimit_tui.types import Hand
 
-FORMATS: Final = ("json", "binary", "hts", "random")
+FORMATS: Final = (*FORMAT_NAMES, "random")
 MUTATIONS: Final = ("flip_bytes", "truncate", "insert_bytes", "splice", "bad_token", "random_tail", "oversize",
                     "huge_coordinate", "nan_coordinate", "bad_field")
 """How a valid packet is damaged (each is named in the bench's counts)."""
@@ -55,7 +54,7 @@ class FuzzDatagram:
 
 
 def valid_seeds(rng: random.Random, t_s: float, seq: int) -> list[tuple[str, bytes]]:
-    """Valid packets of all three formats, both hands and both layouts, some with untracked joints and
+    """Valid packets of every format of the codec table, both hands and both layouts, some with untracked joints and
     some signed, posed near where an operator's hand rests: what the mutations start from."""
     out: list[tuple[str, bytes]] = []
     for hand in ("right", "left"):
@@ -65,9 +64,9 @@ def valid_seeds(rng: random.Random, t_s: float, seq: int) -> list[tuple[str, byt
             frame = synth.frame(pos, [0.0, 0.0, 0.0, 1.0], rng.random(), seq=seq, t_sample_s=t_s)
             if rng.random() < 0.5:
                 frame.valid[rng.randrange(len(frame.valid))] = False
-            out.append(("json", encode_json(frame)))
-            out.append(("binary", encode_binary(frame, SIGNING_KEY if rng.random() < 0.3 else None)))
-            out.append(("hts", encode_hts(frame, debug=rng.random() < 0.3)))
+            for codec in CODECS:  # some signed, some HTS with its debug labels
+                key = SIGNING_KEY if codec.signable and rng.random() < 0.3 else None
+                out.append((codec.name, codec.encode(frame, key, codec.name == "hts" and rng.random() < 0.3)))
     return out
 
 
@@ -157,7 +156,7 @@ class Fuzzer:
 
     def _refresh(self, t_s: float) -> None:
         self._seeds = valid_seeds(self._rng, t_s, self._rng.randrange(1 << 31))
-        self._by_fmt = {f: [p for g, p in self._seeds if g == f] for f in ("json", "binary", "hts")}
+        self._by_fmt = {f: [p for g, p in self._seeds if g == f] for f in FORMAT_NAMES}
 
     def draw(self, t_s: float) -> FuzzDatagram:
         """The next datagram; valid seeds are renewed every 64 draws, carrying sample time ``t_s``."""

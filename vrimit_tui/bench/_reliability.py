@@ -13,7 +13,7 @@ from typing import Any, Final
 import numpy as np
 
 from vrimit_tui.errors import VrimitError
-from vrimit_tui.hand.protocol import encode_binary, encode_hts, encode_json
+from vrimit_tui.hand.protocol import FORMAT_NAMES, codec_named
 from vrimit_tui.hand.synthetic import DEFAULT_CENTER_M, CirclePath, SyntheticHand
 from vrimit_tui.types import Hand, HandFrame
 
@@ -24,7 +24,7 @@ HOLD_S: Final = 1.0
 CIRCLE_RADIUS_M: Final = 0.05
 CIRCLE_FREQ_HZ: Final = 0.25
 CIRCLE_PERIOD_S: Final = 1.0 / CIRCLE_FREQ_HZ
-STREAM_FORMATS: Final = ("json", "binary", "hts")
+STREAM_FORMATS: Final = FORMAT_NAMES
 
 
 class HeldCircle:
@@ -44,11 +44,11 @@ class ValidStream:
     def __init__(self, fmt: str, t0_wall_s: float, hand: Hand = "right") -> None:
         if fmt not in STREAM_FORMATS:
             raise VrimitError(f"stream format must be one of {', '.join(STREAM_FORMATS)}, got {fmt!r}")
+        codec = codec_named(fmt)
         self.path = HeldCircle()
         self.t0_wall_s = t0_wall_s
-        self._hand = SyntheticHand(hand, "mediapipe21" if fmt == "hts" else "openxr26")
-        self._encode: Callable[[HandFrame], bytes] = {"json": encode_json, "binary": encode_binary,
-                                                      "hts": encode_hts}[fmt]
+        self._hand = SyntheticHand(hand, codec.layout)
+        self._encode: Callable[[HandFrame], bytes] = lambda frame: codec.encode(frame, None, False)
 
     def packet(self, k: int, seq: int | None = None) -> bytes:
         """Sample ``k`` (path time ``k / 90`` s), carrying sequence number ``seq`` (default ``k``)."""

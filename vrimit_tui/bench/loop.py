@@ -26,6 +26,7 @@ from vrimit_tui.cli.args import float_in, int_in
 from vrimit_tui.engine.realtime import RealtimeConfig, lower_priority, realtime
 from vrimit_tui.engine.runlog import RunLog, percentiles
 from vrimit_tui.errors import ConfigError
+from vrimit_tui.hand.protocol import FORMAT_NAMES
 
 NAME = "loop"
 HELP = "engine loop rate, jitter, per-stage compute and receive→command latency vs a bare reference loop"
@@ -71,7 +72,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="engine time per mode, the same again for the reference (10)")
     parser.add_argument("--window", type=float_in(0.2, 60, "window"), default=1.0, help="window length [s] (1)")
     parser.add_argument("--sender-rate", type=float_in(30, 120, "sender rate"), default=90.0)
-    parser.add_argument("--format", choices=("json", "binary", "hts"), default="binary")
+    parser.add_argument("--format", choices=FORMAT_NAMES, default="binary")
     parser.add_argument("--load", type=int_in(0, 64, "load"), default=0,
                         help="run N CPU-bound processes beside the bench (0)")
     parser.add_argument("--load-priority", choices=("normal", "low"), default="normal",

@@ -15,13 +15,15 @@ from typing import Any
 
 import numpy as np
 
+from vrimit_tui.hand.protocol import FORMAT_NAMES
 from vrimit_tui.robot.model import ARM_POINTS
 
 STAGES: tuple[str, ...] = ("receive", "smooth", "retarget", "ik", "sim", "record", "publish")
 RING = 4096
 """Ticks kept for the rolling statistics (≈ 4 s at 1 kHz)."""
-WIRE_FORMATS: tuple[str, ...] = ("", "json", "binary", "hts")
-"""Wire format of the newest accepted sample, by the code the buffer stores ("" = none yet)."""
+WIRE_FORMATS: tuple[str, ...] = ("", *FORMAT_NAMES)
+"""Wire format of the newest accepted sample, by the code the buffer stores ("" = none yet; then the codec
+table's order)."""
 TEXT_BYTES = 64
 """Room for the sender's address: printable ASCII only, so its bytes never form a NaN pattern."""
 

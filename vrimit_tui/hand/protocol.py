@@ -13,14 +13,15 @@ import json
 import os
 import re
 import struct
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Final
 
 import numpy as np
 
 from vrimit_tui.errors import ConfigError, VrimitError
-from vrimit_tui.hand.layout import JOINT_COUNT, LAYOUT_CODES, MEDIAPIPE21_TO_OPENXR26, WRIST
+from vrimit_tui.hand.layout import JOINT_COUNT, LAYOUT_CODES, MEDIAPIPE21_TO_OPENXR26, WRIST, Layout
 from vrimit_tui.transforms import quat_to_matrix
 from vrimit_tui.types import HandFrame
 
@@ -164,17 +165,12 @@ def decode(
         raise DecodeError("oversized", f"{size} bytes, the limit is {MAX_DATAGRAM_BYTES}")
     if size == 0:
         raise DecodeError("truncated", "empty datagram")
-    if datagram[:3] == _BINARY_FAMILY:
-        return _decode_binary(datagram, t_recv_ns, key)
-    start = datagram.lstrip()[:6]  # HTS sends "\nRight landmarks:…" alone when it has no wrist pose
-    if start[:1] == b"{":
-        if key is not None:
-            raise DecodeError("missing_hmac", "a key is configured: only signed binary datagrams are accepted")
-        return _decode_json(datagram, t_recv_ns)
-    if start.startswith(_HTS_STARTS):
-        if key is not None:
-            raise DecodeError("missing_hmac", "a key is configured: Hand Tracking Streamer text cannot be signed")
-        return _decode_hts(datagram, t_recv_ns, wrists)
+    for codec in CODECS:
+        if codec.sniff(datagram):
+            if key is not None and not codec.signable:
+                raise DecodeError("missing_hmac", f"a key is configured: {codec.title} cannot be signed; only "
+                                  f"signed {', '.join(c.name for c in CODECS if c.signable)} datagrams are accepted")
+            return codec.decode(datagram, t_recv_ns, key, wrists)
     raise DecodeError("bad_magic", f"not a vrimit or Hand Tracking Streamer datagram (starts {bytes(datagram[:8])!r})")
 
 
@@ -497,6 +493,60 @@ def encode_hts(frame: HandFrame, debug: bool = False) -> bytes:
     landmark_values = [_fixed(v, 4) for v in (local_m * UNITY_TO_OPENXR).ravel()]
     landmark_line = f"{side} landmarks{header}:, " + ", ".join(landmark_values)
     return f"{wrist_line}\n{landmark_line}".encode()
+
+
+# -- the codec table ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Codec:
+    """One wire format, everything the receiver, the sender, the benches, telemetry and the choice lists need
+    to know of it. A new format is a new row of ``CODECS`` (and its section of docs/protocol.md)."""
+
+    name: str
+    """The ``--format`` value and ``HandFrame.wire``."""
+    title: str
+    """How messages name it."""
+    sniff: Callable[[bytes], bool]
+    """Whether a datagram is in this format (asked in table order; the first yes decodes it)."""
+    decode: Callable[[bytes, int, bytes | None, HtsWristMemory | None], HandFrame]
+    """(datagram, t_recv_ns, key, wrists) -> frame, or DecodeError."""
+    encode: Callable[[HandFrame, bytes | None, bool], bytes]
+    """(frame, key, debug) -> one datagram (no TCP line end)."""
+    tcp_framed: bool
+    """Whether it travels over TCP as newline-terminated text lines (binary may hold a newline byte)."""
+    signable: bool
+    """Whether it carries an HMAC (with a key configured only signed formats are accepted)."""
+    layout: Layout
+    """The joint layout a stream of this format sends."""
+
+
+def _sniff_hts(datagram: bytes) -> bool:
+    return datagram.lstrip()[:6].startswith(_HTS_STARTS)  # HTS sends "\nRight landmarks:…" alone without a wrist
+
+
+CODECS: Final[tuple[Codec, ...]] = (
+    Codec("json", "vrimit JSON", lambda d: d.lstrip()[:1] == b"{", lambda d, t, k, w: _decode_json(d, t),
+          lambda f, k, debug: encode_json(f), tcp_framed=True, signable=False, layout="openxr26"),
+    Codec("binary", "vrimit binary", lambda d: d[:3] == _BINARY_FAMILY, lambda d, t, k, w: _decode_binary(d, t, k),
+          lambda f, k, debug: encode_binary(f, k), tcp_framed=False, signable=True, layout="openxr26"),
+    Codec("hts", "Hand Tracking Streamer text", _sniff_hts, lambda d, t, k, w: _decode_hts(d, t, w),
+          lambda f, k, debug: encode_hts(f, debug), tcp_framed=True, signable=False, layout="mediapipe21"),
+)
+"""Every wire format, in the order telemetry numbers them (code i + 1; 0 is "none yet")."""
+FORMAT_NAMES: Final[tuple[str, ...]] = tuple(c.name for c in CODECS)
+"""Every choice list of a wire format reads this."""
+TCP_FORMAT_NAMES: Final[tuple[str, ...]] = tuple(c.name for c in CODECS if c.tcp_framed)
+TCP_DEFAULT_FORMAT: Final = "hts"
+"""What a synthetic hand speaks over TCP unless told a TCP format: what Hand Tracking Streamer sends there."""
+
+
+def codec_named(name: str) -> Codec:
+    """The codec of ``--format name``; ConfigError naming the formats for any other name (never a fall-through)."""
+    found = next((c for c in CODECS if c.name == name), None)
+    if found is None:
+        raise ConfigError(f"wire format must be one of {', '.join(c.name for c in CODECS)}, got {name!r}")
+    return found
 
 
 def read_key_file(path: str | Path) -> bytes:

@@ -27,11 +27,10 @@ import numpy as np
 from vrimit_tui.errors import ConfigError, VrimitError
 from vrimit_tui.hand.layout import JOINT_COUNT, Layout
 from vrimit_tui.hand.noise import NoiseConfig, NoiseModel
-from vrimit_tui.hand.protocol import DEFAULT_PORT, MIN_KEY_BYTES, encode_binary, encode_hts, encode_json
+from vrimit_tui.hand.protocol import CODECS, DEFAULT_PORT, MIN_KEY_BYTES, codec_named
 from vrimit_tui.hand.synthetic import PATH_NAMES, HandPath, SyntheticHand, make_path
 from vrimit_tui.types import Hand, HandFrame, WireFormat
 
-_FORMATS = ("json", "binary", "hts")
 HTS_MIN_INTERVAL_S: Final = 0.010
 """Hand Tracking Streamer sends a hand at most every 10 ms (``_frequency`` in HandLandmarkStreamer.cs)."""
 _CONNECT_TIMEOUT_S = 0.5
@@ -77,12 +76,13 @@ class SenderConfig:
         host, port = self.target if isinstance(self.target, tuple) and len(self.target) == 2 else (None, None)
         if not isinstance(host, str) or type(port) is not int or not 1 <= port <= 65535:
             raise ConfigError(f"sender target must be (host, port) with port in 1..65535, got {self.target!r}")
-        if self.fmt not in _FORMATS:
-            raise ConfigError(f"format must be one of {', '.join(_FORMATS)}, got {self.fmt!r}")
+        codec = codec_named(self.fmt)
         if self.transport not in ("udp", "tcp"):
             raise ConfigError(f"transport must be udp or tcp, got {self.transport!r}")
-        if self.transport == "tcp" and self.fmt == "binary":
-            raise ConfigError("TCP carries newline-framed text: use the json or hts format (binary may hold a newline)")
+        if self.transport == "tcp" and not codec.tcp_framed:
+            framed = " or ".join(c.name for c in CODECS if c.tcp_framed)
+            raise ConfigError(f"TCP carries newline-framed text: use the {framed} format ({self.fmt} may hold a "
+                              "newline)")
         if self.hts_debug and self.fmt != "hts":
             raise ConfigError("hts_debug applies to the hts format only")
         if not 30.0 <= self.rate_hz <= 120.0:
@@ -102,8 +102,10 @@ class SenderConfig:
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"{name} must be a finite number >= 0, got {value}")
         if self.key is not None:
-            if self.fmt != "binary":
-                raise ConfigError(f"only the binary format can be signed; drop the key or use binary, not {self.fmt}")
+            if not codec.signable:
+                signed = " or ".join(c.name for c in CODECS if c.signable)
+                raise ConfigError(f"only the {signed} format can be signed; drop the key or use {signed}, "
+                                  f"not {self.fmt}")
             if not isinstance(self.key, bytes) or len(self.key) < MIN_KEY_BYTES:
                 raise ConfigError(f"the key must be at least {MIN_KEY_BYTES} bytes")
         if self.duration_s is not None and not (math.isfinite(self.duration_s) and self.duration_s > 0):
@@ -165,13 +167,9 @@ class HandSender:
         self._muted_until = -math.inf
 
     def _encoder(self) -> Callable[[HandFrame], bytes]:
-        fmt, key, debug = self.config.fmt, self.config.key, self.config.hts_debug
-        end = b"\n" if self.config.transport == "tcp" else b""
-        if fmt == "binary":
-            return lambda frame: encode_binary(frame, key)
-        if fmt == "json":
-            return lambda frame: encode_json(frame) + end
-        return lambda frame: encode_hts(frame, debug) + end
+        encode, key, debug = codec_named(self.config.fmt).encode, self.config.key, self.config.hts_debug
+        end = b"\n" if self.config.transport == "tcp" else b""  # the config refused a format TCP cannot frame
+        return lambda frame: encode(frame, key, debug) + end
 
     def packets(self, t0_s: float = 0.0) -> Iterator[Packet]:
         """The planned datagrams in send order; sample times are ``t0_s`` + schedule time.

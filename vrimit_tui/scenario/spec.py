@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from vrimit_tui.errors import VrimitError
+from vrimit_tui.hand.protocol import FORMAT_NAMES, TCP_DEFAULT_FORMAT, TCP_FORMAT_NAMES
 from vrimit_tui.scenario.predicates import Predicate, parse_predicate
 
 TASKS = ("reach", "pick_place")
@@ -21,7 +22,7 @@ PATHS = ("operator", "line", "circle", "reach", "pick", "still")
 """``operator``: the task's scripted operator, played per episode by ``hand = "play"`` steps; the
 others: a ``vrimit send`` path that runs from the start."""
 HAND_ACTIONS = ("play", "rest")
-FORMATS = ("json", "binary", "hts")
+FORMATS = FORMAT_NAMES
 TRANSPORTS = ("udp", "tcp")
 FAULT_KINDS = ("garbage", "silence", "second_sender")
 SCREENS = ("teleop", "demos", "jobs", "results")
@@ -231,9 +232,10 @@ def _hand(path: Path, table: dict) -> HandSpec:
     path_name = r.choice("path", PATHS, "circle")
     if path_name == "operator" and any(k in r.table for k in ("dropout_prob", "dropout_ms")):
         r.fail("the scripted operator has no dropouts; use a silence fault", key="dropout_prob")
-    fmt = r.choice("format", FORMATS, "hts" if transport == "tcp" else "binary")
-    if transport == "tcp" and fmt != "hts":
-        r.fail("over tcp the hand speaks the Hand Tracking Streamer text: format must be hts", key="format")
+    fmt = r.choice("format", FORMATS, TCP_DEFAULT_FORMAT if transport == "tcp" else "binary")
+    if transport == "tcp" and fmt not in TCP_FORMAT_NAMES:
+        r.fail(f"over tcp the hand sends newline-framed lines: format must be one of {', '.join(TCP_FORMAT_NAMES)}",
+               key="format")
     if transport == "tcp" and any(f.kind == "garbage" for f in faults):
         r.fail("garbage faults are UDP datagrams; this hand uses tcp", key="faults")
     return HandSpec(

@@ -8,12 +8,11 @@ from pathlib import Path
 
 from vrimit_tui.engine.engine import EngineConfig
 from vrimit_tui.errors import ConfigError
+from vrimit_tui.hand.protocol import FORMAT_NAMES
 from vrimit_tui.hand.synthetic import PATH_NAMES
 from vrimit_tui.paths import default_store_path
 from vrimit_tui.tasks.registry import TASK_NAMES
 from vrimit_tui.tasks.seeds import EVAL_SEED_BASE
-
-WIRE_FORMATS: tuple[str, ...] = ("json", "binary", "hts")
 
 
 @dataclass(frozen=True, slots=True)
@@ -23,7 +22,8 @@ class SyntheticConfig:
     path: str = "circle"
     """Wrist motion: one of ``hand.synthetic.PATH_NAMES``."""
     fmt: str = "binary"
-    """Wire format the sender uses: json, binary or hts."""
+    """Wire format the sender uses: one of ``hand.protocol.FORMAT_NAMES`` (over TCP one that TCP frames,
+    else ``TCP_DEFAULT_FORMAT``)."""
     rate_hz: float = 90.0
     """Samples per second [Hz]."""
     noise_mm: float = 2.0
@@ -34,8 +34,8 @@ class SyntheticConfig:
     def __post_init__(self) -> None:
         if self.path not in PATH_NAMES:
             raise ConfigError(f"synthetic path must be one of {', '.join(PATH_NAMES)}, got {self.path!r}")
-        if self.fmt not in WIRE_FORMATS:
-            raise ConfigError(f"synthetic format must be one of {', '.join(WIRE_FORMATS)}, got {self.fmt!r}")
+        if self.fmt not in FORMAT_NAMES:
+            raise ConfigError(f"synthetic format must be one of {', '.join(FORMAT_NAMES)}, got {self.fmt!r}")
         if not (math.isfinite(self.rate_hz) and 30.0 <= self.rate_hz <= 120.0):
             raise ConfigError(f"synthetic rate must be in [30, 120] Hz, got {self.rate_hz}")
         if not (math.isfinite(self.noise_mm) and 0.0 <= self.noise_mm <= 50.0):

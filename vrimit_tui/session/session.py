@@ -15,6 +15,7 @@ from typing import Any, Protocol
 
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.errors import ConfigError, RobotError, StoreError
+from vrimit_tui.hand.protocol import TCP_DEFAULT_FORMAT, codec_named
 from vrimit_tui.session.config import SessionConfig
 from vrimit_tui.store.fit import check_store_fits
 from vrimit_tui.tasks.registry import make_task
@@ -160,8 +161,8 @@ class TeleopSession:
 
         host, port = self.listen
         transport = self.config.engine.receiver.transport
-        # Over TCP only the Hand Tracking Streamer text is framed (newline-terminated lines).
-        fmt = "hts" if transport == "tcp" else syn.fmt
+        # Over TCP a format travels as newline-terminated lines, if the codec table says it can.
+        fmt = syn.fmt if transport == "udp" or codec_named(syn.fmt).tcp_framed else TCP_DEFAULT_FORMAT
         args = replace(syn, fmt=fmt).sender_args(self.config.engine.hand)
         self._source = SyntheticSource((host, port), args, transport=transport, key=self.config.engine.receiver.key)
         self._source.start()

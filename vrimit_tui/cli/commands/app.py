@@ -9,6 +9,7 @@ from pathlib import Path
 
 from vrimit_tui.cli.args import float_in, int_in
 from vrimit_tui.cli.engine_options import add_engine_options, engine_config_from
+from vrimit_tui.hand.protocol import FORMAT_NAMES
 
 NAME = "app"
 HELP = "the operator app (the default command): teleoperate the arm, watch it, record demos"
@@ -28,7 +29,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="scene seed of the first episode (default: one past the store's highest)")
     parser.add_argument("--synthetic", nargs="?", const="circle", choices=PATHS, default=None, metavar="PATH",
                         help=f"feed the built-in synthetic hand ({', '.join(PATHS)}; default circle)")
-    parser.add_argument("--synthetic-format", choices=("json", "binary", "hts"), default="binary",
+    parser.add_argument("--synthetic-format", choices=FORMAT_NAMES, default="binary",
                         help="wire format of the synthetic hand (binary)")
     parser.add_argument("--synthetic-rate", type=float_in(30, 120, "synthetic rate"), default=90.0)
     parser.add_argument("--noise-mm", type=float_in(0, 50, "noise"), default=2.0, help="synthetic tracking noise")

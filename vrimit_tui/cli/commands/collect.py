@@ -7,6 +7,7 @@ import json
 import sys
 
 from vrimit_tui.cli.args import float_in, int_in
+from vrimit_tui.hand.protocol import FORMAT_NAMES
 
 NAME = "collect"
 HELP = "record scripted-operator demos of a task through the real pipeline into a demo store"
@@ -23,7 +24,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float_in(100, 2000, "rate"), default=500.0, help="control rate [Hz] (500)")
     parser.add_argument("--hand-rate", type=float_in(30, 120, "hand rate"), default=90.0,
                         help="hand samples per second streamed to the engine (90)")
-    parser.add_argument("--format", choices=("json", "binary", "hts"), default="binary", help="wire format (binary)")
+    parser.add_argument("--format", choices=FORMAT_NAMES, default="binary", help="wire format (binary)")
     parser.add_argument("--noise-mm", type=float_in(0, 20, "noise"), default=1.0,
                         help="tracking noise per joint, std [mm] (1.0; plus 1 mm of 9 Hz tremor unless 0)")
     parser.add_argument("--nominal", action="store_true", help="no per-episode variation of tempo and aim")

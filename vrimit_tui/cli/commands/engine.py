@@ -13,6 +13,7 @@ from collections.abc import Iterator
 
 from vrimit_tui.cli.args import float_in
 from vrimit_tui.cli.engine_options import add_engine_options, engine_config_from
+from vrimit_tui.hand.protocol import FORMAT_NAMES, TCP_DEFAULT_FORMAT
 
 NAME = "engine"
 HELP = "run the teleop engine (UDP hand stream → IK → simulated arm); headless with --headless"
@@ -26,14 +27,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float_in(0.1, None, "duration"), help="stop after S seconds")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     parser.add_argument("--synthetic", choices=PATHS, help="feed the built-in synthetic hand along this path")
-    parser.add_argument("--synthetic-format", choices=("json", "binary", "hts"),
+    parser.add_argument("--synthetic-format", choices=FORMAT_NAMES,
                         help="wire format of the synthetic hand (default binary; hts over tcp://)")
     parser.add_argument("--synthetic-rate", type=float_in(30, 120, "synthetic rate"), default=90.0)
     parser.add_argument("--noise-mm", type=float_in(0, 50, "noise"), default=2.0, help="synthetic tracking noise")
 
 
 def _sender_args(args: argparse.Namespace, duration_s: float | None) -> list[str]:
-    fmt = args.synthetic_format or ("hts" if args.listen.transport == "tcp" else "binary")
+    fmt = args.synthetic_format or (TCP_DEFAULT_FORMAT if args.listen.transport == "tcp" else "binary")
     extra = ["--path", args.synthetic, "--format", fmt, "--rate", str(args.synthetic_rate),
              "--hand", args.hand, "--noise-mm", str(args.noise_mm)]
     if duration_s is not None:

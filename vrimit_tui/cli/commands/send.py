@@ -9,6 +9,7 @@ import sys
 
 from vrimit_tui.cli.args import DEFAULT_LISTEN, Endpoint, endpoint, float_in, int_in
 from vrimit_tui.cli.engine_options import add_key_options
+from vrimit_tui.hand.protocol import FORMAT_NAMES
 
 NAME = "send"
 HELP = "stream a synthetic hand over UDP or TCP (vrimit json/binary or Hand Tracking Streamer text)"
@@ -21,7 +22,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--to", type=endpoint, default=Endpoint("udp", *DEFAULT_LISTEN), metavar="[tcp://]HOST:PORT",
         help="receiver address (default UDP 127.0.0.1:9000; tcp://HOST:PORT streams lines over TCP)",
     )
-    parser.add_argument("--format", choices=("json", "binary", "hts"), default="json",
+    parser.add_argument("--format", choices=FORMAT_NAMES, default="json",
                         help="wire format (default json); hts sends a hand at most every 10 ms, as the app does")
     parser.add_argument("--hts-debug", action="store_true",
                         help="hts: the app's debug labels, with frame counter and send time")
