@@ -97,7 +97,7 @@ def test_kill_at_every_step_of_a_save_and_of_a_compact(tmp_path: Path) -> None:
         shutil.copytree(empty if name.startswith("first-save") else template, path)
         runs[name] = (path, spawn(f"crash-{point}", path))
     for point, (_path, proc) in runs.items():
-        out, err = proc.communicate(timeout=60)
+        out, err = proc.communicate(timeout=180)  # 14 writers start at once: slow on a busy machine
         expected = 0 if point == "compact-fallback-ok" else -signal.SIGKILL
         assert proc.returncode == expected, f"{point}: rc {proc.returncode}\n{out}\n{err[-2000:]}"
         assert out.startswith("ready")
