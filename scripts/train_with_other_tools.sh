@@ -21,7 +21,7 @@ $vrimit demos export --store "$store" --to "$work/demos.hdf5" --format robomimic
 
 if [ ! -x "$venv/bin/lerobot-train" ]; then
     "$py312" -m venv "$venv"
-    "$venv/bin/pip" install "lerobot[dataset]==0.7.1"  # lerobot-train imports datasets
+    "$venv/bin/pip" install "lerobot[dataset,training]==0.7.1"  # lerobot-train needs datasets and accelerate
     "$venv/bin/pip" install --no-deps robomimic==0.3.0
     "$venv/bin/pip" install h5py tensorboardX termcolor psutil matplotlib
 fi
@@ -32,7 +32,7 @@ for policy in act diffusion; do
     rm -rf "$work/lerobot-$policy"
     "$venv/bin/lerobot-train" --dataset.repo_id=vrimit/export --dataset.root="$work/lerobot" \
         --policy.type="$policy" --policy.device=cpu --policy.push_to_hub=false --steps="$steps" --batch_size=4 \
-        --num_workers=0 --log_freq=1 --save_checkpoint=false --eval_freq=0 --wandb.enable=false \
+        --num_workers=0 --log_freq=1 --save_checkpoint=false \
         --output_dir="$work/lerobot-$policy"
 done
 
