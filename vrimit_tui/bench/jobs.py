@@ -79,7 +79,7 @@ async def _press_train(store: Path, args: argparse.Namespace) -> dict[str, Any]:
     from vrimit_tui.ui.screens.jobs import JobsScreen
 
     session = SessionConfig(engine=EngineConfig(receiver=ReceiverConfig(port=0)), task="reach", store=store,
-                            synthetic=SyntheticConfig())
+                            synthetic=SyntheticConfig(path="circle"))
     app = make_app(AppConfig(session=session, refresh_hz=10.0))
     async with app.run_test(size=(120, 40)) as pilot:
         await _until(pilot, lambda: app.telemetry is not None and app.telemetry.engaged, 120, "engaged hand")

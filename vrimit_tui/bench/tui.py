@@ -80,7 +80,7 @@ def _engine_alone(seconds: float, rate_hz: float) -> dict[str, Any]:
     print(f"vrimit bench tui: engine alone for {seconds:g} s", file=sys.stderr, flush=True)
     with EngineProcess(config, task="reach") as engine:
         engine.command("reset_episode", seed=0)
-        with SyntheticSource(engine.address, SyntheticConfig().sender_args("right")):
+        with SyntheticSource(engine.address, SyntheticConfig(path="circle").sender_args("right")):
             time.sleep(WARMUP_S)
             first = engine.snapshot().counters()
             time.sleep(seconds)

@@ -40,9 +40,12 @@ def add_engine_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float_in(10, 2000, "rate"), default=500.0, help="control rate [Hz] (500)")
     parser.add_argument("--hand", choices=("right", "left"), default="right", help="hand that drives the arm")
     parser.add_argument("--scale", type=float_in(0.05, 10, "scale"), default=1.0, help="robot m per hand m")
-    parser.add_argument("--orientation", choices=("top_down", "follow_wrist"), default="top_down")
+    parser.add_argument("--orientation", choices=("top_down", "follow_wrist"), default="top_down",
+                        help="gripper orientation: held pointing down (top_down), or following the wrist")
     parser.add_argument("--manual-clutch", action="store_true", help="engage only on command, not when tracked")
-    parser.add_argument("--lost-timeout-ms", type=int_in(10, 10_000, "lost timeout"), default=200)
+    parser.add_argument("--lost-timeout-ms", type=int_in(10, 10_000, "lost timeout"), default=200,
+                        help="the hand counts as lost (and the clutch releases) after this long without a "
+                             "sample [ms] (200)")
     parser.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=True,
                         help="run the loop under SCHED_FIFO where permitted, else at a negative nice (on)")
     parser.add_argument("--rt-priority", type=int_in(1, 99, "real-time priority"), default=50,

@@ -72,6 +72,11 @@ class SyntheticSource:
         if self._proc is not None and self._proc.poll() is None:
             self._proc.send_signal(signal.SIGCONT)
 
+    @property
+    def finished(self) -> bool:
+        """The sender streamed its (finite) path to the end and exited cleanly."""
+        return self._proc is not None and self._proc.poll() == 0
+
     def check(self) -> str | None:
         """None while the sender runs (or ended cleanly); its error text if it failed."""
         if self._proc is None or self._proc.poll() is None or self._proc.returncode == 0:

@@ -184,6 +184,12 @@ class OperatorStream:
                                wrist_quat_xyzw=self._quat, hand=self._hand))
 
     @property
+    def last_pos_m(self) -> np.ndarray:
+        """The wrist position of the newest sample [m, headset frame] (rest before any)."""
+        with self._lock:
+            return self._last[0].copy()
+
+    @property
     def finished(self) -> bool:
         """True once the last played path has been sampled to its end (and while resting)."""
         return self._finished

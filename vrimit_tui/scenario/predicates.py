@@ -62,7 +62,7 @@ NAMES: dict[str, tuple[type, str]] = {
     "screen": (str, "name of the screen on top (teleop, save_dialog, choice_dialog, …)"),
     "notifications": (str, "every notification shown so far, joined by ' | '"),
     "app_running": (bool, "the app has not exited"),
-    "hand_done": (bool, "the scripted operator has played out its episode (path = \"operator\")"),
+    "hand_done": (bool, "the operator has played out its episode and holds still (path = \"operator\" or \"task\")"),
 } | {f"drops.{reason}": (int, f"datagrams dropped as {reason}") for reason in DROP_REASONS}
 """Every name a predicate can use: its type and what it means (docs/scenarios.md lists them)."""
 

@@ -17,8 +17,9 @@ from vrimit_tui.errors import VrimitError
 from vrimit_tui.scenario.predicates import Predicate, parse_predicate
 
 TASKS = ("reach", "pick_place")
-PATHS = ("operator", "line", "circle", "reach", "pick", "still")
-"""``operator``: the task's scripted operator, played per episode by ``hand = "play"`` steps; the
+PATHS = ("operator", "task", "line", "circle", "reach", "pick", "still")
+"""``operator``: the task's scripted operator, played per episode by ``hand = "play"`` steps; ``task``:
+the app's own synthetic operator (``vrimit --synthetic``), which starts each episode by itself; the
 others: a ``vrimit send`` path that runs from the start."""
 HAND_ACTIONS = ("play", "rest")
 FORMATS = ("json", "binary", "hts")

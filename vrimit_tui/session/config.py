@@ -14,26 +14,33 @@ from vrimit_tui.store.fit import default_store_path
 from vrimit_tui.tasks.registry import TASK_NAMES
 
 WIRE_FORMATS: tuple[str, ...] = ("json", "binary", "hts")
+TASK_OPERATOR = "task"
+"""The synthetic hand that does the current task (``operators.synthetic.TaskOperator``), the default."""
+SYNTHETIC_PATHS: tuple[str, ...] = (TASK_OPERATOR, *PATH_NAMES)
+"""What ``--synthetic`` takes: the task operator, or one of the fixed wrist paths of ``vrimit send``."""
 
 
 @dataclass(frozen=True, slots=True)
 class SyntheticConfig:
-    """The built-in synthetic hand (a ``vrimit send`` child aimed at the engine's port)."""
+    """The built-in synthetic hand: the task operator (in the app's process, watching the telemetry), or a
+    ``vrimit send`` child along a fixed path, aimed at the engine's port."""
 
-    path: str = "circle"
-    """Wrist motion: one of ``hand.synthetic.PATH_NAMES``."""
+    path: str = TASK_OPERATOR
+    """``task`` (a synthetic person doing the task), or a wrist path of ``hand.synthetic.PATH_NAMES``."""
     fmt: str = "binary"
     """Wire format the sender uses: json, binary or hts."""
     rate_hz: float = 90.0
     """Samples per second [Hz]."""
-    noise_mm: float = 2.0
-    """Tracking noise per axis, std [mm]."""
+    noise_mm: float = 1.0
+    """Tracking noise per axis, std [mm] (a Quest on a steady hand: about 1)."""
     extra_args: tuple[str, ...] = ()
     """More ``vrimit send`` options (faults, dropouts) for scenarios and benches."""
 
     def __post_init__(self) -> None:
-        if self.path not in PATH_NAMES:
-            raise ConfigError(f"synthetic path must be one of {', '.join(PATH_NAMES)}, got {self.path!r}")
+        if self.path not in SYNTHETIC_PATHS:
+            raise ConfigError(f"synthetic path must be one of {', '.join(SYNTHETIC_PATHS)}, got {self.path!r}")
+        if self.path == TASK_OPERATOR and self.extra_args:
+            raise ConfigError("the task operator takes no vrimit send options; use a fixed path for faults")
         if self.fmt not in WIRE_FORMATS:
             raise ConfigError(f"synthetic format must be one of {', '.join(WIRE_FORMATS)}, got {self.fmt!r}")
         if not (math.isfinite(self.rate_hz) and 30.0 <= self.rate_hz <= 120.0):

@@ -16,7 +16,7 @@ from typing import Any, Protocol
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.errors import ConfigError, RobotError, StoreError
 from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE
-from vrimit_tui.session.config import SessionConfig
+from vrimit_tui.session.config import TASK_OPERATOR, SessionConfig, SyntheticConfig
 from vrimit_tui.store.fit import check_store_fits
 from vrimit_tui.tasks.registry import make_task
 
@@ -162,9 +162,25 @@ class TeleopSession:
         transport = self.config.engine.receiver.transport
         # Over TCP only the Hand Tracking Streamer text is framed (newline-terminated lines).
         fmt = "hts" if transport == "tcp" else syn.fmt
+        if syn.path == TASK_OPERATOR:
+            self._source = self._task_operator((host, port), fmt, syn)
+            self._source.start()
+            if self.seed is not None:
+                self._source.scene_ready(self.seed)
+            return
         args = replace(syn, fmt=fmt).sender_args(self.config.engine.hand)
         self._source = SyntheticSource((host, port), args, transport=transport, key=self.config.engine.receiver.key)
         self._source.start()
+
+    def _task_operator(self, target: tuple[str, int], fmt: str, syn: SyntheticConfig) -> Any:
+        from vrimit_tui.operators.synthetic import TaskOperator, telemetry_reader
+
+        c = self.config.engine
+        key = c.receiver.key
+        return TaskOperator(self.task, target, telemetry_reader(self.snapshot), fmt="binary" if key else fmt,
+                            rate_hz=syn.rate_hz, noise_mm=syn.noise_mm, transport=c.receiver.transport,
+                            hand=c.hand, key=key, scale=c.retarget.scale,
+                            operator_yaw_deg=c.retarget.operator_yaw_deg)
 
     def start(self, timeout_s: float = 60.0) -> None:
         """``start_engine`` then ``start_source``, from the calling thread."""
@@ -175,6 +191,15 @@ class TeleopSession:
     def source(self) -> Any:
         """The synthetic hand's ``SyntheticSource`` while it runs (None without one)."""
         return self._source
+
+    def source_finished(self) -> str | None:
+        """What to tell the operator once a fixed synthetic path has been streamed to its end (None while it
+        streams, without one, and for the task operator, which holds still between episodes)."""
+        syn = self.config.synthetic
+        if syn is None or syn.path == TASK_OPERATOR or not getattr(self._source, "finished", False):
+            return None
+        return (f"the synthetic hand's {syn.path!r} path has finished: it sends nothing more, so the hand shows "
+                "LOST (vrimit --synthetic streams a synthetic operator that does each scene's task)")
 
     def source_error(self) -> str | None:
         """The synthetic sender's error text if it failed (None while it runs or when there is none)."""
@@ -333,3 +358,6 @@ class TeleopSession:
     def _set_scene(self, seed: int) -> None:
         self.engine.command("reset_episode", seed=seed)
         self.seed = seed
+        scene_ready = getattr(self._source, "scene_ready", None)
+        if scene_ready is not None:  # the task operator starts each episode once its scene is set
+            scene_ready(seed)

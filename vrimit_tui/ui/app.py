@@ -88,6 +88,7 @@ class VrimitApp(App[None]):
         self._stopping = False
         self._engine_lost = False
         self._stats_failed = False
+        self._told_source_finished = False
 
     # -- start-up and shutdown -----------------------------------------------------------------
     def compose(self) -> ComposeResult:
@@ -185,6 +186,11 @@ class VrimitApp(App[None]):
             self.sub_title = "ENGINE STOPPED"
             self.notify("the engine process stopped; quit (q) and start vrimit again", severity="error",
                         timeout=30)
+        if not self._told_source_finished:
+            finished = self.session.source_finished()
+            if finished is not None:
+                self._told_source_finished = True
+                self.notify(finished, title="synthetic hand", severity="warning", timeout=20)
         screen = self.screen
         show = getattr(screen, "show", None)
         if show is not None:

@@ -28,7 +28,7 @@ from vrimit_tui.scenario.faults import start_fault
 from vrimit_tui.scenario.operator_hand import OperatorHand
 from vrimit_tui.scenario.report import ScenarioResult, StepResult
 from vrimit_tui.scenario.spec import FaultSpec, Scenario, Step
-from vrimit_tui.session.config import SessionConfig, SyntheticConfig
+from vrimit_tui.session.config import TASK_OPERATOR, SessionConfig, SyntheticConfig
 from vrimit_tui.ui.app import VrimitApp, make_app
 from vrimit_tui.ui.config import AppConfig
 from vrimit_tui.ui.screens.teleop import TeleopScreen
@@ -70,7 +70,8 @@ class _Facts:
         t = self.app.telemetry
         facts: dict[str, Any] = {"app_running": self.app.is_running, "screen": self._screen(),
                                  "notifications": " | ".join(str(n.message) for n in self.app._notifications),
-                                 "hand_done": self.operator is not None and self.operator.finished,
+                                 "hand_done": bool(getattr(self.operator or self.app.session.source, "finished",
+                                                           False)),
                                  "garbage_sent": sum(getattr(f, "sent", 0) for f in self.faults)}
         if t is not None:
             facts |= _telemetry_facts(t)
@@ -235,7 +236,9 @@ class _Run:
     def start_fault(self, fault: FaultSpec) -> None:
         session = self.app.session
         source = self.facts.operator if self.facts.operator is not None else session.source
-        syn = session.config.synthetic or SyntheticConfig(fmt=self.scenario.hand.format)
+        syn = session.config.synthetic
+        if syn is None or syn.path == TASK_OPERATOR:  # a second sender's stream: a plain path
+            syn = SyntheticConfig(path="circle", fmt=self.scenario.hand.format)
         args = syn.sender_args(session.config.engine.hand)
         self.pending.append(start_fault(fault.kind, fault.seconds, fault.rate_hz, session.listen, source, args))
 

@@ -13,8 +13,10 @@ from vrimit_tui.cli.engine_options import add_engine_options, engine_config_from
 NAME = "app"
 HELP = "the operator app (the default command): teleoperate the arm, watch it, record demos"
 
-PATHS = ("line", "circle", "reach", "pick", "still")
 TASKS = ("reach", "pick_place")
+TASK_OPERATOR = "task"
+SYNTHETIC_PATHS = (TASK_OPERATOR, "line", "circle", "reach", "pick", "still")
+"""``session.config.SYNTHETIC_PATHS``, spelled out so that ``vrimit --help`` loads no engine (a test checks)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -26,12 +28,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--operator", default=None, help="who records (kept with every demo; default: your login)")
     parser.add_argument("--seed", type=int_in(0, 999_999, "seed"), default=None,
                         help="scene seed of the first episode (default: one past the store's highest)")
-    parser.add_argument("--synthetic", nargs="?", const="circle", choices=PATHS, default=None, metavar="PATH",
-                        help=f"feed the built-in synthetic hand ({', '.join(PATHS)}; default circle)")
+    parser.add_argument("--synthetic", nargs="?", const=TASK_OPERATOR, choices=SYNTHETIC_PATHS, default=None,
+                        metavar="PATH",
+                        help="feed the built-in synthetic hand: 'task' (the default) is a synthetic person who "
+                             "does each scene's task and then holds still; "
+                             f"{', '.join(SYNTHETIC_PATHS[1:])} are fixed wrist paths")
     parser.add_argument("--synthetic-format", choices=("json", "binary", "hts"), default="binary",
                         help="wire format of the synthetic hand (binary)")
-    parser.add_argument("--synthetic-rate", type=float_in(30, 120, "synthetic rate"), default=90.0)
-    parser.add_argument("--noise-mm", type=float_in(0, 50, "noise"), default=2.0, help="synthetic tracking noise")
+    parser.add_argument("--synthetic-rate", type=float_in(30, 120, "synthetic rate"), default=90.0,
+                        help="hand samples per second of the synthetic hand [Hz] (90, as a Quest tracks)")
+    parser.add_argument("--noise-mm", type=float_in(0, 50, "noise"), default=1.0,
+                        help="tracking noise of the synthetic hand, std per axis [mm] (1)")
     parser.add_argument("--refresh-hz", type=float_in(1, 30, "refresh rate"), default=10.0,
                         help="screen updates per second (10; lower it over a slow link)")
     parser.add_argument("--stats-file", type=Path, metavar="FILE",

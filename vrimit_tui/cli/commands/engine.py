@@ -28,7 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--synthetic", choices=PATHS, help="feed the built-in synthetic hand along this path")
     parser.add_argument("--synthetic-format", choices=("json", "binary", "hts"),
                         help="wire format of the synthetic hand (default binary; hts over tcp://)")
-    parser.add_argument("--synthetic-rate", type=float_in(30, 120, "synthetic rate"), default=90.0)
+    parser.add_argument("--synthetic-rate", type=float_in(30, 120, "synthetic rate"), default=90.0,
+                        help="hand samples per second of the synthetic hand [Hz] (90)")
     parser.add_argument("--noise-mm", type=float_in(0, 50, "noise"), default=2.0, help="synthetic tracking noise")
 
 
