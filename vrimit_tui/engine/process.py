@@ -27,12 +27,11 @@ from vrimit_tui.engine.realtime import Scheduling
 from vrimit_tui.engine.telemetry import Telemetry, TelemetryBuffer
 from vrimit_tui.errors import ConfigError, RobotError, StoreError, VrimitError
 from vrimit_tui.hand.protocol import DROP_REASONS
+from vrimit_tui.store.episode import INTERRUPTED_LABEL
 from vrimit_tui.tasks.registry import make_task
 
 POLL_EVERY_TICKS = 10
 """Commands are picked up every N ticks (10 ms at 1 kHz): a pipe poll is a syscall."""
-INTERRUPTED_LABEL = "interrupted"
-"""Label of an episode the engine saved by itself because its client vanished or it was told to stop."""
 RESCUE_WAIT_S = 5.0
 """How long the rescue save waits for a store another tool holds locked [s]."""
 

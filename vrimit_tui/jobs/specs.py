@@ -44,8 +44,8 @@ def _check_common(task: str, store: Path, demos: int | None, preset: str, seed: 
     _at_least(seed, 0, "seed")
 
 
-def _demos_args(demos: int | None) -> list[str]:
-    return [] if demos is None else ["--demos", str(demos)]
+def _demos_args(demos: int | None, include_failed: bool = False) -> list[str]:
+    return ([] if demos is None else ["--demos", str(demos)]) + (["--include-failed"] if include_failed else [])
 
 
 @dataclass(frozen=True)
@@ -69,6 +69,8 @@ class TrainSpec:
     seed: int = 0
     workers: int = 1
     """Evaluation processes: one leaves the other core to the engine on a 2-core machine."""
+    include_failed: bool = False
+    """Train on the kept demos that failed their task too."""
 
     def __post_init__(self) -> None:
         _check_common(self.task, self.store, self.demos, self.preset, self.seed)
@@ -82,7 +84,8 @@ class TrainSpec:
 
     def command(self, run_dir: Path) -> list[str]:
         """The ``vrimit`` arguments of this job, writing its run into ``run_dir``."""
-        argv = ["train", "--store", str(self.store), "--task", self.task, *_demos_args(self.demos),
+        argv = ["train", "--store", str(self.store), "--task", self.task,
+                *_demos_args(self.demos, self.include_failed),
                 "--preset", self.preset, "--epochs", str(self.epochs), "--eval-every", str(self.eval_every),
                 "--episodes", str(self.episodes), "--test-episodes", str(self.test_episodes), "--seed", str(self.seed),
                 "--workers", str(self.workers), "--out", str(run_dir)]
@@ -91,7 +94,8 @@ class TrainSpec:
         return argv
 
     def describe(self) -> str:
-        demos = "all demos" if self.demos is None else f"{self.demos} demos"
+        demos = ("all demos" if self.demos is None else f"{self.demos} demos") + (
+            " (failed too)" if self.include_failed else "")
         aug = " + augmented" if self.augmented is not None else ""
         return f"{demos}{aug}, {self.preset}, {self.epochs} epochs, eval {self.episodes} every {self.eval_every}"
 
@@ -108,6 +112,8 @@ class AugmentSpec:
     stage1_epochs: int = 2000
     preset: str = "paper"
     seed: int = 0
+    include_failed: bool = False
+    """Augment the kept demos that failed their task too."""
 
     def __post_init__(self) -> None:
         _check_common(self.task, self.store, self.demos, self.preset, self.seed)
@@ -115,13 +121,15 @@ class AugmentSpec:
         _at_least(self.stage1_epochs, 1, "stage-1 epochs")
 
     def command(self, run_dir: Path) -> list[str]:
-        return ["augment", "--store", str(self.store), "--task", self.task, *_demos_args(self.demos),
+        return ["augment", "--store", str(self.store), "--task", self.task,
+                *_demos_args(self.demos, self.include_failed),
                 "--per-state", str(self.per_state), "--preset", self.preset, "--epochs", str(self.stage1_epochs),
                 "--seed", str(self.seed), "--out", str(run_dir / AUGMENTED_STORE),
                 "--checkpoint", str(run_dir / STAGE1_CHECKPOINT), "--json"]
 
     def describe(self) -> str:
-        demos = "all demos" if self.demos is None else f"{self.demos} demos"
+        demos = ("all demos" if self.demos is None else f"{self.demos} demos") + (
+            " (failed too)" if self.include_failed else "")
         return f"{demos}, {self.per_state} per state, stage 1 {self.stage1_epochs} epochs ({self.preset})"
 
 

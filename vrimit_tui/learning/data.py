@@ -17,6 +17,7 @@ import numpy as np
 
 from vrimit_tui.errors import ConfigError
 from vrimit_tui.learning.errors import DataError
+from vrimit_tui.store.episode import INTERRUPTED_LABEL
 
 AUGMENTED_LABEL_PREFIX = "from "
 """An augmented episode's label: this prefix and the id of the demo its pairs were drawn from."""
@@ -115,12 +116,65 @@ def _read(store, infos, what: str, *, skip_damaged: bool | None = False, want: i
     )
 
 
+@dataclass(frozen=True, slots=True)
+class DemoCounts:
+    """What training would take of a store's kept demos of one task, and what it would leave out why."""
+
+    kept: int = 0
+    succeeded: int = 0
+    failed: int = 0
+    """Kept demos that failed their task: left out unless ``include_failed``."""
+    interrupted: int = 0
+    """Kept demos the engine saved by itself (``INTERRUPTED_LABEL``), not yet reviewed: always left out."""
+    unknown: int = 0
+    """Kept demos whose success nobody judged: used."""
+
+    @staticmethod
+    def of(infos: list, task: str) -> DemoCounts:
+        """The counts of ``infos`` (a store's ``EpisodeInfo`` records) for ``task``."""
+        kept = [i for i in infos if i.task == task and i.status == "kept" and i.source != "augmented"]
+        interrupted = [i for i in kept if i.label == INTERRUPTED_LABEL]
+        reviewed = [i for i in kept if i.label != INTERRUPTED_LABEL]
+        return DemoCounts(len(kept), sum(i.success is True for i in reviewed),
+                          sum(i.success is False for i in reviewed), len(interrupted),
+                          sum(i.success is None for i in reviewed))
+
+    def usable(self, include_failed: bool = False) -> int:
+        """How many demos training takes."""
+        return self.succeeded + self.unknown + (self.failed if include_failed else 0)
+
+    def describe(self, include_failed: bool = False) -> str:
+        """``17 kept: 10 succeeded, 7 failed (left out; …)``: what a form shows beside its demos field."""
+        parts = [f"{self.succeeded} succeeded"]
+        if self.failed:
+            parts.append(f"{self.failed} failed ({'included' if include_failed else 'left out'})")
+        if self.unknown:
+            parts.append(f"{self.unknown} not judged")
+        if self.interrupted:
+            parts.append(f"{self.interrupted} interrupted (left out until relabelled)")
+        return f"{self.kept} kept: " + ", ".join(parts)
+
+    def refusal(self, task: str, include_failed: bool = False) -> str | None:
+        """Why training would find no demo (None when it finds some)."""
+        if self.usable(include_failed):
+            return None
+        if not self.kept:
+            return f"no kept {task!r} demo yet: record and save some first"
+        why = []
+        if self.failed and not include_failed:
+            why.append(f"{self.failed} failed (include failed demos to train on them)")
+        if self.interrupted:
+            why.append(f"{self.interrupted} interrupted (relabel them in the demos screen once reviewed)")
+        return f"no kept {task!r} demo succeeded; " + "; ".join(why)
+
+
 def load_demos(store_path: str | Path, task: str, *, demos: int | None = None, include_failed: bool = False,
                ids: tuple[str, ...] | None = None, skip_damaged: bool = False) -> DemoSet:
     """The kept human or scripted demos of ``task`` (never augmented ones), in store order.
 
     ``demos`` takes the first that many (readable ones, with ``skip_damaged``); demos known to have
-    failed their task are left out unless ``include_failed``; ``ids`` (from a checkpoint) names
+    failed their task are left out unless ``include_failed``, and demos the engine saved by itself
+    (``interrupted``) until the operator relabels them; ``ids`` (from a checkpoint) names
     exactly the episodes to take, so none of them is ever skipped.
     """
     from vrimit_tui.store.store import DemoStore
@@ -134,13 +188,18 @@ def load_demos(store_path: str | Path, task: str, *, demos: int | None = None, i
             return _read(store, infos, f"kept {task!r} demos", skip_damaged=None)
         every = [i for i in store.episodes(task=task) if i.source != "augmented"]
         kept = [i for i in every if i.status == "kept"]
-        infos = [i for i in kept if include_failed or i.success is not False]
+        reviewed = [i for i in kept if i.label != INTERRUPTED_LABEL]
+        infos = [i for i in reviewed if include_failed or i.success is not False]
+        if not infos:
+            refusal = DemoCounts.of(every, task).refusal(task, include_failed)
+            raise DataError(f"{store_path}: {refusal}".replace("include failed demos", "--include-failed"))
         if demos is not None and len(infos) < demos:
             raise DataError(f"{store_path} holds {len(infos)} usable {task!r} demos, {demos} were asked for")
         taken = _read(store, infos, f"kept {task!r} demos", skip_damaged=skip_damaged, want=demos)
     used, damaged = set(taken.episode_ids), set(taken.skipped_damaged)
     _check_demo_seeds(store_path, [i for i in infos if i.id in used])
-    left_out = {"failed": tuple(i.id for i in kept if not include_failed and i.success is False),
+    left_out = {"failed": tuple(i.id for i in reviewed if not include_failed and i.success is False),
+                "interrupted": tuple(i.id for i in kept if i.label == INTERRUPTED_LABEL),
                 "discarded": tuple(i.id for i in every if i.status != "kept"),
                 "damaged": taken.skipped_damaged,
                 "beyond_demos": tuple(i.id for i in infos if i.id not in used and i.id not in damaged)}

@@ -16,6 +16,7 @@ from typing import Any, Protocol
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.errors import ConfigError, RobotError, StoreError
 from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE
+from vrimit_tui.learning.data import DemoCounts
 from vrimit_tui.session.config import TASK_OPERATOR, SessionConfig, SyntheticConfig
 from vrimit_tui.store.fit import check_store_fits
 from vrimit_tui.tasks.registry import make_task
@@ -47,6 +48,8 @@ class StoreSummary:
     last_id: str | None = None
     error: str | None = None
     """Why the store could not be read (it is damaged, not a store, …)."""
+    counts: DemoCounts | None = None
+    """What training on the session's task would take of the kept demos (None: no store yet)."""
 
 
 class ReplayEngine:
@@ -232,7 +235,8 @@ class TeleopSession:
         except StoreError as exc:
             return StoreSummary(path, exists=True, error=exc.message)
         kept = sum(1 for i in infos if i.status == "kept")
-        return StoreSummary(path, True, kept, len(infos) - kept, infos[-1].id if infos else None)
+        return StoreSummary(path, True, kept, len(infos) - kept, infos[-1].id if infos else None,
+                            counts=DemoCounts.of(infos, self.task))
 
     # -- operator commands ---------------------------------------------------------------------
     def toggle_clutch(self) -> bool:

@@ -147,6 +147,11 @@ class Spans:
     raw_bytes: tuple[int, int]
 
 
+INTERRUPTED_LABEL = "interrupted"
+"""Label of an episode the engine saved by itself because its client vanished or it was told to stop:
+kept, but left out of training until the operator reviews it (labels it otherwise, or discards it)."""
+
+
 @dataclass(frozen=True, slots=True)
 class EpisodeInfo:
     """The metadata of one stored episode: one record of the store's commit, read without zarr."""

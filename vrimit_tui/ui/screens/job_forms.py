@@ -21,6 +21,7 @@ from textual.widgets import Input, Label, Static
 
 from vrimit_tui.errors import ConfigError
 from vrimit_tui.jobs.specs import PRESET_NAMES, AugmentSpec, Checkpoint, EvalSpec, JobSpec, TrainSpec
+from vrimit_tui.learning.data import DemoCounts
 from vrimit_tui.ui.screens.dialogs import steady_cursors
 
 MAX_LISTED_CHECKPOINTS = 9
@@ -48,6 +49,42 @@ def _optional_int(values: dict[str, str], name: str, what: str) -> int | None:
     return None if values[name] in ("", "all") else _int(values, name, what)
 
 
+def _yes(values: dict[str, str], name: str, what: str) -> bool:
+    text = values[name].lower()
+    if text not in ("yes", "no", "y", "n"):
+        raise ConfigError(f"{what} must be yes or no, got {values[name]!r}")
+    return text.startswith("y")
+
+
+def _demos_hint(counts: DemoCounts | None, include_failed: bool) -> str:
+    if counts is None:
+        return "the first N kept, or all"
+    hint = counts.describe(include_failed)
+    if counts.failed and not include_failed:
+        hint += "; 'include failed' uses them"
+    return hint
+
+
+class _DemoFilter:
+    """The demos field's hint and the refusal of a form that trains on demos: both follow the
+    'include failed' field, so the form always says what the job will use."""
+
+    def __init__(self, task: str, counts: DemoCounts | None) -> None:
+        self.task, self.counts = task, counts
+
+    def fields(self) -> tuple[Field, Field]:
+        return (Field("demos", "demos", "all", _demos_hint(self.counts, False)),
+                Field("include_failed", "include failed", "no", "yes: train on the failed demos too"))
+
+    def check(self, values: dict[str, str]) -> bool:
+        """``include_failed``; ConfigError naming the reason when no demo would be used."""
+        include = _yes(values, "include_failed", "include failed")
+        refusal = None if self.counts is None else self.counts.refusal(self.task, include)
+        if refusal is not None:
+            raise ConfigError(refusal)
+        return include
+
+
 class JobForm(ModalScreen[JobSpec | None]):
     """A form of ``fields``; ``build(values)`` makes the spec (raising ConfigError for a bad value)."""
 
@@ -70,7 +107,7 @@ class JobForm(ModalScreen[JobSpec | None]):
                     yield Label(f.label, classes="form-label")
                     yield Input(f.value, id=f.name, compact=True, classes="form-input")
                     if f.hint:
-                        yield Label(f.hint, classes="form-hint")
+                        yield Label(f.hint, id=f"{f.name}-hint", classes="form-hint")
             if self.note:
                 yield Static(self.note, classes="form-note")
             yield Static("", id="error", classes="form-error")
@@ -95,6 +132,14 @@ class JobForm(ModalScreen[JobSpec | None]):
             return
         self.dismiss(spec)
 
+    @on(Input.Changed, "#include_failed")
+    def _filter_changed(self, event: Input.Changed) -> None:
+        demo_filter = getattr(self, "demo_filter", None)
+        if demo_filter is None:
+            return
+        include = event.value.strip().lower().startswith("y")
+        self.query_one("#demos-hint", Label).update(_demos_hint(demo_filter.counts, include))
+
     def action_cancel(self) -> None:
         self.dismiss(None)
 
@@ -105,12 +150,14 @@ class TrainForm(JobForm):
     SCREEN_NAME = "train-form"
     TITLE_TEXT = "Train a BC policy (a job of its own: it keeps running if the app exits)"
 
-    def __init__(self, task: str, store: Path, kept: int | None, augmented: Path | None = None) -> None:
+    def __init__(self, task: str, store: Path, counts: DemoCounts | None, augmented: Path | None = None) -> None:
         d = TrainSpec.__dataclass_fields__
+        self.demo_filter = _DemoFilter(task, counts)
+        demos, include_failed = self.demo_filter.fields()
         fields = [
             Field("task", "task", task),
             Field("store", "demo store", str(store)),
-            Field("demos", "demos", "all", f"of {kept} kept" if kept is not None else "the first N kept, or all"),
+            demos,
             # Augment, then train: the newest finished augmentation of the task is proposed; emptied, pure BC.
             Field("augmented", "augmented store", "" if augmented is None else str(augmented), "empty: pure BC"),
             Field("preset", "preset", d["preset"].default, " / ".join(PRESET_NAMES)),
@@ -120,12 +167,14 @@ class TrainForm(JobForm):
             Field("test_episodes", "held-out test", str(d["test_episodes"].default), "rollouts of best.pt at the end"),
             Field("seed", "seed", str(d["seed"].default)),
             Field("workers", "workers", str(d["workers"].default), "evaluation processes"),
+            include_failed,
         ]
         super().__init__(fields, self._spec)
 
-    @staticmethod
-    def _spec(v: dict[str, str]) -> TrainSpec:
+    def _spec(self, v: dict[str, str]) -> TrainSpec:
+        include_failed = self.demo_filter.check(v)
         return TrainSpec(store=Path(v["store"]), task=v["task"], demos=_optional_int(v, "demos", "demos"),
+                         include_failed=include_failed,
                          augmented=Path(v["augmented"]) if v["augmented"] else None, preset=v["preset"],
                          epochs=_int(v, "epochs", "epochs"), eval_every=_int(v, "eval_every", "evaluate every"),
                          episodes=_int(v, "episodes", "rollouts"),
@@ -139,23 +188,27 @@ class AugmentForm(JobForm):
     SCREEN_NAME = "augment-form"
     TITLE_TEXT = "Augment the demos: BC + IBC (stage 1), then new state-action pairs (stage 2)"
 
-    def __init__(self, task: str, store: Path, kept: int | None) -> None:
+    def __init__(self, task: str, store: Path, counts: DemoCounts | None) -> None:
         d = AugmentSpec.__dataclass_fields__
+        self.demo_filter = _DemoFilter(task, counts)
+        demos, include_failed = self.demo_filter.fields()
         fields = [
             Field("task", "task", task),
             Field("store", "demo store", str(store)),
-            Field("demos", "demos", "all", f"of {kept} kept" if kept is not None else "the first N kept, or all"),
+            demos,
             Field("per_state", "pairs per state", str(d["per_state"].default)),
             Field("stage1_epochs", "stage-1 epochs", str(d["stage1_epochs"].default)),
             Field("preset", "preset", d["preset"].default, " / ".join(PRESET_NAMES)),
             Field("seed", "seed", str(d["seed"].default)),
+            include_failed,
         ]
         super().__init__(fields, self._spec, note="The pairs go into the job's own augmented.zarr; train on them "
                                                   "with the train form's augmented store.")
 
-    @staticmethod
-    def _spec(v: dict[str, str]) -> AugmentSpec:
+    def _spec(self, v: dict[str, str]) -> AugmentSpec:
+        include_failed = self.demo_filter.check(v)
         return AugmentSpec(store=Path(v["store"]), task=v["task"], demos=_optional_int(v, "demos", "demos"),
+                           include_failed=include_failed,
                            per_state=_int(v, "per_state", "pairs per state"),
                            stage1_epochs=_int(v, "stage1_epochs", "stage-1 epochs"), preset=v["preset"],
                            seed=_int(v, "seed", "seed"))

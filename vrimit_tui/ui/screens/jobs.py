@@ -23,6 +23,7 @@ from vrimit_tui.jobs.board import JobBoard
 from vrimit_tui.jobs.record import JobRecord
 from vrimit_tui.jobs.specs import AUGMENTED_STORE, Checkpoint, JobSpec, find_checkpoints
 from vrimit_tui.jobs.status import JobStatus
+from vrimit_tui.learning.data import DemoCounts
 from vrimit_tui.learning.results import runs_root
 from vrimit_tui.ui.format import duration
 from vrimit_tui.ui.modals import ChoiceDialog
@@ -221,9 +222,9 @@ class JobsScreen(OperatorScreen):
             self.refresh_jobs()
 
     # -- starting ------------------------------------------------------------------------------
-    def _kept(self) -> int | None:
+    def _counts(self) -> DemoCounts | None:
         summary = getattr(self.app, "store_summary", None)
-        return None if summary is None or not summary.exists else summary.kept
+        return None if summary is None or not summary.exists else summary.counts
 
     def _newest_augmented(self, task: str) -> Path | None:
         for s in self.statuses:
@@ -234,12 +235,12 @@ class JobsScreen(OperatorScreen):
 
     def action_train(self) -> None:
         session = self.app.session
-        self.app.push_screen(TrainForm(session.task, session.store_path, self._kept(),
+        self.app.push_screen(TrainForm(session.task, session.store_path, self._counts(),
                                        self._newest_augmented(session.task)), self._start)
 
     def action_augment(self) -> None:
         session = self.app.session
-        self.app.push_screen(AugmentForm(session.task, session.store_path, self._kept()), self._start)
+        self.app.push_screen(AugmentForm(session.task, session.store_path, self._counts()), self._start)
 
     def action_evaluate(self) -> None:
         self.app.call_session("finding checkpoints", find_checkpoints, [self.board.root], done=self._eval_form)
