@@ -1,5 +1,5 @@
 """The one real Hand Tracking Streamer datagram we have: the example of HTS's CONNECTIONS.md
-(also shared/fixtures/hts_right_hand.txt), kept here so the tests run from a bare checkout."""
+(also tests/fixtures/hts_right_hand.txt, the datagram as a file), as bytes for the tests."""
 
 HTS_DOC_DATAGRAM = (
     b"Right wrist:, 0.2502, 1.0635, 0.2540, 0.194, -0.116, 0.094, -0.970\n"

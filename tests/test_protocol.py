@@ -32,7 +32,7 @@ from vrimit_tui.hand.synthetic import NATURAL_WRIST_QUAT_XYZW, SyntheticHand
 from vrimit_tui.transforms import quat_to_matrix
 from vrimit_tui.types import HandFrame
 
-SHARED_FIXTURE = Path(__file__).resolve().parents[2] / "shared" / "fixtures" / "hts_right_hand.txt"
+HTS_FIXTURE = Path(__file__).resolve().parent / "fixtures" / "hts_right_hand.txt"
 KEY = b"0123456789abcdef-shared-key"
 T_RECV_NS = 1_700_000_000_123_456_789
 
@@ -41,10 +41,8 @@ def fixture_bytes() -> bytes:
     return HTS_DOC_DATAGRAM
 
 
-def test_embedded_fixture_matches_the_shared_file() -> None:
-    if not SHARED_FIXTURE.exists():
-        pytest.skip(f"{SHARED_FIXTURE} is not part of this checkout")
-    assert SHARED_FIXTURE.read_bytes().strip() == HTS_DOC_DATAGRAM
+def test_embedded_fixture_matches_the_datagram_file() -> None:
+    assert HTS_FIXTURE.read_bytes().strip() == HTS_DOC_DATAGRAM
 
 
 def synthetic_frame(hand: str = "right", layout: str = "openxr26", pinch: float = 0.4, seq: int = 7) -> HandFrame:

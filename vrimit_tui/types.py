@@ -1,4 +1,4 @@
-"""The values that flow between the stages of the data path (see docs/architecture in DESIGN.md).
+"""The values that flow between the stages of the data path, as drawn below.
 
 receive ──HandFrame──▶ smooth ──HandState──▶ retarget ──EETarget──▶ ik ──JointTarget──▶ sim
 

@@ -22,7 +22,7 @@ HELP = "Figure 4: success vs epochs of pure BC and BC + augmentation (+ equal gr
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--task", required=True, choices=("reach", "pick_place"))
+    parser.add_argument("--task", required=True, choices=("reach", "pick_place"), help="task of the demos")
     parser.add_argument("--store", type=Path, default=None,
                         help="demo store (default: OUT/demos, collected by the scripted operator as needed)")
     parser.add_argument("--demos", type=int_list_in(1, None, "numbers of demos"), default=(10,), metavar="N[,N…]",
@@ -38,7 +38,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "evaluation uses (default: --episodes; 0 = none)")
     parser.add_argument("--per-state", type=int_in(1, 1000, "per state"), default=4, metavar="K",
                         help="augmented pairs per demo state (4)")
-    parser.add_argument("--std-scale", type=float_in(0.0, 10.0, "std scale"), default=1.0)
+    parser.add_argument("--std-scale", type=float_in(0.0, 10.0, "std scale"), default=1.0,
+                        help="scale of the IBC std when sampling new states (1)")
     parser.add_argument("--stage1-epochs", type=int_in(1, 10_000_000, "stage-1 epochs"), default=10_000,
                         help="epochs of BC and IBC in stage 1 (10000, the paper's)")
     parser.add_argument("--no-equal-steps", action="store_true", help="skip pure BC at equal gradient steps")

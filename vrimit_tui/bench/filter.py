@@ -221,7 +221,7 @@ def _percentiles_us(cost_ns: np.ndarray) -> dict:
 
 
 def _filterpy_reference_us(n: int = 5000) -> dict:
-    """Cost of one plain filterpy 6-state predict + update, for scale (DESIGN.md quotes ~18 µs)."""
+    """Cost of one plain filterpy 6-state predict + update, for scale (about 18 µs on a 2-core machine of ours)."""
     from filterpy.kalman import KalmanFilter
 
     kf = KalmanFilter(dim_x=6, dim_z=3)

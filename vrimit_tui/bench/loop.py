@@ -70,8 +70,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float_in(0.4, 3600, "seconds"), default=10.0,
                         help="engine time per mode, the same again for the reference (10)")
     parser.add_argument("--window", type=float_in(0.2, 60, "window"), default=1.0, help="window length [s] (1)")
-    parser.add_argument("--sender-rate", type=float_in(30, 120, "sender rate"), default=90.0)
-    parser.add_argument("--format", choices=("json", "binary", "hts"), default="binary")
+    parser.add_argument("--sender-rate", type=float_in(30, 120, "sender rate"), default=90.0,
+                        help="samples per second of the synthetic hand beside the loop [Hz] (90)")
+    parser.add_argument("--format", choices=("json", "binary", "hts"), default="binary",
+                        help="wire format of that hand (binary)")
     parser.add_argument("--load", type=int_in(0, 64, "load"), default=0,
                         help="run N CPU-bound processes beside the bench (0)")
     parser.add_argument("--load-priority", choices=("normal", "low"), default="normal",

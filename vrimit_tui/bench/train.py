@@ -27,7 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--baseline-epochs", type=int_in(1, 1_000_000, "baseline epochs"), default=1_000,
                         help="epochs of each baseline loop (1000; their rates are what counts)")
     parser.add_argument("--pairs", type=int_in(16, 1_000_000, "pairs"), default=550, help="training pairs (550)")
-    parser.add_argument("--batch-size", type=int_in(1, 100_000, "batch size"), default=64)
+    parser.add_argument("--batch-size", type=int_in(1, 100_000, "batch size"), default=64,
+                        help="minibatch size of the plain loops measured as references (64)")
     parser.add_argument("--threads", type=int_in(1, 64, "threads"), default=1, help="torch threads for both (1)")
     parser.add_argument("--members", type=int_in(1, 64, "members"), default=1,
                         help="ensemble members of the training core (1; epochs/s is per whole ensemble)")

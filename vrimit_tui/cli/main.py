@@ -63,6 +63,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     except VrimitError as exc:
         print(f"vrimit: error: {exc.message}", file=sys.stderr)
         return exc.exit_status
+    except ModuleNotFoundError as exc:
+        # An optional package (ray, the HTS SDK) or a broken install: say which, not a traceback.
+        package = exc.name or str(exc)
+        print(f"vrimit: error: this needs the Python package {package!r}, which is not installed "
+              f"(pip install {package.split('.')[0]}, or reinstall vrimit: pip install -e .)", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("vrimit: interrupted", file=sys.stderr)
         return 130

@@ -25,7 +25,7 @@ from vrimit_tui.hand.protocol import UNITY_TO_OPENXR, unity_to_openxr_quat
 from vrimit_tui.transforms import quat_to_matrix
 from vrimit_tui.types import Hand, HandFrame
 
-# The Hand Tracking Streamer documentation's sample datagram (shared/fixtures/hts_right_hand.txt):
+# The Hand Tracking Streamer documentation's sample datagram (tests/fixtures/hts_right_hand.txt):
 # 21 right-hand landmarks in the wrist's axes, Unity frame. Its "little" joints are shifted by one
 # (metacarpal, proximal, intermediate, distal), a bug HTS fixed in v1.0.3: bone lengths show it.
 _HTS_SAMPLE_LANDMARKS_UNITY_M: Final = np.array([

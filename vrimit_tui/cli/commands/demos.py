@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from vrimit_tui.cli.args import float_in, int_in
+from vrimit_tui.errors import ConfigError
 from vrimit_tui.store.episode import SOURCES
 from vrimit_tui.store.layout import DEFAULT_STORE_PATH
 
@@ -27,8 +28,9 @@ _SUCCESS = ("yes", "no", "unknown")
 
 
 def _store_arg(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--store", type=Path, default=DEFAULT_STORE_PATH, metavar="PATH",
-                        help=f"demo store directory (default {DEFAULT_STORE_PATH})")
+    parser.add_argument("--store", type=Path, default=None, metavar="PATH",
+                        help="demo store directory (default: the one demos-TASK.zarr under $VRIMIT_RUNS or runs/, "
+                             f"where the app and collect record; else {DEFAULT_STORE_PATH})")
 
 
 def _filter_args(parser: argparse.ArgumentParser, status_default: str | None) -> None:
@@ -63,19 +65,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("id")
     p.add_argument("text", metavar="LABEL", help='the label ("" clears it)')
     p.add_argument("--success", choices=_SUCCESS, help="also record whether the demo succeeded")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
 
     for action, what in (("discard", "mark episodes discarded (compact drops them)"),
                          ("restore", "mark discarded episodes kept again")):
         p = sub.add_parser(action, help=what, description=what[0].upper() + what[1:] + ".")
         _store_arg(p)
         p.add_argument("ids", nargs="+", metavar="ID")
-        p.add_argument("--json", action="store_true")
+        p.add_argument("--json", action="store_true", help="print one JSON object")
 
     p = sub.add_parser("compact", help="drop discarded episodes for good",
                        description="Rewrite the store without its discarded episodes (atomic swap).")
     _store_arg(p)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
 
     p = sub.add_parser("export", help="write a selection as a new store, a LeRobot dataset or a robomimic file",
                        description="Write the selected episodes as a new zarr store (Diffusion Policy's layout), "
@@ -89,7 +91,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="replace DEST if it holds an earlier export of the same format (never anything else)")
     p.add_argument("--ids", nargs="+", metavar="ID", help="only these episodes, in this order")
     _filter_args(p, "kept")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
 
     p = sub.add_parser("replay", help="drive a saved episode through the simulator",
                        description="Replay an episode's commanded joints in PyBullet, in its task's scene rebuilt from "
@@ -98,13 +100,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("id")
     p.add_argument("--sim-rate", type=float_in(50, 10_000, "sim rate"), default=500.0, metavar="HZ",
                    help="physics rate [Hz] (500)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
 
     p = sub.add_parser("recover", help="recover (or discard) a save a crashed writer left unfinished",
                        description="Commit the complete save a killed writer left, or drop it with --discard.")
     _store_arg(p)
     p.add_argument("--discard", action="store_true", help="drop the unfinished save instead")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
 
     p = sub.add_parser("verify", help="read every chunk of every episode; list the damaged ones",
                        description="Read every chunk of every episode, compare its rows with the checksums saved "
@@ -121,7 +123,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     p.add_argument("--demo-rate", type=float_in(0.1, 10_000, "demo rate"), default=None, metavar="HZ",
                    help="rate of their state-action pairs [Hz] (default: the store's, else 10)")
     p.add_argument("--operator", default="", help="who recorded them (default: none)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
 
 
 def _status(value: str) -> str | None:
@@ -402,5 +404,25 @@ _ACTIONS = {"list": _list, "show": _show, "label": _label, "discard": _mark, "re
             "adopt": _adopt}
 
 
+def default_store() -> Path:
+    """The store ``vrimit demos`` works on without ``--store``: the one per-task store the app and ``collect``
+    record into (``RUNS/demos-TASK.zarr``), else the old single default; ConfigError naming them when several
+    exist or none does."""
+    from vrimit_tui.store.fit import default_store_path
+    from vrimit_tui.tasks.registry import TASK_NAMES
+
+    stores = [p for p in (default_store_path(t) for t in TASK_NAMES) if p.exists()]
+    if len(stores) == 1:
+        return stores[0]
+    if stores:
+        raise ConfigError(f"several demo stores: {', '.join(map(str, stores))}; choose one with --store")
+    if DEFAULT_STORE_PATH.exists():
+        return DEFAULT_STORE_PATH
+    raise ConfigError(f"no demo store at {default_store_path('TASK')} yet: record demos with vrimit or vrimit "
+                      "collect first, or name one with --store")
+
+
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "store", ...) is None:
+        args.store = default_store()
     return _ACTIONS[args.action](args)

@@ -27,7 +27,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="hts: the app's debug labels, with frame counter and send time")
     parser.add_argument("--rate", type=float_in(30, 120, "rate"), default=90.0,
                         help="samples/s in [30, 120] (default 90)")
-    parser.add_argument("--hand", choices=("right", "left"), default="right")
+    parser.add_argument("--hand", choices=("right", "left"), default="right", help="which hand it is (right)")
     parser.add_argument("--layout", choices=("openxr26", "mediapipe21"), default="openxr26",
                         help="joint layout of json/binary datagrams (hts always sends 21 landmarks)")
     parser.add_argument("--path", choices=PATHS, default="circle", help="wrist motion (default circle)")
