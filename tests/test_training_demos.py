@@ -85,3 +85,11 @@ async def test_the_form_counts_the_demos_refuses_and_follows_include_failed(tmp_
         spec = form.build(form.values())
         assert spec.include_failed and "--include-failed" in spec.command(tmp_path / "run")
         await pilot.press("escape")
+
+
+async def test_interrupted_demos_are_announced_when_the_app_starts(tmp_path: Path) -> None:
+    store = _store(tmp_path / "d.zarr", 3, failed=set(), interrupted={1, 2})
+    app = replay_app(store)
+    async with app.run_test(size=(80, 24)) as pilot:
+        await wait_until(pilot, lambda: any("2 demos" in str(n.message) and "interrupted" in str(n.message)
+                                            for n in app._notifications), 15, "the notice of the interrupted demos")

@@ -8,7 +8,7 @@ with the task's success, save, return the hand to rest.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable
 from dataclasses import asdict, dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
@@ -90,7 +90,7 @@ def _run_until(engine: Engine, done: Callable[[], bool], timeout_s: float) -> bo
 
 
 def collect(
-    engine: Engine, store: DemoStore, seeds: Sequence[int], operator: OperatorConfig | None = None,
+    engine: Engine, store: DemoStore, seeds: Iterable[int], operator: OperatorConfig | None = None,
     sender_seed: int = 0, progress: Callable[[DemoResult], None] | None = None,
 ) -> list[DemoResult]:
     """Record one scripted demo per seed with ``engine`` (which must have a task) into ``store``."""

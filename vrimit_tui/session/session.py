@@ -15,10 +15,10 @@ from typing import Any, Protocol
 
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.errors import ConfigError, RobotError, StoreError
-from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE
 from vrimit_tui.learning.data import DemoCounts
 from vrimit_tui.session.config import TASK_OPERATOR, SessionConfig, SyntheticConfig
 from vrimit_tui.store.fit import check_store_fits
+from vrimit_tui.store.seeds import SeedClaims
 from vrimit_tui.tasks.registry import make_task
 
 
@@ -91,6 +91,7 @@ class TeleopSession:
         """Scene seed of the current episode."""
         self.saved_ids: list[str] = []
         """Episodes this session saved, oldest first."""
+        self._claims: SeedClaims | None = None
 
     # -- lifecycle -----------------------------------------------------------------------------
     @property
@@ -217,6 +218,7 @@ class TeleopSession:
         if self._engine is not None and self._owns_engine:
             self._engine.stop()
             self._engine = None
+        self._release_claims()
 
     # -- reading -------------------------------------------------------------------------------
     def snapshot(self) -> Telemetry:
@@ -338,26 +340,29 @@ class TeleopSession:
                 time.sleep(0.2)
 
     # -- scenes --------------------------------------------------------------------------------
-    def _first_seed(self) -> int:
-        if self.config.first_seed is not None:
-            return self.config.first_seed
-        from vrimit_tui.store.store import DemoStore
+    @property
+    def claims(self) -> SeedClaims:
+        """This session's claims on the current store's seeds (shared with other apps and ``collect``)."""
+        if self._claims is None or self._claims.store_path != self.store_path:
+            self._release_claims()
+            self._claims = SeedClaims(self.store_path, self.task)
+        return self._claims
 
-        path = self.store_path
-        if not path.exists():
-            return 0
-        try:
-            with DemoStore.open(path) as store:
-                seeds = [i.seed for i in store.episodes() if i.seed is not None and i.seed < EVAL_SEED_BASE]
-        except StoreError:
-            return 0
-        return max(seeds) + 1 if seeds else 0
+    def _release_claims(self) -> None:
+        if self._claims is not None:
+            self._claims.release()
+            self._claims = None
+
+    def _first_seed(self) -> int:
+        """The configured first seed, else the lowest seed that neither the store nor another recorder has."""
+        if self.config.first_seed is not None:
+            return self.claims.claim(self.config.first_seed)
+        return self.claims.next()
 
     def _advance_seed(self) -> int:
-        seed = (self.seed + 1) if self.seed is not None else self._first_seed()
-        if seed >= EVAL_SEED_BASE:
-            raise ConfigError(f"demo seeds are used up to {EVAL_SEED_BASE - 1}; start a new store")
-        return seed
+        if self.seed is None:
+            return self._first_seed()
+        return self.claims.next(self.config.first_seed or 0)
 
     def _set_scene(self, seed: int) -> None:
         self.engine.command("reset_episode", seed=seed)

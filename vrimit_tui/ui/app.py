@@ -89,6 +89,7 @@ class VrimitApp(App[None]):
         self._engine_lost = False
         self._stats_failed = False
         self._told_source_finished = False
+        self._told_interrupted = False
 
     # -- start-up and shutdown -----------------------------------------------------------------
     def compose(self) -> ComposeResult:
@@ -201,6 +202,14 @@ class VrimitApp(App[None]):
 
     def _got_store(self, summary: StoreSummary) -> None:
         self.store_summary = summary
+        if not self._told_interrupted and summary.counts is not None:
+            self._told_interrupted = True
+            n = summary.counts.interrupted
+            if n:
+                self.notify(f"{n} demo{'s' if n > 1 else ''} in {summary.path} {'were' if n > 1 else 'was'} saved by "
+                            "the engine when the app stopped (labelled interrupted): review them in the demos "
+                            "screen (d) and label the good ones; until then training leaves them out",
+                            title="interrupted demos", severity="warning", timeout=20)
         for screen in self.screen_stack:
             if isinstance(screen, TeleopScreen):
                 screen.show_store(summary, self.telemetry)

@@ -27,7 +27,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "demos-TASK.zarr, one store per task)")
     parser.add_argument("--operator", default=None, help="who records (kept with every demo; default: your login)")
     parser.add_argument("--seed", type=int_in(0, 999_999, "seed"), default=None,
-                        help="scene seed of the first episode (default: one past the store's highest)")
+                        help="scene seed of the first episode (default: the lowest seed neither in the store nor "
+                             "being recorded by another app or vrimit collect)")
     parser.add_argument("--synthetic", nargs="?", const=TASK_OPERATOR, choices=SYNTHETIC_PATHS, default=None,
                         metavar="PATH",
                         help="feed the built-in synthetic hand: 'task' (the default) is a synthetic person who "

@@ -18,8 +18,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--store", default=None,
                         help="demo store directory, created when absent; it holds one task's demos "
                              "(default $VRIMIT_RUNS or runs/, then demos-TASK.zarr)")
-    parser.add_argument("--seed", type=int_in(0, None, "seed"), default=0,
-                        help="seed of the first demo; demo i uses seed + i, always below the evaluation seeds (0)")
+    parser.add_argument("--seed", type=int_in(0, None, "seed"), default=None,
+                        help="seed of the first demo; demo i uses seed + i, always below the evaluation seeds "
+                             "(default: the lowest seeds neither in the store nor being recorded by an app)")
     parser.add_argument("--rate", type=float_in(100, 2000, "rate"), default=500.0, help="control rate [Hz] (500)")
     parser.add_argument("--hand-rate", type=float_in(30, 120, "hand rate"), default=90.0,
                         help="hand samples per second streamed to the engine (90)")
@@ -39,12 +40,17 @@ def run(args: argparse.Namespace) -> int:
     from vrimit_tui.operators.collect import collect, engine_config_for
     from vrimit_tui.operators.scripted import OperatorConfig
     from vrimit_tui.store.fit import check_store_fits, default_store_path
+    from vrimit_tui.store.seeds import SeedClaims
     from vrimit_tui.store.store import DemoStore
     from vrimit_tui.tasks import make_task
 
-    seeds = demo_seeds(args.seed, args.episodes)
     task = make_task(args.task)
     store_path = args.store or default_store_path(args.task)
+    claims = SeedClaims(store_path, args.task)
+    if args.seed is not None:
+        seeds = demo_seeds(args.seed, args.episodes)
+    else:  # claimed one by one, as they are recorded: an app on the same store gets the others
+        seeds = (claims.next() for _ in range(args.episodes))
     check_store_fits(store_path, args.task, task.state_names)  # before an episode is recorded, not at its save
     base = OperatorConfig()
     noise = replace(base.noise, white_std_m=args.noise_mm / 1000.0,
@@ -56,9 +62,12 @@ def run(args: argparse.Namespace) -> int:
         print(f"{mark} seed {result.seed}: {result.pairs} pairs, {result.duration_s:.1f} s → {result.episode_id}",
               file=sys.stderr, flush=True)
 
-    with DemoStore.open(store_path, writable=True, create=True) as store, \
-            Engine(engine_config_for(task, operator=operator, rate_hz=args.rate), task=task) as engine:
-        results = collect(engine, store, seeds, operator, sender_seed=args.seed, progress=report)
+    try:
+        with DemoStore.open(store_path, writable=True, create=True) as store, \
+                Engine(engine_config_for(task, operator=operator, rate_hz=args.rate), task=task) as engine:
+            results = collect(engine, store, seeds, operator, sender_seed=args.seed or 0, progress=report)
+    finally:
+        claims.release()
     wins = sum(r.success for r in results)
     lo, hi = wilson_interval(wins, len(results))
     pairs = [r.pairs for r in results]
