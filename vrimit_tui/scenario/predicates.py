@@ -63,6 +63,10 @@ NAMES: dict[str, tuple[type, str]] = {
     "notifications": (str, "every notification shown so far, joined by ' | '"),
     "app_running": (bool, "the app has not exited"),
     "hand_done": (bool, "the operator has played out its episode and holds still (path = \"operator\" or \"task\")"),
+    "operator_waiting": (bool, "the synthetic operator (path = \"task\") has its scene and waits for a recording"),
+    "results_rows": (str, "the results screen's table as shown: cells joined by two spaces, rows by ' | '"),
+    "held_out_success": (float, "held-out success of the newest training run under the runs folder, as the "
+                                "results screen shows it (-1 when it shows none)"),
 } | {f"drops.{reason}": (int, f"datagrams dropped as {reason}") for reason in DROP_REASONS}
 """Every name a predicate can use: its type and what it means (docs/scenarios.md lists them)."""
 

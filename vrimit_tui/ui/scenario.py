@@ -20,10 +20,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from textual.widgets import DataTable
 
 from vrimit_tui.engine.engine import EngineConfig
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.hand.receiver import ReceiverConfig
+from vrimit_tui.operators.synthetic import WAITING_FOR_RECORDING
 from vrimit_tui.scenario.faults import start_fault
 from vrimit_tui.scenario.operator_hand import OperatorHand
 from vrimit_tui.scenario.report import ScenarioResult, StepResult
@@ -73,8 +75,12 @@ class _Facts:
                                  "hand_done": bool(getattr(self.operator or self.app.session.source, "finished",
                                                            False)),
                                  "garbage_sent": sum(getattr(f, "sent", 0) for f in self.faults)}
+        source = self.operator or self.app.session.source
+        facts["operator_waiting"] = getattr(source, "phase", "") == WAITING_FOR_RECORDING
         if t is not None:
             facts |= _telemetry_facts(t)
+        if "results_rows" in names or "held_out_success" in names:
+            facts |= _results_facts(self.app)
         if any(n in _STORE_NAMES or (n.startswith("last_") and not n.startswith("last_job")) for n in names):
             facts |= _store_facts(self.store, with_lost="last_lost_pairs" in names)
         if any(n.startswith(("jobs", "last_job")) for n in names):
@@ -133,6 +139,27 @@ def _store_facts(path: Path, with_lost: bool) -> dict[str, Any]:
     if last is not None:
         facts["last_lost_pairs"] = int(np.count_nonzero(last.lost))
     return facts
+
+
+def _results_facts(app: VrimitApp) -> dict[str, Any]:
+    """The results screen's table as it is drawn, and the held-out cell of the newest run of this runs folder."""
+    from vrimit_tui.learning.results import runs_root
+    from vrimit_tui.ui.screens.results import ResultsScreen
+
+    screen = next((s for s in app.screen_stack if isinstance(s, ResultsScreen)), None)
+    if screen is None:
+        return {"results_rows": "", "held_out_success": -1.0}
+    table = screen.query_one(DataTable)
+    rows = [[str(c) for c in table.get_row_at(i)] for i in range(table.row_count)]
+    held = -1.0
+    root = runs_root().resolve()
+    ours = [(r.result.path.name, i) for i, r in enumerate(screen.rows)
+            if r.result is not None and r.result.kind == "train" and r.result.path.resolve().is_relative_to(root)]
+    if ours and len(rows) == len(screen.rows):
+        cell = rows[max(ours)[1]][5].split()
+        with contextlib.suppress(ValueError, IndexError):
+            held = float(cell[0])
+    return {"results_rows": " | ".join("  ".join(r) for r in rows), "held_out_success": held}
 
 
 def _job_facts() -> dict[str, Any]:

@@ -25,6 +25,10 @@ from vrimit_tui.learning.data import DemoCounts
 from vrimit_tui.ui.screens.dialogs import steady_cursors
 
 MAX_LISTED_CHECKPOINTS = 9
+RECOMMENDED_TEST_EPISODES = 100
+"""Held-out rollouts the train form proposes, so the results screen shows a success rate with its interval."""
+RECOMMENDED_PRESET = "strong"
+"""What the train form proposes: on reach and pick-and-place it beats the paper's BC (docs/learning.md)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -61,7 +65,7 @@ def _demos_hint(counts: DemoCounts | None, include_failed: bool) -> str:
         return "the first N kept, or all"
     hint = counts.describe(include_failed)
     if counts.failed and not include_failed:
-        hint += "; 'include failed' uses them"
+        hint += "; include failed: yes takes them"
     return hint
 
 
@@ -160,11 +164,11 @@ class TrainForm(JobForm):
             demos,
             # Augment, then train: the newest finished augmentation of the task is proposed; emptied, pure BC.
             Field("augmented", "augmented store", "" if augmented is None else str(augmented), "empty: pure BC"),
-            Field("preset", "preset", d["preset"].default, " / ".join(PRESET_NAMES)),
+            Field("preset", "preset", RECOMMENDED_PRESET, "strong (recommended) / paper (the paper's BC)"),
             Field("epochs", "epochs", str(d["epochs"].default)),
             Field("eval_every", "evaluate every", str(d["eval_every"].default), "epochs (0: never)"),
             Field("episodes", "rollouts", str(d["episodes"].default), "per evaluation"),
-            Field("test_episodes", "held-out test", str(d["test_episodes"].default), "rollouts of best.pt at the end"),
+            Field("test_episodes", "held-out test", str(RECOMMENDED_TEST_EPISODES), "rollouts of best.pt at the end"),
             Field("seed", "seed", str(d["seed"].default)),
             Field("workers", "workers", str(d["workers"].default), "evaluation processes"),
             include_failed,
