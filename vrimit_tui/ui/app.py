@@ -21,8 +21,9 @@ from typing import Any, ClassVar
 
 from textual.app import App, ComposeResult, SystemCommand
 from textual.binding import Binding, BindingType
+from textual.events import Resize
 from textual.screen import ModalScreen, Screen
-from textual.widgets import Footer, Header, Static
+from textual.widgets import Header, Static
 
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.errors import VrimitError
@@ -38,11 +39,14 @@ from vrimit_tui.ui.screens.jobs import JobsScreen
 from vrimit_tui.ui.screens.results import ResultsScreen
 from vrimit_tui.ui.screens.teleop import TeleopScreen
 from vrimit_tui.ui.widgets.arm_view import Box
+from vrimit_tui.ui.widgets.footer import FittingFooter
 
 APP_NICE = 10
 """The app's drawing thread runs at this nice value once the engine is up, so it yields to the loop
 where the engine could not get real-time scheduling. Only this thread: engines and senders the
 session thread starts later (a task switch) keep their normal priority."""
+MIN_COLUMNS, MIN_ROWS = 80, 24
+"""The terminal the screens are laid out for (an SSH session's default)."""
 STORE_POLL_S = 2.0
 """How often the store's episode counts are re-read [s] (other tools may write between saves)."""
 
@@ -56,8 +60,6 @@ _ACTIONS: tuple[tuple[str, str, str], ...] = (
     ("t", "task", "switch task (reach, pick-and-place)"),
     ("l", "cycle_panel", "side panel: hand / latency / connection (small screens)"),
     *((k.key, k.action.removeprefix("app."), k.help) for k in NAV_KEYS),
-    ("?", "help", "this help"),
-    ("q", "quit", "quit (asks first when a demo is in memory); ctrl+q too"),
 )
 
 
@@ -90,6 +92,7 @@ class VrimitApp(App[None]):
         self._stats_failed = False
         self._told_source_finished = False
         self._told_interrupted = False
+        self._told_small = False
 
     # -- start-up and shutdown -----------------------------------------------------------------
     def compose(self) -> ComposeResult:
@@ -97,7 +100,7 @@ class VrimitApp(App[None]):
         yield Header()
         yield Static(f"Starting the engine for {self.session.task} (PyBullet, placo)…\n\n"
                      f"Demos go to {self.session.store_path}.", id="starting")
-        yield Footer(compact=True)
+        yield FittingFooter()
 
     def on_mount(self) -> None:
         self.sub_title = f"{self.session.task} · starting the engine…"
@@ -124,6 +127,18 @@ class VrimitApp(App[None]):
         self.poll_store()
         if self.config.stats_file is not None:
             self.set_interval(1.0, self._write_stats)
+
+    def on_resize(self, event: Resize) -> None:
+        """Below 80×24 the screens do not fit: say so, once each time the terminal shrinks below it."""
+        width, height = event.size
+        if width >= MIN_COLUMNS and height >= MIN_ROWS:
+            self._told_small = False
+            return
+        if not self._told_small:
+            self._told_small = True
+            self.notify(f"the terminal is {width}×{height}, smaller than the {MIN_COLUMNS}×{MIN_ROWS} vrimit needs: "
+                        "the panels are cut off at the right and the bottom, and the footer shows fewer keys "
+                        "(? lists them all)", title="terminal too small", severity="warning", timeout=15)
 
     def _write_stats(self) -> None:
         path = self.config.stats_file
@@ -320,7 +335,7 @@ class VrimitApp(App[None]):
             what = "being recorded" if t.recording else "in memory, not saved"
             self.push_screen(ChoiceDialog(
                 f"A demo is {what} ({t.pair_count} pairs, {duration(t.recording_s)}).",
-                {"s": ("save", "save it, then quit"), "d": ("discard", "discard it, then quit")},
+                {"s": ("save", "save it, then quit"), "x": ("discard", "discard it, then quit")},
             ), self._quit_answer)
             return
         self._stop_and_exit()

@@ -12,11 +12,22 @@ from typing import ClassVar
 from textual import on
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
-from textual.containers import Vertical
+from textual.containers import Vertical, VerticalScroll
 from textual.events import Key
 from textual.screen import ModalScreen
 from textual.widgets import Input, Label, OptionList, Static
 from textual.widgets.option_list import Option
+
+from vrimit_tui.store.episode import MAX_TEXT
+
+
+def label_problem(label: str) -> str | None:
+    """Why the store would refuse ``label`` (too long, not one printable line), said before anything is cut."""
+    if len(label) > MAX_TEXT:
+        return f"a label holds at most {MAX_TEXT} characters; this one has {len(label)}"
+    if not label.isprintable():
+        return "a label is one line of printable characters"
+    return None
 
 
 class SaveDialog(ModalScreen[str | None]):
@@ -31,11 +42,17 @@ class SaveDialog(ModalScreen[str | None]):
     def compose(self) -> ComposeResult:
         with Vertical(classes="dialog"):
             yield Label(f"Save {self.summary}", classes="dialog-title")
-            yield Input(placeholder="label (optional), Enter saves, Esc cancels", id="label", max_length=200)
+            yield Input(placeholder="label (optional), Enter saves, Esc cancels", id="label")
+            yield Static("", id="label-error", classes="form-error")
 
     @on(Input.Submitted, "#label")
     def _submit(self, event: Input.Submitted) -> None:
-        self.dismiss(event.value.strip())
+        label = event.value.strip()
+        problem = label_problem(label)
+        if problem is not None:
+            self.query_one("#label-error", Static).update(problem)
+            return
+        self.dismiss(label)
 
     def action_cancel(self) -> None:
         self.dismiss(None)
@@ -98,19 +115,45 @@ class TaskDialog(ModalScreen[str | None]):
         self.dismiss(None)
 
 
-class HelpDialog(ModalScreen[None]):
-    """Every key of the screen below with what it does; any key closes it."""
+APP_KEYS: tuple[tuple[str, str], ...] = (
+    ("?", "this help (Esc, ? or q closes it)"),
+    ("q", "quit (asks first when a demo is in memory); ctrl+q too"),
+    ("ctrl+p", "the command palette: every action by name"),
+)
+"""Keys of the app that work on every screen (the screen-switching keys come with each screen's list)."""
 
-    def __init__(self, keys: list[tuple[str, str]]) -> None:
+
+class HelpDialog(ModalScreen[None]):
+    """Every key of the screen below, then the app's, with what each does. It scrolls with letter keys
+    (j/k or n/p a line, space/b a page, g/G the ends) and closes only on Esc, ``?`` or ``q``, so a key
+    pressed to scroll never lands on the screen below."""
+
+    SCROLL_KEYS: ClassVar[dict[str, str]] = {
+        "j": "scroll_down", "n": "scroll_down", "down": "scroll_down", "k": "scroll_up", "p": "scroll_up",
+        "up": "scroll_up", "space": "scroll_page_down", "b": "scroll_page_up", "g": "scroll_home",
+        "G": "scroll_end",
+    }
+    CLOSE_KEYS: ClassVar[frozenset[str]] = frozenset({"escape", "question_mark", "q"})
+
+    def __init__(self, keys: list[tuple[str, str]], title: str = "Keys of this screen") -> None:
         super().__init__()
         self.keys = keys
+        self.title_text = title
 
     def compose(self) -> ComposeResult:
-        with Vertical(classes="dialog"):
-            yield Label("Keys", classes="dialog-title")
-            yield Static("\n".join(f"[b]{key:>6}[/b]  {text}" for key, text in self.keys))
-            yield Static("[dim]any key closes this[/dim]")
+        lines = [f"[b]{self.title_text}[/b]", *(f"[b]{key:>6}[/b]  {text}" for key, text in self.keys),
+                 "", "[b]Everywhere[/b]", *(f"[b]{key:>6}[/b]  {text}" for key, text in APP_KEYS)]
+        with Vertical(classes="dialog help-dialog"):
+            with VerticalScroll(id="help-keys"):
+                yield Static("\n".join(lines), id="help-text")
+            yield Static("[dim]j/k, space/b scroll · Esc, ? or q closes[/dim]")
 
     def on_key(self, event: Key) -> None:
         event.stop()
-        self.dismiss(None)
+        event.prevent_default()
+        if event.key in self.CLOSE_KEYS:
+            self.dismiss(None)
+            return
+        action = self.SCROLL_KEYS.get(event.character if event.character in ("G",) else event.key)
+        if action is not None:
+            getattr(self.query_one("#help-keys", VerticalScroll), f"action_{action}")()

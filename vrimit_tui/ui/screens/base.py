@@ -92,8 +92,7 @@ class OperatorScreen(Screen[None]):
     COMMANDS: ClassVar = {ScreenActions}
 
     def action_help(self) -> None:
-        self.app.push_screen(HelpDialog([(k.key, k.help) for k in (*self.KEYS, *NAV_KEYS)]
-                                        + [("q", "quit (asks first when a demo is in memory)")]))
+        self.app.push_screen(HelpDialog([(k.key, k.help) for k in (*self.KEYS, *NAV_KEYS)]))
 
     def _table(self) -> DataTable | None:
         tables = self.query(DataTable)

@@ -19,7 +19,7 @@ import numpy as np
 from rich.text import Text
 from textual.app import ComposeResult
 from textual.containers import Horizontal
-from textual.widgets import Footer, Header
+from textual.widgets import Header
 
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.jobs.process import quiet_background_worker
@@ -30,6 +30,7 @@ from vrimit_tui.store.store import DemoStore
 from vrimit_tui.ui.format import duration
 from vrimit_tui.ui.screens.base import Key, OperatorScreen, bindings
 from vrimit_tui.ui.widgets.arm_view import ArmView, Box
+from vrimit_tui.ui.widgets.footer import FittingFooter
 from vrimit_tui.ui.widgets.plot import PlotPanel, Series
 from vrimit_tui.ui.widgets.textbox import TextBox
 
@@ -101,7 +102,7 @@ class DemoDetailsScreen(OperatorScreen):
             yield PlotPanel("Joints (rad)", id="joint-plot")
         r = self.app.session.config.engine.retarget
         yield ArmView(Box(tuple(r.workspace_min_m), tuple(r.workspace_max_m)), id="replay-arm")
-        yield Footer(compact=True)
+        yield FittingFooter()
 
     def on_mount(self) -> None:
         self.query_one("#episode-meta", TextBox).set(describe(self.info))

@@ -16,16 +16,17 @@ from typing import Any, ClassVar
 
 from rich.text import Text
 from textual.app import ComposeResult
-from textual.widgets import DataTable, Footer, Header
+from textual.widgets import DataTable, Header
 
 from vrimit_tui.errors import StoreError
 from vrimit_tui.learning.results import runs_root
 from vrimit_tui.store.episode import EpisodeInfo
 from vrimit_tui.store.maintenance import reclaimable_bytes, writing
 from vrimit_tui.store.store import DemoStore
-from vrimit_tui.ui.modals import ChoiceDialog
+from vrimit_tui.ui.modals import ChoiceDialog, label_problem
 from vrimit_tui.ui.screens.base import ROW_KEYS, Key, OperatorScreen, bindings, cut
 from vrimit_tui.ui.screens.dialogs import DemoFilter, FilterDialog, LineDialog
+from vrimit_tui.ui.widgets.footer import FittingFooter
 from vrimit_tui.ui.widgets.textbox import TextBox
 
 REFRESH_S = 2.0
@@ -120,7 +121,7 @@ class DemosScreen(OperatorScreen):
         yield TextBox(id="demos-summary")
         table: DataTable = DataTable(id="demos-table", cursor_type="row", zebra_stripes=False)
         yield table
-        yield Footer(compact=True)
+        yield FittingFooter()
 
     def on_mount(self) -> None:
         self.query_one(DataTable).add_columns(*(c.name for c in COLUMNS))
@@ -210,7 +211,7 @@ class DemosScreen(OperatorScreen):
         info = self._need_selected()
         if info is None:
             return
-        self.app.push_screen(LineDialog(f"Label of {info.id} (empty clears it)", info.label, max_length=200),
+        self.app.push_screen(LineDialog(f"Label of {info.id} (empty clears it)", info.label, check=label_problem),
                              lambda text: self._label(info.id, text))
 
     def _label(self, episode_id: str, text: str | None) -> None:

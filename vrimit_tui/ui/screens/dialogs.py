@@ -6,6 +6,7 @@ between fields, and a bad value is said in the dialog instead of closing it.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -30,17 +31,22 @@ class LineDialog(ModalScreen[str | None]):
 
     BINDINGS: ClassVar[list[BindingType]] = [Binding("escape", "cancel", "Cancel")]
 
-    def __init__(self, title: str, value: str = "", placeholder: str = "", max_length: int = 400) -> None:
+    def __init__(self, title: str, value: str = "", placeholder: str = "", max_length: int = 400,
+                 check: Callable[[str], str | None] | None = None) -> None:
         super().__init__()
         self.title_text = title
         self.value = value
         self.placeholder = placeholder
         self.max_length = max_length
+        self.check = check
+        """Says why a line is refused (None: accepted); a refused line stays in the field, uncut."""
 
     def compose(self) -> ComposeResult:
         with Vertical(classes="dialog"):
             yield Label(self.title_text, classes="dialog-title")
-            yield Input(self.value, placeholder=self.placeholder, id="line", max_length=self.max_length)
+            yield Input(self.value, placeholder=self.placeholder, id="line",
+                        max_length=0 if self.check is not None else self.max_length)
+            yield Static("", id="line-error", classes="form-error")
             yield Static("[dim]Enter accepts · Esc cancels[/dim]")
 
     def on_mount(self) -> None:
@@ -48,7 +54,12 @@ class LineDialog(ModalScreen[str | None]):
 
     @on(Input.Submitted, "#line")
     def _submit(self, event: Input.Submitted) -> None:
-        self.dismiss(event.value.strip())
+        line = event.value.strip()
+        problem = self.check(line) if self.check is not None else None
+        if problem is not None:
+            self.query_one("#line-error", Static).update(problem)
+            return
+        self.dismiss(line)
 
     def action_cancel(self) -> None:
         self.dismiss(None)

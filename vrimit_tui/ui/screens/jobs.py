@@ -16,7 +16,7 @@ from typing import ClassVar
 from rich.text import Text
 from textual.app import ComposeResult
 from textual.containers import Horizontal
-from textual.widgets import DataTable, Footer, Header
+from textual.widgets import DataTable, Header
 
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.jobs.board import JobBoard
@@ -29,6 +29,7 @@ from vrimit_tui.ui.format import duration
 from vrimit_tui.ui.modals import ChoiceDialog
 from vrimit_tui.ui.screens.base import ROW_KEYS, Key, OperatorScreen, bindings, cut
 from vrimit_tui.ui.screens.job_forms import AugmentForm, EvalForm, TrainForm
+from vrimit_tui.ui.widgets.footer import FittingFooter
 from vrimit_tui.ui.widgets.plot import PlotPanel, Series, success_series
 from vrimit_tui.ui.widgets.textbox import TextBox
 
@@ -124,7 +125,7 @@ class JobsScreen(OperatorScreen):
         with Horizontal(id="job-plots"):
             yield PlotPanel("Loss", id="loss-plot")
             yield PlotPanel("Success (95% Wilson band)", id="success-plot")
-        yield Footer(compact=True)
+        yield FittingFooter()
 
     def on_mount(self) -> None:
         self.query_one(DataTable).add_columns("job", "state", "progress", "ETA", "what")

@@ -16,7 +16,7 @@ from typing import ClassVar
 
 from rich.text import Text
 from textual.app import ComposeResult
-from textual.widgets import DataTable, Footer, Header
+from textual.widgets import DataTable, Header
 
 import vrimit_tui
 from vrimit_tui.learning.results import (
@@ -33,6 +33,7 @@ from vrimit_tui.learning.results import (
     scan,
 )
 from vrimit_tui.ui.screens.base import ROW_KEYS, Key, OperatorScreen, bindings
+from vrimit_tui.ui.widgets.footer import FittingFooter
 from vrimit_tui.ui.widgets.plot import PlotPanel, Series, success_series
 from vrimit_tui.ui.widgets.textbox import TextBox
 
@@ -157,7 +158,7 @@ class ResultsScreen(OperatorScreen):
         yield DataTable(id="results-table", cursor_type="row")
         yield TextBox(id="result-facts")
         yield PlotPanel("Success", id="result-plot")
-        yield Footer(compact=True)
+        yield FittingFooter()
 
     def on_mount(self) -> None:
         self.query_one(DataTable).add_columns("result", "kind", "task", "demos", "preset", "held-out", "final",

@@ -14,12 +14,13 @@ from textual.binding import Binding, BindingType
 from textual.containers import Horizontal
 from textual.events import Resize
 from textual.screen import Screen
-from textual.widgets import ContentSwitcher, Footer, Header
+from textual.widgets import ContentSwitcher, Header
 
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.session.session import StoreSummary
 from vrimit_tui.ui.widgets.arm_view import ArmView, Box
 from vrimit_tui.ui.widgets.connection import ConnectionPanel
+from vrimit_tui.ui.widgets.footer import FittingFooter
 from vrimit_tui.ui.widgets.hand import HandPanel
 from vrimit_tui.ui.widgets.joints import JointsPanel
 from vrimit_tui.ui.widgets.latency import LatencyPanel
@@ -80,7 +81,7 @@ class TeleopScreen(Screen[None]):
         with Horizontal(id="details"):
             yield LatencyPanel(self.scheduling, id="latency-wide")
             yield ConnectionPanel(self.listen, self.transport, id="connection-wide")
-        yield Footer(compact=True)
+        yield FittingFooter()
 
     def on_resize(self, event: Resize) -> None:
         wide = event.size.width >= WIDE_MIN[0] and event.size.height >= WIDE_MIN[1]
