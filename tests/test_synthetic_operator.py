@@ -104,14 +104,21 @@ def test_it_demonstrates_each_scene_after_a_save_a_discard_and_a_next_scene(tmp_
             return operator.finished
 
         wait_for(lambda: operator.phase == "waiting for r", 30, "the operator to wait for a recording")
-        wait_for(demonstrated, 30, "the first scene demonstrated anyway, without a recording")
+        t0 = session.snapshot().tcp_pos_m.copy()
+        time.sleep(1.0)
+        assert operator.phase == "waiting for r" and np.linalg.norm(session.snapshot().tcp_pos_m - t0) < 0.01
         assert not _episodes(store) and not session.snapshot().has_episode  # it never records by itself
+        session.toggle_recording()
+        wait_for(demonstrated, 30, "the first scene demonstrated once recording")
+        session.toggle_recording()
         t = session.snapshot()
         assert np.linalg.norm(t.tcp_pos_m - t.goal_pos_m) < 0.02 and t.engaged
         held = t.tcp_pos_m.copy()
         time.sleep(0.5)
         assert np.linalg.norm(session.snapshot().tcp_pos_m - held) < 0.01  # holding still
 
+        session.discard()
+        wait_for(lambda: operator.phase == "waiting for r", 10, "the discarded scene ready again")
         session.new_episode()  # n
         for _ in range(2):  # record and save two demos: r, a wait, s, as with a person in the headset
             wait_for(lambda: operator.phase == "waiting for r", 10, "the operator ready for the recording")

@@ -159,7 +159,7 @@ class DemoCounts:
         if self.usable(include_failed):
             return None
         if not self.kept:
-            return f"no kept {task!r} demo yet: record and save some first"
+            return f"no kept {task!r} demos yet: record and save some first"
         why = []
         if self.failed and not include_failed:
             why.append(f"{self.failed} failed (include failed demos to train on them)")

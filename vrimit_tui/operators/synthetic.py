@@ -4,11 +4,11 @@ It sees the scene only as an operator does, through the engine's telemetry (the 
 cube, the place, whether the hand is tracked and the clutch engaged), and streams a hand over the
 real UDP (or TCP) link. Told that a scene is ready (at start, after ``n``, a save or a discard) it
 takes the hand out of view and back to rest if it is elsewhere — so the clutch anchors it there, at
-HOME — waits for the recording to start (``r``; at most ``AUTO_START_S``), a reaction time, and
-demonstrates: a bowed minimum-jerk approach that overshoots a
-little and corrects, tremor, a pause before the grasp, a look at the held cube before setting it
-down. Then it holds still until the next scene. It never presses a key: the operator's ``r`` and
-``s`` decide what is recorded. Some episodes miss on purpose (``MISS_RATE``), as a person's do.
+HOME — waits for the recording to start (``r``) and a reaction time, and demonstrates: a bowed
+minimum-jerk approach that overshoots a little and corrects, tremor, a pause before the grasp, a
+look at the held cube before setting it down. Then it holds still until the next scene. It never
+presses a key: the operator's ``r`` and ``s`` decide what is recorded. Some episodes miss on
+purpose (``MISS_RATE``), as a person's do.
 """
 
 from __future__ import annotations
@@ -47,10 +47,9 @@ RECENTRE_BEYOND_M = 0.005
 """The hand goes out of view and back to rest at a new scene when it is farther than this from rest [m]."""
 HELD_DISTANCE_M = 0.03
 """The operator takes the cube for held when its centre is this close to the TCP with the gripper closing."""
-AUTO_START_S = 3.0
-"""A scene ready, the operator waits this long for a recording to start (``r``) before it demonstrates
-anyway (so that the first look at the app shows the arm at work) [s]."""
 WAITING_FOR_RECORDING = "waiting for r"
+"""Its phase while the scene is ready and no recording runs: it starts when one does, as a person in the
+headset waits for "go", so that ``r``, a wait and ``s`` always record one whole demonstration."""
 _POLL_S = 0.02
 
 
@@ -243,7 +242,7 @@ class TaskOperator:
 
     def _wait_for(self, generation: int, predicate: Callable[[Telemetry], bool], timeout_s: float) -> Telemetry | None:
         deadline = time.monotonic() + timeout_s
-        while not self._stale(generation) and time.monotonic() < deadline:
+        while not self._stale(generation) and time.monotonic() < deadline:  # (inf: until it holds)
             t = self._telemetry()
             if t is not None and predicate(t):
                 return t
@@ -262,7 +261,7 @@ class TaskOperator:
             return
         if not t.recording:
             self.phase = WAITING_FOR_RECORDING
-            t = self._wait_for(generation, lambda t: t.recording, AUTO_START_S) or self._telemetry()
+            t = self._wait_for(generation, lambda t: t.recording, math.inf)
             if t is None or self._stale(generation):
                 return
         rng = np.random.default_rng([self._seed, seed, 0x5E7])

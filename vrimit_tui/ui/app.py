@@ -152,7 +152,9 @@ class VrimitApp(App[None]):
 
     def _set_subtitle(self) -> None:
         host, port = self.session.listen
-        self.sub_title = f"{self.session.task} · {self.session.transport.upper()} {host}:{port}"
+        phase = getattr(self.session.source, "phase", None)
+        operator = f" · synthetic operator: {phase}" if phase else ""
+        self.sub_title = f"{self.session.task} · {self.session.transport.upper()} {host}:{port}{operator}"
 
     def call_session(self, what: str, fn: Callable[..., Any], *args: Any,
                      done: Callable[[Any], None] | None = None) -> None:
@@ -207,6 +209,10 @@ class VrimitApp(App[None]):
             if finished is not None:
                 self._told_source_finished = True
                 self.notify(finished, title="synthetic hand", severity="warning", timeout=20)
+        if getattr(self.session.source, "phase", None) is not None and not self._engine_lost:
+            self._set_subtitle()  # what the synthetic operator does now ("waiting for r", …)
+        if not self.screen_stack:
+            return
         screen = self.screen
         show = getattr(screen, "show", None)
         if show is not None:
