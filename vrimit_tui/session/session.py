@@ -15,6 +15,7 @@ from typing import Any, Protocol
 
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.errors import ConfigError, RobotError, StoreError
+from vrimit_tui.hand.protocol import TCP_DEFAULT_FORMAT, codec_named
 from vrimit_tui.learning.data import DemoCounts
 from vrimit_tui.session.config import TASK_OPERATOR, SessionConfig, SyntheticConfig
 from vrimit_tui.store.fit import check_store_fits
@@ -164,8 +165,8 @@ class TeleopSession:
 
         host, port = self.listen
         transport = self.config.engine.receiver.transport
-        # Over TCP only the Hand Tracking Streamer text is framed (newline-terminated lines).
-        fmt = "hts" if transport == "tcp" else syn.fmt
+        # Over TCP a format travels as newline-terminated lines, if the codec table says it can.
+        fmt = syn.fmt if transport == "udp" or codec_named(syn.fmt).tcp_framed else TCP_DEFAULT_FORMAT
         if syn.path == TASK_OPERATOR:
             self._source = self._task_operator((host, port), fmt, syn)
             self._source.start()

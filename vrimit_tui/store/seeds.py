@@ -14,7 +14,7 @@ import os
 from pathlib import Path
 
 from vrimit_tui.errors import ConfigError, StoreError
-from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE
+from vrimit_tui.tasks.seeds import EVAL_SEED_BASE
 
 
 def _claims_dir(store_path: Path) -> Path:

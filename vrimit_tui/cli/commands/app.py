@@ -9,6 +9,7 @@ from pathlib import Path
 
 from vrimit_tui.cli.args import float_in, int_in
 from vrimit_tui.cli.engine_options import add_engine_options, engine_config_from
+from vrimit_tui.hand.protocol import FORMAT_NAMES
 
 NAME = "app"
 HELP = "the operator app (the default command): teleoperate the arm, watch it, record demos"
@@ -34,7 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="feed the built-in synthetic hand: 'task' (the default) is a synthetic person who "
                              "does each scene's task and then holds still; "
                              f"{', '.join(SYNTHETIC_PATHS[1:])} are fixed wrist paths")
-    parser.add_argument("--synthetic-format", choices=("json", "binary", "hts"), default="binary",
+    parser.add_argument("--synthetic-format", choices=FORMAT_NAMES, default="binary",
                         help="wire format of the synthetic hand (binary)")
     parser.add_argument("--synthetic-rate", type=float_in(30, 120, "synthetic rate"), default=90.0,
                         help="hand samples per second of the synthetic hand [Hz] (90, as a Quest tracks)")
