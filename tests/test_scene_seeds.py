@@ -10,12 +10,12 @@ import time
 from pathlib import Path
 
 from store_helpers.toy import toy_demo_store
-from waiting import wait_for
 
 from vrimit_tui.session.config import SessionConfig
 from vrimit_tui.session.session import TeleopSession
 from vrimit_tui.store.seeds import SeedClaims
 from vrimit_tui.store.store import DemoStore
+from vrimit_tui.waiting import wait_for
 
 
 def _session(store: Path, first_seed: int | None = None) -> TeleopSession:

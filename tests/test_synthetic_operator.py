@@ -10,7 +10,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 from ui_helpers import app_config, wait_engaged, wait_until
-from waiting import wait_for
 
 from vrimit_tui.cli.commands.app import SYNTHETIC_PATHS as CLI_SYNTHETIC_PATHS
 from vrimit_tui.engine.engine import EngineConfig
@@ -24,6 +23,7 @@ from vrimit_tui.session.session import TeleopSession
 from vrimit_tui.store.store import DemoStore
 from vrimit_tui.ui import make_app
 from vrimit_tui.ui.modals import SaveDialog
+from vrimit_tui.waiting import wait_for
 
 GOAL = np.array([0.38, -0.10, 0.12])
 
