@@ -72,11 +72,14 @@ def test_live_joints_change_between_captures_and_q_quits_with_status_0(tmp_path:
     try:
         pane.wait_for("tracked", "ENGAGED", "j6", timeout_s=START_TIMEOUT_S)
         first = joint_lines(pane.text())
+        pane.keys("r")  # the synthetic operator reaches once a recording runs
         deadline = time.monotonic() + 10
         while joint_lines(pane.text()) == first and time.monotonic() < deadline:
             time.sleep(0.3)
         assert joint_lines(pane.text()) != first, "the joint values did not change while the hand moved"
-        pane.keys("q")
+        pane.keys("q")  # a demo is being recorded: the app asks, and x discards it, then quits
+        pane.wait_for("discard it, then quit", timeout_s=10)
+        pane.keys("x")
         deadline = time.monotonic() + 30
         while not rc.exists() and time.monotonic() < deadline:
             time.sleep(0.2)
