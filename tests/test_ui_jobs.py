@@ -45,6 +45,7 @@ async def test_a_tiny_training_started_from_the_menu_runs_to_completion_and_draw
         await type_into(pilot, form.query_one("#epochs"), "50")
         await type_into(pilot, form.query_one("#eval_every"), "25")
         await type_into(pilot, form.query_one("#episodes"), "2")
+        await type_into(pilot, form.query_one("#test_episodes"), "0")  # the form proposes 100 held-out rollouts
         await pilot.press("enter")
         job = await wait_until(pilot, lambda: screen.selected and screen.selected.record, 30, "the job")
         assert os.getsid(job.pid) == job.pid, "a session of its own: a dropped SSH link does not reach it"
