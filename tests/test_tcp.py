@@ -105,7 +105,7 @@ def test_json_lines_work_and_binary_is_refused_for_tcp() -> None:
     with tcp_receiver() as rx, connect(rx) as conn:
         conn.sendall(encode_json(frame) + b"\n" + b"Head pose:, 0, 1.6, 0, 0, 0, 0, 1\n")
         batch = drain_until(rx, lambda: rx.stats.received >= 2)
-        assert batch.latest["right"].seq == 5 and rx.stats.dropped["unsupported"] == 1
+        assert batch.latest["right"].seq == 5 and rx.stats.head_poses == 1 and rx.stats.dropped_total == 0
     with pytest.raises(ConfigError, match="newline"):
         SenderConfig(transport="tcp", fmt="binary")
 

@@ -47,6 +47,18 @@ class HandFrame:
     The missing half's joints are marked invalid in ``valid``."""
 
 
+@dataclass(frozen=True, slots=True)
+class HeadPose:
+    """The operator's head (the headset) as Hand Tracking Streamer reports it, in the headset frame."""
+
+    pos_m: np.ndarray
+    """(3,) position [m], headset frame (OpenXR axes, like ``HandFrame.joints_m``)."""
+    quat_xyzw: np.ndarray
+    """(4,) orientation, headset frame; the head looks along its own −Z, +Y up."""
+    t_recv_ns: int
+    """Receive time, ``time.time_ns()`` clock."""
+
+
 @dataclass(slots=True)
 class HandState:
     """The smoothed hand: the tracked points the retargeting needs, in the headset frame."""

@@ -43,6 +43,7 @@ if TYPE_CHECKING:
     from vrimit_tui.tasks.base import Task
 
 _NAN3 = np.full(3, np.nan)
+_NAN4 = np.full(4, np.nan)
 FREE_STATE_NAMES: tuple[str, ...] = (*JOINT_STATE_NAMES, "tcp_x", "tcp_y", "tcp_z")
 """State recorded without a task: 6 joint angles and the TCP position (no target exists)."""
 
@@ -432,7 +433,11 @@ class Engine:
             success = float(task.success(self.sim))
         else:
             goal, obj, success = _NAN3, None, math.nan
+        head = self.receiver.head
+        head_base = None if head is None else self.retargeter.to_base(head.pos_m, head.quat_xyzw)
+        head_pos, head_quat = (_NAN3, _NAN4) if head_base is None else head_base
         self.telemetry.publish(
+            head_pos_m=head_pos, head_quat_xyzw=head_quat, head_sample_ns=0 if head is None else head.t_recv_ns,
             tick=self.tick_count, rate_hz=self.config.rate_hz, running=1.0,
             engaged=float(self.retargeter.engaged), tracked=float(self._hand.tracked),
             recording=float(self.recorder.is_recording), pair_count=self.recorder.pair_count,

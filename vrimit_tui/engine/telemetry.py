@@ -36,9 +36,12 @@ _SCALARS: tuple[tuple[str, int], ...] = (
     ("episode_seed", 1), ("has_episode", 1), ("recording_s", 1), ("success_now", 1),
     ("pinch_m", 1), ("fingers_tracked", 1), ("last_sample_ns", 1), ("wire", 1), ("sender", TEXT_BYTES // 8),
     ("arm_points_m", 3 * len(ARM_POINTS)), ("goal_pos_m", 3), ("object_pos_m", 3),
+    ("head_pos_m", 3), ("head_quat_xyzw", 4), ("head_sample_ns", 1),
 )
 
-_UNSET_NAN: tuple[str, ...] = ("episode_seed", "success_now", "pinch_m", "goal_pos_m", "object_pos_m")
+_UNSET_NAN: tuple[str, ...] = (
+    "episode_seed", "success_now", "pinch_m", "goal_pos_m", "object_pos_m", "head_pos_m", "head_quat_xyzw",
+)
 """Fields that read as "none" (NaN) until the engine first writes them."""
 
 
@@ -108,6 +111,13 @@ class Telemetry:
     """The task's goal (reach target, place position) [m]; NaN without a task."""
     object_pos_m: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, np.nan))
     """The task's object (the cube) [m]; NaN when the task has none."""
+    head_pos_m: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, np.nan))
+    """The operator's head (Hand Tracking Streamer's head pose) in the base frame by the hands' calibration
+    (``Retargeter.to_base``) [m]; NaN before a head pose and an engage."""
+    head_quat_xyzw: np.ndarray = dataclasses.field(default_factory=lambda: np.full(4, np.nan))
+    """The head's orientation in the base frame (it looks along its −Z, +Y up); NaN like ``head_pos_m``."""
+    head_sample_ns: int = 0
+    """Receive time of the newest head pose (0 = none yet), ``time.time_ns`` clock."""
 
     def stage_percentiles(self, q: float) -> dict[str, float]:
         """Percentile ``q`` of each stage's compute time [µs] (NaN when no tick ran yet)."""
@@ -319,4 +329,6 @@ class TelemetryBuffer:
             sender=_floats_to_text(a[self._slot["sender"]]),
             arm_points_m=vec("arm_points_m").reshape(len(ARM_POINTS), 3),
             goal_pos_m=vec("goal_pos_m"), object_pos_m=vec("object_pos_m"),
+            head_pos_m=vec("head_pos_m"), head_quat_xyzw=vec("head_quat_xyzw"),
+            head_sample_ns=int(one("head_sample_ns")),
         )

@@ -22,7 +22,7 @@ import numpy as np
 from vrimit_tui.errors import ConfigError, VrimitError
 from vrimit_tui.hand.layout import JOINT_COUNT, LAYOUT_CODES, MEDIAPIPE21_TO_OPENXR26, WRIST
 from vrimit_tui.transforms import quat_to_matrix
-from vrimit_tui.types import HandFrame
+from vrimit_tui.types import HandFrame, HeadPose
 
 DEFAULT_PORT: Final = 9000
 """UDP port of the contract; Hand Tracking Streamer's default too, so it works without configuration."""
@@ -97,6 +97,8 @@ _HTS_STARTS = (b"Right ", b"Left ", b"Head ")
 _HTS_LANDMARKS = 21
 _HTS_TO_SIDE = {hand: side for side, hand in _HTS_SIDES.items()}
 _HTS_WRIST_VALUES = 7
+_HTS_HEAD_LABEL = re.compile(r"Head pose(?: \| f = \d{1,10} \| t = \d{1,20})?:")
+_HTS_HEAD_MARK = b"Head pose"
 _DECIMAL_COMMA_TOKEN = re.compile(r"-?\d+(?:,\d+)?")  # "0,2502" or HTS's "0" of a missing joint
 _QUAT_NORM_TOL = 0.05  # 3 printed decimals put a real quaternion within ±0.001 of unit norm; more is not one
 _NUMBER_TYPES = frozenset((int, float))  # type() not isinstance(): bool is an int subclass
@@ -324,11 +326,48 @@ def _hts_values(kind: str, text: str, expected: int) -> np.ndarray:
         raise DecodeError("decimal_comma", f"{kind} line writes numbers with a decimal comma ({tokens[0]!r})")
     if values is None:
         raise DecodeError("malformed", f"{kind} line holds a value that is not a number")
-    if kind == "wrist":
-        raise DecodeError("malformed", f"wrist line has {values.size} values, expected 7 (x, y, z, qx, qy, qz, qw)")
+    if kind in ("wrist", "head pose"):
+        raise DecodeError("malformed", f"{kind} line has {values.size} values, expected 7 (x, y, z, qx, qy, qz, qw)")
     if values.size % 3:
         raise DecodeError("malformed", f"landmarks line has {values.size} values, not a multiple of 3")
     raise DecodeError("joint_count", f"{values.size // 3} landmarks, expected {_HTS_LANDMARKS}")
+
+
+def split_hts_head(datagram: bytes, t_recv_ns: int) -> tuple[HeadPose | None, bytes]:
+    """The Hand Tracking Streamer head pose a datagram (or TCP line) carries, and the hand lines beside it.
+
+    ``(None, datagram)`` when there is no ``Head pose:`` line (the hot path: one substring test);
+    the rest is ``b""`` when the datagram held the head pose alone. A bad head line raises
+    ``DecodeError`` (``malformed``, ``decimal_comma``, ``non_finite``, ``out_of_range``).
+    """
+    if datagram[:3] == _BINARY_FAMILY or _HTS_HEAD_MARK not in datagram:
+        return None, datagram
+    try:
+        text = datagram.decode("utf-8")
+    except UnicodeDecodeError:
+        raise DecodeError("malformed", "Hand Tracking Streamer text is not UTF-8") from None
+    head: HeadPose | None = None
+    rest: list[str] = []
+    for line in text.splitlines():
+        label, _, values = line.strip().partition(",")
+        if _HTS_HEAD_LABEL.fullmatch(label.strip()) is None:
+            rest.append(line)
+            continue
+        if head is not None:
+            raise DecodeError("malformed", "two head pose lines in one datagram")
+        pose = _hts_values("head pose", values, _HTS_WRIST_VALUES)
+        if not np.isfinite(pose).all():
+            raise DecodeError("non_finite", "a head pose value is NaN or infinite")
+        norm = float(np.linalg.norm(pose[3:])) if np.abs(pose[3:]).max() <= 1.0 + _QUAT_NORM_TOL else np.inf
+        if abs(norm - 1.0) > _QUAT_NORM_TOL:
+            raise DecodeError("malformed", f"head pose quaternion has norm {norm:.3f}, expected 1")
+        pos_m = pose[:3] * UNITY_TO_OPENXR
+        _check_coordinates(pos_m)
+        head = HeadPose(pos_m=pos_m, quat_xyzw=unity_to_openxr_quat(pose[3:] / norm), t_recv_ns=t_recv_ns)
+    if head is None:
+        return None, datagram
+    remainder = "\n".join(rest)
+    return head, remainder.encode() if remainder.strip() else b""
 
 
 def _decode_hts(datagram: bytes, t_recv_ns: int, wrists: HtsWristMemory | None) -> HandFrame:
@@ -347,7 +386,7 @@ def _decode_hts(datagram: bytes, t_recv_ns: int, wrists: HtsWristMemory | None) 
         match = _HTS_LABEL.fullmatch(label.strip())
         if match is None:
             if label.startswith("Head "):
-                raise DecodeError("unsupported", "Hand Tracking Streamer head pose (not a hand sample)")
+                raise DecodeError("unsupported", "Hand Tracking Streamer head pose (``split_hts_head`` reads it)")
             raise DecodeError("malformed", f"unknown Hand Tracking Streamer line label {label[:40]!r}")
         line_side, kind, frame_id, stamp = match.groups()
         if side is not None and line_side != side:
@@ -497,6 +536,16 @@ def encode_hts(frame: HandFrame, debug: bool = False) -> bytes:
     landmark_values = [_fixed(v, 4) for v in (local_m * UNITY_TO_OPENXR).ravel()]
     landmark_line = f"{side} landmarks{header}:, " + ", ".join(landmark_values)
     return f"{wrist_line}\n{landmark_line}".encode()
+
+
+def encode_hts_head(pos_m: np.ndarray, quat_xyzw: np.ndarray, debug: tuple[int, int] | None = None) -> bytes:
+    """A Hand Tracking Streamer head pose line from a headset-frame pose (Unity frame on the wire);
+    ``debug`` = (frame id, sample time [ns]) writes the labels of the app's debug option."""
+    quat = np.asarray(quat_xyzw, dtype=np.float64)
+    values = [*(np.asarray(pos_m, dtype=np.float64) * UNITY_TO_OPENXR), *unity_to_openxr_quat(quat / np.linalg.norm(quat))]
+    header = "" if debug is None else f" | f = {debug[0]} | t = {debug[1]}"
+    text = ", ".join([_fixed(v, 4) for v in values[:3]] + [_fixed(v, 3) for v in values[3:]])
+    return f"Head pose{header}:, {text}".encode()
 
 
 def read_key_file(path: str | Path) -> bytes:

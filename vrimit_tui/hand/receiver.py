@@ -35,8 +35,9 @@ from vrimit_tui.hand.protocol import (
     HtsWristMemory,
     binary_sample_ns,
     decode,
+    split_hts_head,
 )
-from vrimit_tui.types import HandFrame
+from vrimit_tui.types import HandFrame, HeadPose
 
 if TYPE_CHECKING:
     from vrimit_tui.hand.tcp import TcpReceiver
@@ -157,6 +158,8 @@ class ReceiverStats:
     """Accepted half Hand Tracking Streamer samples by kind (``PARTIAL_KINDS``); also counted in ``accepted``."""
     connections: int = 0
     """Open TCP connections (always 0 over UDP)."""
+    head_poses: int = 0
+    """Accepted Hand Tracking Streamer head poses (also counted in ``accepted``, not in the packet rate)."""
 
     @property
     def dropped_total(self) -> int:
@@ -203,6 +206,9 @@ class Intake:
         self._newest_signed_ns: dict[str, int] = {}
         """Per hand, the newest sample time [ns] of an accepted signed datagram, from any source."""
         self._wrists = HtsWristMemory()
+        self.head: HeadPose | None = None
+        """The newest Hand Tracking Streamer head pose (headset frame), from any transport; None before one."""
+        self._heads = 0
         self._received = 0
         self._accepted = 0
         self._dropped = dict.fromkeys(DROP_REASONS, 0)
@@ -232,7 +238,20 @@ class Intake:
 
     def take(self, data: bytes, t_ns: int, source: tuple[str, int], latest: dict[str, HandFrame],
              raw: list[tuple[int, bytes]]) -> None:
-        """Decode and check one datagram from ``source``; an accepted frame becomes the newest of its hand."""
+        """Decode and check one datagram from ``source``; an accepted frame becomes the newest of its hand,
+        an HTS head pose (alone or beside hand lines) the newest ``head``."""
+        if self.config.key is None:  # with a key, text is refused unread (``decode``: missing_hmac)
+            try:
+                head, data = split_hts_head(data, t_ns)
+            except DecodeError as exc:
+                self.drop(exc.reason)
+                return
+            if head is not None:
+                self.head = head
+                self._heads += 1
+                if not data:
+                    self._accepted += 1
+                    return
         try:
             frame = decode(data, t_ns, self.config.key, self._wrists)
         except DecodeError as exc:
@@ -292,6 +311,7 @@ class Intake:
             received=self._received, accepted=self._accepted, dropped=dict(self._dropped),
             packet_rate_hz=len(times) * 1e9 / RATE_WINDOW_NS, last_t_recv_ns=self._last_ns,
             last_source=self._last_source, partial=dict(self._partial), connections=self._connections(),
+            head_poses=self._heads,
         )
 
     def _connections(self) -> int:

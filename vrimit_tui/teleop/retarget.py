@@ -76,6 +76,7 @@ class Retargeter:
     def reset(self) -> None:
         """Forget anchors and latch: released clutch, open gripper, no target."""
         self._engaged = False
+        self._anchored = False
         self._hand_anchor_m = np.zeros(3)
         self._hand_anchor_quat: np.ndarray | None = None
         self._tcp_anchor_m = np.zeros(3)
@@ -101,6 +102,17 @@ class Retargeter:
         self._tcp_anchor_m = np.clip(np.asarray(tcp_pos_m, dtype=np.float64), self._lo, self._hi)
         self._tcp_anchor_quat = quat_normalize(tcp_quat_xyzw)
         self._engaged = True
+        self._anchored = True
+
+    def to_base(self, pos_xr_m: np.ndarray, quat_xr_xyzw: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """A headset-frame pose (the operator's head) in the base frame by the hands' calibration: the map
+        the clutch's anchors give the wrist, unclamped, so the head sees the gripper where it sees the hand.
+        None before the first engage (no anchors yet); the anchors of the last engage hold after a release."""
+        if not self._anchored:
+            return None
+        pos = self._tcp_anchor_m + self.config.scale * (self._R @ (np.asarray(pos_xr_m) - self._hand_anchor_m))
+        quat = quat_normalize(quat_mul(self._q_R, quat_normalize(np.asarray(quat_xr_xyzw, dtype=np.float64))))
+        return pos, quat
 
     def release(self) -> None:
         """Release the clutch: the target freezes where it was (see ``hold_at``)."""
