@@ -119,6 +119,12 @@ class EngineProcess:
         return self._proc is not None and self._proc.is_alive()
 
     @property
+    def telemetry_name(self) -> str | None:
+        """Name of the shared memory holding the telemetry, for readers in other processes
+        (``TelemetryBuffer(..., attach=True)``); None while not running."""
+        return self._shm.name if self._shm is not None else None
+
+    @property
     def pid(self) -> int | None:
         """The engine process's id (its loop runs on the main thread, whose thread id this is too)."""
         return self._proc.pid if self._proc is not None else None

@@ -201,7 +201,9 @@ def window_on_time(first: dict[str, Any], last: dict[str, Any]) -> dict[str, flo
 class TelemetryBuffer:
     """The flat layout; writer methods are for the engine only, ``snapshot`` for any reader."""
 
-    def __init__(self, drop_reasons: tuple[str, ...], buffer: memoryview | None = None) -> None:
+    def __init__(self, drop_reasons: tuple[str, ...], buffer: memoryview | None = None, attach: bool = False) -> None:
+        """A new layout (over ``buffer`` if given, which it clears); ``attach`` reads a live engine's
+        ``buffer`` as it is (another process's reader: the headset renderer)."""
         self.drop_reasons = drop_reasons
         offsets: dict[str, slice] = {}
         pos = 0
@@ -215,10 +217,11 @@ class TelemetryBuffer:
         self.size = pos
         self._slot = offsets
         self.array = np.ndarray((pos,), dtype=np.float64, buffer=buffer) if buffer is not None else np.zeros(pos)
-        if buffer is not None:
+        if buffer is not None and not attach:
             self.array[:] = 0.0
-        for name in _UNSET_NAN:
-            self.array[offsets[name]] = np.nan
+        if not attach:
+            for name in _UNSET_NAN:
+                self.array[offsets[name]] = np.nan
         self._i = {name: s.start for name, s in offsets.items()}
         self._ring_start = {name: s.start for name, s in self._rings.items()}
         self._ring_n = 0

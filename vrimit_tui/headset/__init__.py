@@ -1,0 +1,1 @@
+"""The operator's view inside the headset: the scene mirrored from telemetry, rendered, streamed to HTS."""
