@@ -41,7 +41,7 @@ def overlay_lines(t: Telemetry, task: str, camera: str) -> list[tuple[str, tuple
         rec = (f"STOPPED {t.recording_s:.1f}s", _AMBER)
     else:
         rec = ("not recording", _WHITE)
-    success = "" if t.success_now is None else (" OK" if t.success_now else " --")
+    success = "" if t.success_now is None else (": SUCCESS" if t.success_now else ": not yet")
     clutch = "ENGAGED" if t.engaged else ("released" if t.tracked else "no hand")
     first = f"{rec[0]}  {task}{success}  {clutch}"
     colour = rec[1] if t.recording else (_GREEN if t.success_now else _WHITE)

@@ -169,7 +169,8 @@ class HeadsetVideoServer:
         self.config = config
         self.stats = VideoStats()
         self.maker = FrameMaker(config, read)
-        self._worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="headset-render")
+        self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="headset-render")
+        """The one thread that renders (and re-attaches the telemetry, so no frame reads a closed buffer)."""
         self._service = _Service(
             config, self.stats,
             config=VideoServiceConfig(signaling_host=config.host, signaling_port=config.port, source="test",
@@ -178,7 +179,7 @@ class HeadsetVideoServer:
         )
 
     def _sender(self, _source: VideoSourceAdapter, _session_id: str, _fps: int) -> VideoWebRTCSender:
-        return VideoWebRTCSender(source=TelemetrySource(self.maker, self._worker, self.stats))
+        return VideoWebRTCSender(source=TelemetrySource(self.maker, self.worker, self.stats))
 
     @property
     def port(self) -> int:
@@ -192,5 +193,5 @@ class HeadsetVideoServer:
 
     async def stop(self) -> None:
         await self._service.stop()
-        self._worker.shutdown(wait=True)
+        self.worker.shutdown(wait=True)
         self.maker.scene.close()

@@ -1,0 +1,204 @@
+"""The headset view: the scene rendered from telemetry and streamed to a real WebRTC peer on loopback
+(aiortc playing Hand Tracking Streamer's video client), beside a real engine that never waits for it."""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import os
+import socket
+import time
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from headset_peer import HeadsetPeer
+from vrimit_tui.engine.engine import EngineConfig
+from vrimit_tui.engine.process import EngineProcess
+from vrimit_tui.engine.telemetry import Telemetry
+from vrimit_tui.errors import ConfigError
+from vrimit_tui.hand.protocol import encode_hts_head
+from vrimit_tui.hand.receiver import ReceiverConfig
+from vrimit_tui.hand.sender import HandSender, SenderConfig
+from vrimit_tui.hand.synthetic import DEFAULT_CENTER_M, make_path
+from vrimit_tui.headset.config import HeadsetVideoConfig
+from vrimit_tui.headset.process import HeadsetVideo
+from vrimit_tui.headset.scene import OVERVIEW, RenderConfig, SceneMirror
+from vrimit_tui.headset.server import HeadsetVideoServer
+
+FIXTURE = Path(__file__).parent / "fixtures" / "telemetry-pick-idle.json"
+FRAMES_DIR = Path(os.environ.get("VRIMIT_HEADSET_FRAMES", "/work/notes"))
+"""Where the pick test saves a few decoded frames as PNG (for the issue's closing note), if it exists."""
+LOOK_DOWN_XYZW = (-math.sin(math.radians(17.5)), 0.0, 0.0, math.cos(math.radians(17.5)))
+"""The operator's head pitched 35 degrees down, at their hand (headset frame)."""
+
+
+def fixture_telemetry(**changes) -> Telemetry:
+    t = Telemetry.from_json(json.loads(FIXTURE.read_text()))
+    return replace(t, t_ns=time.time_ns(), **changes)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class LiveTelemetry:
+    """A telemetry the test changes while the server renders it."""
+
+    def __init__(self, t: Telemetry) -> None:
+        self.t = t
+
+    def __call__(self) -> Telemetry:
+        return replace(self.t, t_ns=time.time_ns())
+
+
+def serve(telemetry, coro_fn, **config):
+    """Run ``coro_fn(server)`` against an in-process video server on a free port."""
+    async def main():
+        server = HeadsetVideoServer(HeadsetVideoConfig(port=0, **config), telemetry)
+        server.maker.task = "pick_place"
+        await server.start()
+        try:
+            return await coro_fn(server)
+        finally:
+            await server.stop()
+    return asyncio.run(main())
+
+
+def patch(image: np.ndarray, cr: tuple[int, int], r: int = 7) -> np.ndarray:
+    c, row = cr
+    return image[max(0, row - r):row + r + 1, max(0, c - r):c + r + 1].astype(float)
+
+
+def test_signaling_and_frames_reach_the_peer_and_the_gripper_shows_in_them() -> None:
+    live = LiveTelemetry(fixture_telemetry(gripper_open=1.0))
+    scene = SceneMirror()
+    tcp_px = scene.project(OVERVIEW, live.t.tcp_pos_m)
+    scene.close()
+    assert tcp_px is not None, "the TCP is out of the overview camera's view"
+
+    async def run(server):
+        async with HeadsetPeer(server.port) as peer:
+            kinds = [m["type"] for m in peer.messages]
+            opened = (await peer.frames(4))[-1]
+            live.t = replace(live.t, gripper_open=0.0)
+            closed = (await peer.frames(4))[-1]
+        return kinds, opened, closed, server.stats.to_json()
+
+    kinds, opened, closed, stats = serve(live, run, camera="overview")
+    assert kinds[:3] == ["hello_ack", "video_state", "answer"]
+    assert opened.shape == (360, 480, 3)
+    at_gripper = np.abs(patch(opened, tcp_px) - patch(closed, tcp_px)).mean()
+    corner = np.abs(opened[-40:, :40].astype(float) - closed[-40:, :40]).mean()
+    assert at_gripper > 8.0 * max(corner, 1.0), (at_gripper, corner)
+    assert stats["frames"] >= 8 and stats["client"].startswith("127.0.0.1:")
+
+
+def test_overlay_text_is_drawn_and_follows_the_recording_state() -> None:
+    t = fixture_telemetry(recording=False, has_episode=False)
+    on = SceneMirror()
+    on.update(t)
+    bare = on.render(OVERVIEW)
+    from vrimit_tui.headset.overlay import draw_overlay, overlay_lines
+
+    idle = draw_overlay(bare.copy(), t, "pick_place", "overview")
+    recording = draw_overlay(bare.copy(), replace(t, recording=True, recording_s=3.2), "pick_place", "overview")
+    on.close()
+    band = slice(0, 58)
+    assert (idle[band].max(axis=2) > 200).sum() > 300, "no bright text in the overlay band"
+    assert (idle[band].max(axis=2) > 200).sum() < 0.5 * idle[band].shape[0] * idle[band].shape[1]
+    assert np.abs(idle[band].astype(int) - recording[band]).sum() > 0  # REC and its time are drawn
+    np.testing.assert_array_equal(idle[100:], bare[100:])  # the scene below the band is untouched
+    first, second = overlay_lines(replace(t, recording=True, recording_s=3.2), "pick_place", "head")
+    assert first[0].startswith("REC") and "pick_place" in first[0] and "ENGAGED" in first[0]
+    assert "cube" in second[0] and "cm" in second[0] and "[head]" in second[0]
+
+
+def test_a_headset_can_leave_and_come_back() -> None:
+    live = LiveTelemetry(fixture_telemetry())
+
+    async def run(server):
+        async with HeadsetPeer(server.port, "first") as peer:
+            await peer.frames(2)
+        for _ in range(100):
+            if server.stats.state == "waiting":
+                break
+            await asyncio.sleep(0.05)
+        left = server.stats.state
+        async with HeadsetPeer(server.port, "second") as peer:
+            again = await peer.frames(2)
+        return left, again
+
+    left, again = serve(live, run)
+    assert left == "waiting" and len(again) == 2
+
+
+def test_a_client_outside_the_allow_list_is_refused() -> None:
+    async def run(server):
+        with pytest.raises(Exception):  # noqa: B017 - closed by the server before hello_ack
+            async with HeadsetPeer(server.port):
+                pass
+        return server.stats.client
+
+    assert serve(LiveTelemetry(fixture_telemetry()), run, allow_sources=("10.99.0.0/16",)) == ""
+
+
+def test_beyond_loopback_needs_an_allow_list_and_a_taken_port_is_one_line() -> None:
+    with pytest.raises(ConfigError, match="allow-list"):
+        HeadsetVideoConfig(host="0.0.0.0")
+    HeadsetVideoConfig(host="0.0.0.0", allow_sources=("192.168.1.0/24",))
+    with socket.socket() as taken:
+        taken.bind(("127.0.0.1", 0))
+        taken.listen()
+        port = taken.getsockname()[1]
+        video = HeadsetVideo(HeadsetVideoConfig(port=port, render=RenderConfig(160, 120)))
+        with pytest.raises(ConfigError, match="already in use") as err:
+            video.start()
+    assert "\n" not in str(err.value)
+
+
+def test_the_stream_follows_the_engine_during_a_pick_and_the_engine_keeps_running() -> None:
+    cfg = replace(EngineConfig(), receiver=ReceiverConfig(port=0))
+    start = np.array(DEFAULT_CENTER_M["right"])
+    head_xr = start + [0.0, 0.40, 0.55]  # 40 cm above the hand, 55 cm behind it
+    with EngineProcess(cfg, task="pick_place") as engine, \
+            HeadsetVideo(HeadsetVideoConfig(port=0)) as video, \
+            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as head_tx:
+        sender = HandSender(SenderConfig(target=engine.address, fmt="hts", rate_hz=90.0), make_path("pick"))
+        sender.start()
+        video.attach(engine.telemetry_name, "pick_place")
+        before = engine.snapshot()
+        saved: list[np.ndarray] = []
+
+        def head(k: int) -> None:
+            head_tx.sendto(encode_hts_head(head_xr, LOOK_DOWN_XYZW), engine.address)
+            if k == 24:
+                video.set_camera("overview")
+
+        async def run():
+            async with HeadsetPeer(video.port) as peer:
+                frames = await peer.frames(36, between=head)
+                saved.extend(frames[::6])
+                return frames
+
+        try:
+            frames = asyncio.run(run())
+            after = engine.snapshot()
+            stats = video.stats()
+        finally:
+            sender.stop()
+    changes = [np.abs(a.astype(float) - b).mean() for a, b in zip(frames[:-1], frames[1:], strict=True)]
+    assert max(changes) > 2.0, "the frames never changed while the arm moved"
+    assert after.tick - before.tick > 0.5 * (after.t_ns - before.t_ns) * 1e-9 * cfg.rate_hz
+    assert after.engaged and np.isfinite(after.head_pos_m).all()
+    assert stats["camera"] == "overview" and stats["frames"] >= 36
+    if FRAMES_DIR.is_dir():
+        import cv2
+
+        for k, image in enumerate(saved):
+            cv2.imwrite(str(FRAMES_DIR / f"issue-27-frame-{k}.png"), image[:, :, ::-1])

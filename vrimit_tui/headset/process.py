@@ -1,0 +1,190 @@
+"""The headset video in a process of its own: it reads the engine's shared-memory telemetry and serves HTS.
+
+The engine never waits for it: the renderer copies telemetry snapshots under the buffer's sequence lock
+(the writer never blocks) and runs at a lower priority (nice 10), on its own GIL. The client (the
+session) sends it ``attach`` (the engine's telemetry and task; again after a task switch) and
+``camera`` commands over a pipe and reads its statistics from the same pipe, never blocking either.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import errno
+import multiprocessing as mp
+import os
+import signal
+from multiprocessing.connection import Connection
+from multiprocessing.shared_memory import SharedMemory
+from typing import Any
+
+from vrimit_tui.engine.telemetry import Telemetry, TelemetryBuffer
+from vrimit_tui.errors import ConfigError
+from vrimit_tui.hand.protocol import DROP_REASONS
+from vrimit_tui.headset.config import CAMERA_MODES, HeadsetVideoConfig
+
+RENDER_NICE = 10
+"""The renderer's niceness: the UI and the engine come first on a two-core machine."""
+STATS_PERIOD_S = 0.5
+
+
+class HeadsetVideo:
+    """Client handle of the headset video process; ``start`` it, ``attach`` it to an engine, read ``stats``."""
+
+    def __init__(self, config: HeadsetVideoConfig) -> None:
+        self.config = config
+        self._proc: mp.process.BaseProcess | None = None
+        self._conn: Connection | None = None
+        self._stats: dict[str, Any] = {}
+        self.port: int | None = None
+        self.camera = config.camera
+
+    def start(self, timeout_s: float = 60.0) -> None:
+        """Spawn the renderer and wait until it listens; ConfigError (one line) if the port is taken."""
+        ctx = mp.get_context("spawn")
+        parent, child = ctx.Pipe()
+        self._conn = parent
+        self._proc = ctx.Process(target=_child_main, args=(self.config, child), daemon=True, name="vrimit-headset")
+        self._proc.start()
+        child.close()
+        try:
+            if not parent.poll(timeout_s):
+                raise ConfigError(f"the headset video did not start within {timeout_s:.0f} s")
+            kind, payload = parent.recv()
+        except (EOFError, ConfigError) as exc:
+            self.stop()
+            raise ConfigError(str(exc) or "the headset video process died while starting") from None
+        if kind == "error":
+            self.stop()
+            raise ConfigError(payload)
+        self.port = int(payload)
+
+    def _send(self, *message: Any) -> None:
+        if self._conn is not None:
+            with contextlib.suppress(BrokenPipeError, OSError):
+                self._conn.send(message)
+
+    def attach(self, telemetry_name: str | None, task: str) -> None:
+        """Render the engine whose telemetry lives in shared memory ``telemetry_name`` (None: none now)."""
+        self._send("attach", telemetry_name, task)
+
+    def set_camera(self, mode: str) -> None:
+        """``head`` (the operator's head pose, the overview without one) or ``overview``."""
+        if mode not in CAMERA_MODES:
+            raise ConfigError(f"camera must be one of {', '.join(CAMERA_MODES)}, got {mode!r}")
+        self.camera = mode
+        self._send("camera", mode)
+
+    def toggle_camera(self) -> str:
+        """Switch between the head and the overview camera; returns the new mode."""
+        self.set_camera("overview" if self.camera == "head" else "head")
+        return self.camera
+
+    @property
+    def alive(self) -> bool:
+        return self._proc is not None and self._proc.is_alive()
+
+    def stats(self) -> dict[str, Any]:
+        """The newest statistics (client, state, fps, frame age, render time); {} before the first."""
+        conn = self._conn
+        with contextlib.suppress(EOFError, OSError):
+            while conn is not None and conn.poll():
+                kind, payload = conn.recv()
+                if kind == "stats":
+                    self._stats = payload
+        return dict(self._stats)
+
+    def stop(self, timeout_s: float = 5.0) -> None:
+        self._send("stop")
+        if self._proc is not None and self._proc.pid is not None:
+            self._proc.join(timeout_s)
+            if self._proc.is_alive():
+                self._proc.kill()
+                self._proc.join()
+        if self._conn is not None:
+            self._conn.close()
+        self._proc = self._conn = None
+
+    def __enter__(self) -> HeadsetVideo:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+class _Reader:
+    """The engine's telemetry, attached by name; None while no engine is attached."""
+
+    def __init__(self) -> None:
+        self._shm: SharedMemory | None = None
+        self._buffer: TelemetryBuffer | None = None
+
+    def attach(self, name: str | None) -> None:
+        self.detach()
+        if name is None:
+            return
+        try:
+            self._shm = SharedMemory(name=name)
+        except FileNotFoundError:
+            return
+        self._buffer = TelemetryBuffer(DROP_REASONS, self._shm.buf, attach=True)
+
+    def detach(self) -> None:
+        self._buffer = None
+        if self._shm is not None:
+            with contextlib.suppress(BufferError):  # a snapshot's view still held: the OS frees it at exit
+                self._shm.close()
+            self._shm = None
+
+    def __call__(self) -> Telemetry | None:
+        buffer = self._buffer
+        return buffer.snapshot() if buffer is not None else None
+
+
+def _child_main(config: HeadsetVideoConfig, conn: Connection) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    with contextlib.suppress(OSError):
+        os.nice(RENDER_NICE)
+    asyncio.run(_serve(config, conn))
+
+
+async def _serve(config: HeadsetVideoConfig, conn: Connection) -> None:
+    from vrimit_tui.headset.server import HeadsetVideoServer
+
+    reader = _Reader()
+    server = HeadsetVideoServer(config, reader)
+    try:
+        await server.start()
+    except OSError as exc:
+        where = f"{config.host}:{config.port}"
+        text = (f"headset video: {where} is already in use (another vrimit?); the headset view is off"
+                if exc.errno == errno.EADDRINUSE else f"headset video: cannot listen on {where}: {exc.strerror or exc}")
+        conn.send(("error", text))
+        await server.stop()
+        return
+    conn.send(("ready", server.port))
+    loop = asyncio.get_running_loop()
+    sent = 0.0
+    try:
+        while True:
+            await asyncio.sleep(0.05)
+            try:
+                while conn.poll():
+                    kind, *args = conn.recv()
+                    if kind == "stop":
+                        return
+                    if kind == "attach":
+                        await loop.run_in_executor(server.worker, reader.attach, args[0])
+                        server.maker.task = args[1]
+                    elif kind == "camera":
+                        server.maker.camera_mode = args[0]
+            except (EOFError, OSError):
+                return  # the client went away
+            if loop.time() - sent >= STATS_PERIOD_S:
+                sent = loop.time()
+                conn.send(("stats", server.stats.to_json()))
+    finally:
+        await server.stop()
+        reader.detach()
