@@ -202,3 +202,28 @@ def test_the_stream_follows_the_engine_during_a_pick_and_the_engine_keeps_runnin
 
         for k, image in enumerate(saved):
             cv2.imwrite(str(FRAMES_DIR / f"issue-27-frame-{k}.png"), image[:, :, ::-1])
+
+
+async def test_the_app_serves_the_headset_shows_its_client_and_switches_the_camera(tmp_path: Path) -> None:
+    from ui_helpers import START_TIMEOUT_S, app_config, wait_engaged, wait_until
+
+    from vrimit_tui.ui import make_app
+    from vrimit_tui.ui.widgets.connection import ConnectionPanel
+
+    config = app_config(tmp_path / "s.zarr", task="pick_place")
+    config = replace(config, session=replace(config.session, headset_video=HeadsetVideoConfig(port=0)))
+    app = make_app(config)
+    async with app.run_test(size=(120, 40)) as pilot:
+        await wait_engaged(pilot)
+        panel = app.screen.query_one("#connection-wide", ConnectionPanel)
+        await wait_until(pilot, lambda: "waiting for HTS" in panel.text, 10, "the headset video to wait")
+        port = app.session.video_stats()["port"]
+        async with HeadsetPeer(port) as peer:
+            await peer.frames(3)
+            await wait_until(pilot, lambda: "headset 127.0.0.1:" in panel.text and "fps" in panel.text,
+                             START_TIMEOUT_S, "the panel to show the headset")
+            await pilot.press("v")
+            await peer.frames(3)
+            await wait_until(pilot, lambda: app.session.video_stats().get("camera") == "overview", 10,
+                             "the overview camera")
+    assert app.session.video_stats() is not None

@@ -10,6 +10,7 @@ from vrimit_tui.engine.engine import EngineConfig
 from vrimit_tui.errors import ConfigError
 from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE
 from vrimit_tui.hand.synthetic import PATH_NAMES
+from vrimit_tui.headset.config import HeadsetVideoConfig
 from vrimit_tui.store.fit import default_store_path
 from vrimit_tui.tasks.registry import TASK_NAMES
 
@@ -63,6 +64,8 @@ class SessionConfig:
     """Feed the engine with the built-in synthetic hand instead of waiting for a headset."""
     first_seed: int | None = None
     """Scene seed of the first episode; None = one past the highest seed already in the store."""
+    headset_video: HeadsetVideoConfig | None = None
+    """Serve the rendered scene to Hand Tracking Streamer's video client (None: no headset view)."""
     source: str = ""
     """What the demos' source says; "" = ``synthetic`` with the built-in hand, else ``operator``
     (a scripted operator driving the app from outside says ``synthetic``)."""

@@ -84,6 +84,9 @@ class TeleopSession:
         self._owns_engine = engine is None
         self._switching = False
         self._source: Any = None
+        self._video: Any = None
+        self.video_notice: str | None = None
+        """Why the headset video is off although configured (its port taken …), one line; None otherwise."""
         self.seed: int | None = None
         """Scene seed of the current episode."""
         self.saved_ids: list[str] = []
@@ -149,6 +152,40 @@ class TeleopSession:
             engine.stop()
             self._engine = None
             raise
+        self._attach_video(engine.telemetry_name)
+
+    def _attach_video(self, telemetry_name: str | None) -> None:
+        """Start the headset video on first use (a failure is a notice, never an error) and point it at
+        the engine's telemetry; a task switch points it at the new engine."""
+        config = self.config.headset_video
+        if config is None or self.video_notice is not None:
+            return
+        if self._video is None:
+            from vrimit_tui.headset.process import HeadsetVideo
+
+            video = HeadsetVideo(config)
+            try:
+                video.start()
+            except ConfigError as exc:
+                self.video_notice = exc.message
+                return
+            self._video = video
+        self._video.attach(telemetry_name, self.task)
+
+    def video_stats(self) -> dict[str, Any] | None:
+        """The headset video's client, state, fps and frame age (``notice`` when it is off); None unconfigured."""
+        config = self.config.headset_video
+        if config is None:
+            return None
+        if self._video is None:
+            return {"notice": self.video_notice or "starting", "port": config.port}
+        return {"port": self._video.port, "host": config.host, **self._video.stats()}
+
+    def toggle_headset_camera(self) -> str:
+        """Switch the headset view between the operator's head and the overview camera; the new mode."""
+        if self._video is None:
+            raise ConfigError(self.video_notice or "the headset video is off (started without --no-headset-video?)")
+        return self._video.toggle_camera()
 
     def start_source(self) -> None:
         """Start the synthetic hand, if configured, aimed at the engine. Call it from the thread that
@@ -186,6 +223,9 @@ class TeleopSession:
         if self._source is not None:
             self._source.stop()
             self._source = None
+        if self._video is not None:
+            self._video.stop()
+            self._video = None
         if self._engine is not None and self._owns_engine:
             self._engine.stop()
             self._engine = None

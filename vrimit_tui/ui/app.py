@@ -55,6 +55,7 @@ _ACTIONS: tuple[tuple[str, str, str], ...] = (
     ("h", "home", "release the clutch and move the arm home"),
     ("t", "task", "switch task (reach, pick-and-place)"),
     ("l", "cycle_panel", "side panel: hand / latency / connection (small screens)"),
+    ("v", "headset_camera", "headset view: the operator's head camera / the overview camera"),
     *((k.key, k.action.removeprefix("app."), k.help) for k in NAV_KEYS),
     ("?", "help", "this help"),
     ("q", "quit", "quit (asks first when a demo is in memory); ctrl+q too"),
@@ -114,8 +115,11 @@ class VrimitApp(App[None]):
         screen = TeleopScreen(
             self.session.task, _workspace(self.session), self.session.listen, self.session.transport,
             scheduling=str(getattr(scheduling, "message", scheduling or "")),
+            video=self.session.video_stats if self.session.config.headset_video is not None else None,
         )
         self.push_screen(screen)
+        if self.session.video_notice is not None:
+            self.notify(self.session.video_notice, severity="warning", timeout=8)
         self._set_subtitle()
         self.set_interval(1.0 / self.config.refresh_hz, self.poll)
         self.set_interval(STORE_POLL_S, self.poll_store)
@@ -250,6 +254,10 @@ class VrimitApp(App[None]):
 
     def action_home(self) -> None:
         self.call_session("homing", self.session.home)
+
+    def action_headset_camera(self) -> None:
+        self.call_session("switching the headset view", self.session.toggle_headset_camera,
+                          done=lambda mode: self.notify(f"headset view: {mode} camera", timeout=3))
 
     def action_task(self) -> None:
         self.push_screen(TaskDialog(TASK_NAMES, self.session.task), self._switch_task)

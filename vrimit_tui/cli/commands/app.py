@@ -34,6 +34,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--noise-mm", type=float_in(0, 50, "noise"), default=2.0, help="synthetic tracking noise")
     parser.add_argument("--refresh-hz", type=float_in(1, 30, "refresh rate"), default=10.0,
                         help="screen updates per second (10; lower it over a slow link)")
+    parser.add_argument("--headset-video", default="127.0.0.1:8765", metavar="HOST:PORT",
+                        help="serve the rendered scene to Hand Tracking Streamer's video client here "
+                             "(127.0.0.1:8765; beyond loopback it needs --allow, like the hand stream)")
+    parser.add_argument("--no-headset-video", action="store_true", help="no headset view (no renderer process)")
     parser.add_argument("--stats-file", type=Path, metavar="FILE",
                         help="keep FILE updated every second with the engine's counters (JSON), for monitoring")
 
@@ -48,8 +52,14 @@ def build_app_config(args: argparse.Namespace):
         synthetic = SyntheticConfig(path=args.synthetic, fmt=args.synthetic_format, rate_hz=args.synthetic_rate,
                                     noise_mm=args.noise_mm)
     operator = args.operator if args.operator is not None else _login()
+    video = None
+    if not args.no_headset_video:
+        from vrimit_tui.headset.config import HeadsetVideoConfig, parse_host_port
+
+        host, port = parse_host_port(args.headset_video)
+        video = HeadsetVideoConfig(host=host, port=port, allow_sources=tuple(args.allow))
     session = SessionConfig(engine=engine_config_from(args), task=args.task, store=args.store, operator=operator,
-                            synthetic=synthetic, first_seed=args.seed)
+                            synthetic=synthetic, first_seed=args.seed, headset_video=video)
     return AppConfig(session=session, refresh_hz=args.refresh_hz, stats_file=args.stats_file)
 
 

@@ -7,7 +7,8 @@ The screen only draws snapshots and turns keys into the app's session commands.
 
 from __future__ import annotations
 
-from typing import ClassVar
+from collections.abc import Callable
+from typing import Any, ClassVar
 
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
@@ -42,11 +43,13 @@ class TeleopScreen(Screen[None]):
         Binding("h", "app.home", "Home"),
         Binding("t", "app.task", "Task"),
         Binding("l", "cycle_panel", "Panels"),
+        Binding("v", "app.headset_camera", "View", show=False),
     ]
 
     def __init__(self, task: str, workspace: Box, listen: tuple[str, int], transport: str = "udp",
-                 scheduling: str = "") -> None:
+                 scheduling: str = "", video: Callable[[], dict[str, Any] | None] | None = None) -> None:
         super().__init__()
+        self.video = video
         self.task_name = task
         self.workspace = workspace
         self.listen = listen
@@ -76,10 +79,10 @@ class TeleopScreen(Screen[None]):
             with ContentSwitcher(initial="hand", id="side"):
                 yield HandPanel(self.listen, self.transport, id="hand")
                 yield LatencyPanel(self.scheduling, id="latency")
-                yield ConnectionPanel(self.listen, self.transport, id="connection")
+                yield ConnectionPanel(self.listen, self.transport, id="connection", video=self.video)
         with Horizontal(id="details"):
             yield LatencyPanel(self.scheduling, id="latency-wide")
-            yield ConnectionPanel(self.listen, self.transport, id="connection-wide")
+            yield ConnectionPanel(self.listen, self.transport, id="connection-wide", video=self.video)
         yield Footer(compact=True)
 
     def on_resize(self, event: Resize) -> None:

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 from rich.text import Text
 
 from vrimit_tui.engine.telemetry import Telemetry
@@ -15,14 +18,21 @@ class ConnectionPanel(Panel):
 
     min_interval_s = 0.5
 
-    def __init__(self, listen: tuple[str, int], transport: str = "udp", *, id: str | None = None) -> None:
+    def __init__(self, listen: tuple[str, int], transport: str = "udp", *, id: str | None = None,
+                 video: Callable[[], dict[str, Any] | None] | None = None) -> None:
         super().__init__("Connection", id=id)
         self.listen = listen
         self.transport = transport
+        self.video = video
+        """The headset video's statistics (``TeleopSession.video_stats``), or None without a headset view."""
 
     def compose_text(self, t: Telemetry) -> Text:
         host, port = self.listen
         out = Text(f"listen {self.transport.upper()} {host}:{port}")
+        stats = self.video() if self.video is not None else None
+        if stats is not None:
+            out.append("\n")
+            out.append_text(video_line(stats))
         if t.received == 0:
             out.append("\n")
             out.append_text(no_hand_hint(self.listen, self.transport))
@@ -40,3 +50,15 @@ class ConnectionPanel(Panel):
             if reason in DROP_HINTS:
                 out.append(f"\n{DROP_HINTS[reason]}", style="bold yellow")
         return out
+
+
+def video_line(stats: dict[str, Any]) -> Text:
+    """One line on the headset video: off and why, waiting on its port, or its client, fps and frame age."""
+    if "notice" in stats:
+        return Text(f"headset video off: {stats['notice']}", style="yellow")
+    if not stats.get("client"):
+        return Text(f"headset video :{stats.get('port')} waiting for HTS", style="dim")
+    age = stats.get("age_ms_p50", float("nan"))
+    age_text = f"{age:.0f} ms" if age == age else "–"
+    return Text(f"headset {stats['client']} {stats.get('state', '')} {stats.get('fps', 0):.0f} fps "
+                f"age {age_text} [{stats.get('camera') or '–'}]")
