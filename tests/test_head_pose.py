@@ -9,13 +9,13 @@ from dataclasses import replace
 
 import numpy as np
 import pytest
-
 from hts_fixture import HTS_DOC_DATAGRAM
+
 from vrimit_tui.engine.engine import Engine, EngineConfig
 from vrimit_tui.hand.protocol import DecodeError, encode_hts_head, split_hts_head
 from vrimit_tui.hand.receiver import ReceiverConfig, UdpReceiver, open_receiver
 from vrimit_tui.hand.sender import HandSender, SenderConfig
-from vrimit_tui.hand.synthetic import DEFAULT_CENTER_M, NATURAL_WRIST_QUAT_XYZW, Waypoint, WaypointPath
+from vrimit_tui.hand.synthetic import DEFAULT_CENTER_M, Waypoint, WaypointPath
 from vrimit_tui.transforms import quat_to_matrix
 
 HEAD_LINE = b"Head pose:, 0.1000, 1.6000, -0.2000, 0.000, 0.259, 0.000, 0.966"

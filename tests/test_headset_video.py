@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import asyncio
+import itertools
 import json
 import math
 import os
@@ -15,7 +16,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from headset_peer import HeadsetPeer
 from vrimit_tui.engine.engine import EngineConfig
 from vrimit_tui.engine.process import EngineProcess
 from vrimit_tui.engine.telemetry import Telemetry
@@ -25,6 +25,7 @@ from vrimit_tui.hand.receiver import ReceiverConfig
 from vrimit_tui.hand.sender import HandSender, SenderConfig
 from vrimit_tui.hand.synthetic import DEFAULT_CENTER_M, make_path
 from vrimit_tui.headset.config import HeadsetVideoConfig
+from vrimit_tui.headset.peer import HeadsetPeer
 from vrimit_tui.headset.process import HeadsetVideo
 from vrimit_tui.headset.scene import OVERVIEW, RenderConfig, SceneMirror
 from vrimit_tui.headset.server import HeadsetVideoServer
@@ -192,7 +193,7 @@ def test_the_stream_follows_the_engine_during_a_pick_and_the_engine_keeps_runnin
             stats = video.stats()
         finally:
             sender.stop()
-    changes = [np.abs(a.astype(float) - b).mean() for a, b in zip(frames[:-1], frames[1:], strict=True)]
+    changes = [np.abs(a.astype(float) - b).mean() for a, b in itertools.pairwise(frames)]
     assert max(changes) > 2.0, "the frames never changed while the arm moved"
     assert after.tick - before.tick > 0.5 * (after.t_ns - before.t_ns) * 1e-9 * cfg.rate_hz
     assert after.engaged and np.isfinite(after.head_pos_m).all()

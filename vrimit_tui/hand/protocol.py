@@ -542,7 +542,8 @@ def encode_hts_head(pos_m: np.ndarray, quat_xyzw: np.ndarray, debug: tuple[int, 
     """A Hand Tracking Streamer head pose line from a headset-frame pose (Unity frame on the wire);
     ``debug`` = (frame id, sample time [ns]) writes the labels of the app's debug option."""
     quat = np.asarray(quat_xyzw, dtype=np.float64)
-    values = [*(np.asarray(pos_m, dtype=np.float64) * UNITY_TO_OPENXR), *unity_to_openxr_quat(quat / np.linalg.norm(quat))]
+    quat = quat / np.linalg.norm(quat)
+    values = [*(np.asarray(pos_m, dtype=np.float64) * UNITY_TO_OPENXR), *unity_to_openxr_quat(quat)]
     header = "" if debug is None else f" | f = {debug[0]} | t = {debug[1]}"
     text = ", ".join([_fixed(v, 4) for v in values[:3]] + [_fixed(v, 3) for v in values[3:]])
     return f"Head pose{header}:, {text}".encode()

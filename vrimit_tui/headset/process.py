@@ -11,6 +11,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import errno
+import importlib.util
 import multiprocessing as mp
 import os
 import signal
@@ -26,6 +27,7 @@ from vrimit_tui.headset.config import CAMERA_MODES, HeadsetVideoConfig
 RENDER_NICE = 10
 """The renderer's niceness: the UI and the engine come first on a two-core machine."""
 STATS_PERIOD_S = 0.5
+_MEDIA_MODULES = ("aiortc", "av", "cv2", "websockets", "hand_tracking_sdk")
 
 
 class HeadsetVideo:
@@ -40,7 +42,12 @@ class HeadsetVideo:
         self.camera = config.camera
 
     def start(self, timeout_s: float = 60.0) -> None:
-        """Spawn the renderer and wait until it listens; ConfigError (one line) if the port is taken."""
+        """Spawn the renderer and wait until it listens; ConfigError (one line) if the port is taken
+        or the media packages are not installed."""
+        missing = [name for name in _MEDIA_MODULES if importlib.util.find_spec(name) is None]
+        if missing:
+            raise ConfigError(f"headset video: {', '.join(missing)} not installed "
+                              "(pip install 'vrimit[headset-video]'); the headset view is off")
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
         self._conn = parent
@@ -83,6 +90,11 @@ class HeadsetVideo:
     @property
     def alive(self) -> bool:
         return self._proc is not None and self._proc.is_alive()
+
+    @property
+    def pid(self) -> int | None:
+        """The renderer process's id (for its CPU share)."""
+        return self._proc.pid if self._proc is not None else None
 
     def stats(self) -> dict[str, Any]:
         """The newest statistics (client, state, fps, frame age, render time); {} before the first."""

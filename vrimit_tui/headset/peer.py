@@ -1,4 +1,4 @@
-"""A headset on loopback: the HTS video client's side of the signaling, with a real aiortc peer.
+"""A stand-in headset: the HTS video client's side of the signaling, with a real aiortc peer (tests, bench).
 
 It does what the Quest app does: ``hello`` → ``hello_ack``, ``start_video``, a ``recvonly`` video
 transceiver's offer → the host's ``answer``, then it decodes the frames that arrive.
