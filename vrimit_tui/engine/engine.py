@@ -43,6 +43,7 @@ if TYPE_CHECKING:
     from vrimit_tui.tasks.base import Task
 
 _NAN3 = np.full(3, np.nan)
+_NAN4 = np.full(4, np.nan)
 FREE_STATE_NAMES: tuple[str, ...] = (*JOINT_STATE_NAMES, "tcp_x", "tcp_y", "tcp_z")
 """State recorded without a task: 6 joint angles and the TCP position (no target exists)."""
 
@@ -429,9 +430,11 @@ class Engine:
         if task is not None:
             goal = task.goal_pos_m(self.sim)
             obj = task.object_pos_m(self.sim)
+            obj_quat = task.object_quat_xyzw(self.sim)
+            grip = task.grip(self.sim)
             success = float(task.success(self.sim))
         else:
-            goal, obj, success = _NAN3, None, math.nan
+            goal, obj, obj_quat, grip, success = _NAN3, None, None, None, math.nan
         self.telemetry.publish(
             tick=self.tick_count, rate_hz=self.config.rate_hz, running=1.0,
             engaged=float(self.retargeter.engaged), tracked=float(self._hand.tracked),
@@ -450,6 +453,9 @@ class Engine:
             last_sample_ns=self._stamps.to_wall(hand.t_last_sample_ns) if hand.t_last_sample_ns else 0,
             wire=self._wire, sender=self._sender[1], arm_points_m=self.sim.arm_points_m().reshape(-1),
             goal_pos_m=goal, object_pos_m=_NAN3 if obj is None else obj,
+            object_quat_xyzw=_NAN4 if obj_quat is None else obj_quat,
+            object_held=math.nan if grip is None else float(grip[0]),
+            object_lifted=math.nan if grip is None else float(grip[1]),
         )
         self._publishes += 1
         if self._publishes % 25 == 0:  # drop counters change rarely: ~10 Hz is plenty

@@ -36,9 +36,11 @@ _SCALARS: tuple[tuple[str, int], ...] = (
     ("episode_seed", 1), ("has_episode", 1), ("recording_s", 1), ("success_now", 1),
     ("pinch_m", 1), ("fingers_tracked", 1), ("last_sample_ns", 1), ("wire", 1), ("sender", TEXT_BYTES // 8),
     ("arm_points_m", 3 * len(ARM_POINTS)), ("goal_pos_m", 3), ("object_pos_m", 3),
+    ("object_quat_xyzw", 4), ("object_held", 1), ("object_lifted", 1),
 )
 
-_UNSET_NAN: tuple[str, ...] = ("episode_seed", "success_now", "pinch_m", "goal_pos_m", "object_pos_m")
+_UNSET_NAN: tuple[str, ...] = ("episode_seed", "success_now", "pinch_m", "goal_pos_m", "object_pos_m",
+                               "object_quat_xyzw", "object_held", "object_lifted")
 """Fields that read as "none" (NaN) until the engine first writes them."""
 
 
@@ -108,6 +110,12 @@ class Telemetry:
     """The task's goal (reach target, place position) [m]; NaN without a task."""
     object_pos_m: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, np.nan))
     """The task's object (the cube) [m]; NaN when the task has none."""
+    object_quat_xyzw: np.ndarray = dataclasses.field(default_factory=lambda: np.full(4, np.nan))
+    """The task's object's orientation (xyzw); NaN when the task has none."""
+    object_held: bool | None = None
+    """Both gripper sides touch the object now (None when the task has none)."""
+    object_lifted: bool | None = None
+    """The object was lifted while held this episode, the task's lift record (None without an object)."""
 
     def stage_percentiles(self, q: float) -> dict[str, float]:
         """Percentile ``q`` of each stage's compute time [µs] (NaN when no tick ran yet)."""
@@ -177,6 +185,10 @@ def _floats_to_text(values: np.ndarray) -> str:
 
 def _optional(value: float) -> float | None:
     return None if value != value else value
+
+
+def _flag(value: float) -> bool | None:
+    return None if value != value else bool(value)
 
 
 def window_on_time(first: dict[str, Any], last: dict[str, Any]) -> dict[str, float | int]:
@@ -319,4 +331,6 @@ class TelemetryBuffer:
             sender=_floats_to_text(a[self._slot["sender"]]),
             arm_points_m=vec("arm_points_m").reshape(len(ARM_POINTS), 3),
             goal_pos_m=vec("goal_pos_m"), object_pos_m=vec("object_pos_m"),
+            object_quat_xyzw=vec("object_quat_xyzw"), object_held=_flag(one("object_held")),
+            object_lifted=_flag(one("object_lifted")),
         )

@@ -71,6 +71,14 @@ class Task(Protocol):
         """The manipulated object's centre now (3,), base frame [m]; None when the task has none."""
         ...
 
+    def object_quat_xyzw(self, sim: Sim) -> np.ndarray | None:
+        """The manipulated object's orientation now (4,), base frame; None when the task has none."""
+        ...
+
+    def grip(self, sim: Sim) -> tuple[bool, bool] | None:
+        """(the gripper holds the object now, it was lifted while held this episode); None without an object."""
+        ...
+
 
 def sim_config_for(task: Task, base: SimConfig | None = None) -> SimConfig:
     """``base`` (default ``SimConfig()``) with the task's ``sim_overrides`` applied.

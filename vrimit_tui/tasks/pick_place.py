@@ -177,6 +177,14 @@ class PickPlaceTask:
         """The cube's centre now [m]."""
         return self.cube_pos_m(sim)
 
+    def object_quat_xyzw(self, sim: Sim) -> np.ndarray:
+        """The cube's orientation now (xyzw)."""
+        return np.array(pb.getBasePositionAndOrientation(self.cube_id, physicsClientId=sim.client_id)[1])
+
+    def grip(self, sim: Sim) -> tuple[bool, bool]:
+        """(both gripper sides touch the cube now, it was lifted while held this episode)."""
+        return self.held(sim), self.lifted
+
     def state(self, sim: Sim, q_rad: np.ndarray, gripper_open: float) -> np.ndarray:
         """q1..q6 [rad], place xyz [m], gripper opening [0, 1], cube xyz [m]."""
         return np.concatenate([

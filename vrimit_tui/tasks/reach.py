@@ -140,6 +140,14 @@ class ReachTask:
         """Reach moves no object."""
         return None
 
+    def object_quat_xyzw(self, sim: Sim) -> None:
+        """Reach moves no object."""
+        return None
+
+    def grip(self, sim: Sim) -> None:
+        """Reach grasps nothing."""
+        return None
+
     def info(self, sim: Sim) -> dict[str, float | bool]:
         tcp, _ = sim.tcp_pose()
         return {
