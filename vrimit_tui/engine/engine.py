@@ -430,9 +430,11 @@ class Engine:
         if task is not None:
             goal = task.goal_pos_m(self.sim)
             obj = task.object_pos_m(self.sim)
+            obj_quat = task.object_quat_xyzw(self.sim)
+            grip = task.grip(self.sim)
             success = float(task.success(self.sim))
         else:
-            goal, obj, success = _NAN3, None, math.nan
+            goal, obj, obj_quat, grip, success = _NAN3, None, None, None, math.nan
         head = self.receiver.head
         head_base = None if head is None else self.retargeter.to_base(head.pos_m, head.quat_xyzw)
         head_pos, head_quat = (_NAN3, _NAN4) if head_base is None else head_base
@@ -455,6 +457,9 @@ class Engine:
             last_sample_ns=self._stamps.to_wall(hand.t_last_sample_ns) if hand.t_last_sample_ns else 0,
             wire=self._wire, sender=self._sender[1], arm_points_m=self.sim.arm_points_m().reshape(-1),
             goal_pos_m=goal, object_pos_m=_NAN3 if obj is None else obj,
+            object_quat_xyzw=_NAN4 if obj_quat is None else obj_quat,
+            object_held=math.nan if grip is None else float(grip[0]),
+            object_lifted=math.nan if grip is None else float(grip[1]),
         )
         self._publishes += 1
         if self._publishes % 25 == 0:  # drop counters change rarely: ~10 Hz is plenty
