@@ -110,14 +110,15 @@ def test_overlay_text_is_drawn_and_follows_the_recording_state() -> None:
     idle = draw_overlay(bare.copy(), t, "pick_place", "overview")
     recording = draw_overlay(bare.copy(), replace(t, recording=True, recording_s=3.2), "pick_place", "overview")
     on.close()
-    band = slice(0, 58)
+    band = slice(0, 80)
     assert (idle[band].max(axis=2) > 200).sum() > 300, "no bright text in the overlay band"
     assert (idle[band].max(axis=2) > 200).sum() < 0.5 * idle[band].shape[0] * idle[band].shape[1]
     assert np.abs(idle[band].astype(int) - recording[band]).sum() > 0  # REC and its time are drawn
     np.testing.assert_array_equal(idle[100:], bare[100:])  # the scene below the band is untouched
-    first, second = overlay_lines(replace(t, recording=True, recording_s=3.2), "pick_place", "head")
-    assert first[0].startswith("REC") and "pick_place" in first[0] and "ENGAGED" in first[0]
-    assert "cube" in second[0] and "cm" in second[0] and "[head]" in second[0]
+    first, second, third = overlay_lines(replace(t, recording=True, recording_s=3.2), "pick_place", "head")
+    assert first[0].startswith("REC") and "ENGAGED" in first[0] and "[head]" in first[0]
+    assert second[0] == "pick_place: approach"
+    assert "cube" in third[0] and "goal" in third[0] and "cm" in third[0]
 
 
 def test_a_headset_can_leave_and_come_back() -> None:

@@ -1,7 +1,7 @@
 """The text drawn onto each headset frame: what an operator in the headset must know without the terminal.
 
-Recording state and time, the task and whether it counts as a success now, the clutch, the camera,
-and the guidance distances (gripper to cube, gripper or cube to the goal, in cm). Big white text on a
+Recording state and time, the clutch, the camera; the task and its phase or success; the guidance
+distances of ``tasks/guidance.py`` (fingers to cube and cube to goal, or tip to target, in cm). Big white text on a
 dark band at the top, so it reads at a headset's pixel density.
 """
 
@@ -13,40 +13,39 @@ import cv2
 import numpy as np
 
 from vrimit_tui.engine.telemetry import Telemetry
+from vrimit_tui.tasks.guidance import guidance_from_snapshot
 
-BAND_ROWS_PER_360 = 58
-"""Height of the overlay band at a 360-row frame (scaled with the frame)."""
+BAND_ROWS_PER_360 = 80
+"""Height of the overlay band (three lines) at a 360-row frame (scaled with the frame)."""
 _FONT = cv2.FONT_HERSHEY_SIMPLEX
 _RED, _GREEN, _WHITE, _AMBER = (255, 70, 60), (90, 230, 90), (255, 255, 255), (255, 200, 60)
 
 
-def guidance_cm(t: Telemetry) -> dict[str, float]:
-    """Distances the operator steers by [cm]: TCP to cube, cube (or TCP without one) to the goal."""
+def guidance_cm(t: Telemetry, task: str | None = None) -> dict[str, float]:
+    """Distances the operator steers by [cm], from the guidance core (``tasks/guidance.py``): fingers to
+    cube and cube to goal for pick-and-place, tip to target for reach."""
+    g = guidance_from_snapshot(t, task)
     out: dict[str, float] = {}
-    tcp = np.asarray(t.tcp_pos_m)
-    if np.isfinite(t.object_pos_m).all():
-        out["cube"] = 100.0 * float(np.linalg.norm(tcp - t.object_pos_m))
-        if np.isfinite(t.goal_pos_m).all():
-            out["goal"] = 100.0 * float(np.linalg.norm(np.asarray(t.object_pos_m) - t.goal_pos_m))
-    elif np.isfinite(t.goal_pos_m).all():
-        out["target"] = 100.0 * float(np.linalg.norm(tcp - t.goal_pos_m))
+    for name, vec in (("target", g.tip_to_target_cm), ("cube", g.fingers_to_cube_cm), ("goal", g.cube_to_goal_cm)):
+        if vec is not None and all(math.isfinite(v) for v in vec):
+            out[name] = math.hypot(*vec)
     return out
 
 
 def overlay_lines(t: Telemetry, task: str, camera: str) -> list[tuple[str, tuple[int, int, int]]]:
-    """The overlay's two lines of text and their colours (RGB)."""
+    """The overlay's three lines of text and their colours (RGB): recording and clutch, task, distances."""
     if t.recording:
         rec = (f"REC {t.recording_s:5.1f}s", _RED)
     elif t.has_episode:
         rec = (f"STOPPED {t.recording_s:.1f}s", _AMBER)
     else:
         rec = ("not recording", _WHITE)
-    success = "" if t.success_now is None else (": SUCCESS" if t.success_now else ": not yet")
     clutch = "ENGAGED" if t.engaged else ("released" if t.tracked else "no hand")
-    first = f"{rec[0]}  {task}{success}  {clutch}"
-    colour = rec[1] if t.recording else (_GREEN if t.success_now else _WHITE)
-    dist = "  ".join(f"{name} {cm:4.1f}cm" for name, cm in guidance_cm(t).items())
-    return [(first, colour), (f"{dist}  [{camera}]".strip(), _WHITE)]
+    g = guidance_from_snapshot(t, task if task != "free" else None)
+    state = "SUCCESS" if g.success else (g.phase or "no task")
+    dist = "  ".join(f"{name} {cm:4.1f}cm" for name, cm in guidance_cm(t, task if task != "free" else None).items())
+    return [(f"{rec[0]}  {clutch}  [{camera}]", rec[1]), (f"{task}: {state}", _GREEN if g.success else _WHITE),
+            (dist, _WHITE)]
 
 
 def draw_overlay(image: np.ndarray, t: Telemetry, task: str, camera: str) -> np.ndarray:
@@ -56,7 +55,8 @@ def draw_overlay(image: np.ndarray, t: Telemetry, task: str, camera: str) -> np.
     image[:band] = (image[:band].astype(np.uint16) * 3 // 10).astype(np.uint8)
     scale = 0.62 * h / 360
     thick = max(1, round(1.6 * h / 360))
-    for k, (text, colour) in enumerate(overlay_lines(t, task, camera)):
-        y = round((k + 1) * band / 2) - math.ceil(band * 0.12)
+    lines = overlay_lines(t, task, camera)
+    for k, (text, colour) in enumerate(lines):
+        y = round((k + 1) * band / len(lines)) - math.ceil(band * 0.09)
         cv2.putText(image, text, (round(0.02 * w), y), _FONT, scale, colour, thick, cv2.LINE_AA)
     return image
