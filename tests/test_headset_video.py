@@ -9,6 +9,8 @@ import json
 import math
 import os
 import socket
+import subprocess
+import sys
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -159,9 +161,14 @@ def test_beyond_loopback_needs_an_allow_list_and_a_taken_port_is_one_line() -> N
         taken.listen()
         port = taken.getsockname()[1]
         video = HeadsetVideo(HeadsetVideoConfig(port=port, render=RenderConfig(160, 120)))
+        video.start()
         with pytest.raises(ConfigError, match="already in use") as err:
-            video.start()
+            video.wait_ready()
+        video.stop()
     assert "\n" not in str(err.value)
+    out = subprocess.run([sys.executable, "-m", "vrimit_tui", "--headset-video", "0.0.0.0:8765"],
+                         capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+    assert out.returncode == 2 and "--allow" in out.stderr and "Traceback" not in out.stderr
 
 
 def test_the_stream_follows_the_engine_during_a_pick_and_the_engine_keeps_running() -> None:
@@ -218,7 +225,7 @@ async def test_the_app_serves_the_headset_shows_its_client_and_switches_the_came
     async with app.run_test(size=(120, 40)) as pilot:
         await wait_engaged(pilot)
         panel = app.screen.query_one("#connection-wide", ConnectionPanel)
-        await wait_until(pilot, lambda: "waiting for HTS" in panel.text, 10, "the headset video to wait")
+        await wait_until(pilot, lambda: "waiting for HTS" in panel.text, START_TIMEOUT_S, "the headset video to wait")
         port = app.session.video_stats()["port"]
         async with HeadsetPeer(port) as peer:
             await peer.frames(3)

@@ -11,15 +11,27 @@ import sys
 import tempfile
 import threading
 from collections.abc import Sequence
+from typing import Any
 
 _PR_SET_PDEATHSIG = 1
+
+
+def _libc_prctl() -> Any:
+    with contextlib.suppress(OSError, AttributeError):
+        return ctypes.CDLL(None, use_errno=True).prctl
+    return None
+
+
+_PRCTL = _libc_prctl() if sys.platform.startswith("linux") else None
+"""Looked up here, not in the forked child: a ``dlopen`` there deadlocks when another thread of the
+parent (an asyncio or media worker) held the loader's lock at the fork, and the parent then waits forever."""
 
 
 def _die_with_parent() -> None:
     """In the child before exec: the kernel sends SIGTERM when the thread that started it dies, so a
     killed client never leaves a sender streaming into the port (Linux; a no-op elsewhere)."""
-    with contextlib.suppress(OSError, AttributeError):
-        ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    if _PRCTL is not None:
+        _PRCTL(_PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 class SyntheticSource:

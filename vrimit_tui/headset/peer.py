@@ -10,6 +10,7 @@ import asyncio
 import json
 from collections.abc import Callable
 
+import cv2
 import numpy as np
 import websockets
 from aiortc import RTCPeerConnection, RTCSessionDescription
@@ -55,9 +56,19 @@ class HeadsetPeer:
         return self
 
     async def frame(self, timeout_s: float = 30.0) -> np.ndarray:
-        """The next decoded frame, (H, W, 3) RGB."""
+        """The next decoded frame, (H, W, 3) RGB.
+
+        Converted from its YUV planes with OpenCV, not with PyAV's ``to_ndarray(format=…)``: that keeps a
+        swscale context in a thread-local of the calling thread, and a process that later forks from
+        another thread (``subprocess`` with ``preexec_fn``) hangs in the child freeing it."""
         f = await asyncio.wait_for(self._track.recv(), timeout_s)
-        return f.to_ndarray(format="rgb24")
+        if f.format.name != "yuv420p":
+            raise AssertionError(f"the headset decoded {f.format.name}, expected yuv420p")
+        w, h = f.width, f.height
+        planes = [np.frombuffer(p, dtype=np.uint8).reshape(-1, p.line_size)[:rows, :cols]
+                  for p, rows, cols in zip(f.planes, (h, h // 2, h // 2), (w, w // 2, w // 2), strict=True)]
+        i420 = np.concatenate([p.reshape(-1) for p in planes]).reshape(h * 3 // 2, w)
+        return cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)
 
     async def frames(self, n: int, between: Callable[[int], None] | None = None) -> list[np.ndarray]:
         out = []

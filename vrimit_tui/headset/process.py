@@ -15,6 +15,7 @@ import importlib.util
 import multiprocessing as mp
 import os
 import signal
+import time
 from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
 from typing import Any
@@ -39,11 +40,15 @@ class HeadsetVideo:
         self._conn: Connection | None = None
         self._stats: dict[str, Any] = {}
         self.port: int | None = None
+        """The port it listens on, once it said so (the OS's pick when the config says 0)."""
+        self.error: str | None = None
+        """Why it is not serving (port taken, died while starting), one line; None while fine."""
         self.camera = config.camera
 
-    def start(self, timeout_s: float = 60.0) -> None:
-        """Spawn the renderer and wait until it listens; ConfigError (one line) if the port is taken
-        or the media packages are not installed."""
+    def start(self) -> None:
+        """Spawn the renderer without waiting for it (it loads PyBullet and the media stack for seconds;
+        the app must not wait): ``wait_ready`` waits, ``stats`` and ``error`` tell later. ConfigError at
+        once when the media packages are not installed."""
         missing = [name for name in _MEDIA_MODULES if importlib.util.find_spec(name) is None]
         if missing:
             raise ConfigError(f"headset video: {', '.join(missing)} not installed "
@@ -54,17 +59,37 @@ class HeadsetVideo:
         self._proc = ctx.Process(target=_child_main, args=(self.config, child), daemon=True, name="vrimit-headset")
         self._proc.start()
         child.close()
+
+    def wait_ready(self, timeout_s: float = 60.0) -> int:
+        """Wait until the renderer listens; its port. ConfigError (one line) if the port is taken or it died."""
+        deadline = time.monotonic() + timeout_s
+        while self.port is None and self.error is None:
+            if self._conn is None or time.monotonic() > deadline:
+                self.error = f"headset video: not ready within {timeout_s:.0f} s"
+                break
+            self._conn.poll(0.1)
+            self._read()
+        if self.error is not None:
+            raise ConfigError(self.error)
+        assert self.port is not None
+        return self.port
+
+    def _read(self) -> None:
+        """Take what the renderer sent: ready (its port), error (why it stopped), stats."""
+        conn = self._conn
         try:
-            if not parent.poll(timeout_s):
-                raise ConfigError(f"the headset video did not start within {timeout_s:.0f} s")
-            kind, payload = parent.recv()
-        except (EOFError, ConfigError) as exc:
-            self.stop()
-            raise ConfigError(str(exc) or "the headset video process died while starting") from None
-        if kind == "error":
-            self.stop()
-            raise ConfigError(payload)
-        self.port = int(payload)
+            while conn is not None and conn.poll():
+                kind, payload = conn.recv()
+                if kind == "ready":
+                    self.port = int(payload)
+                elif kind == "error":
+                    self.error = payload
+                elif kind == "stats":
+                    self._stats = payload
+        except (EOFError, OSError):
+            if self.error is None and self.port is None:
+                self.error = "headset video: the renderer process died while starting"
+            self._conn = None
 
     def _send(self, *message: Any) -> None:
         if self._conn is not None:
@@ -98,12 +123,7 @@ class HeadsetVideo:
 
     def stats(self) -> dict[str, Any]:
         """The newest statistics (client, state, fps, frame age, render time); {} before the first."""
-        conn = self._conn
-        with contextlib.suppress(EOFError, OSError):
-            while conn is not None and conn.poll():
-                kind, payload = conn.recv()
-                if kind == "stats":
-                    self._stats = payload
+        self._read()
         return dict(self._stats)
 
     def stop(self, timeout_s: float = 5.0) -> None:
@@ -119,6 +139,11 @@ class HeadsetVideo:
 
     def __enter__(self) -> HeadsetVideo:
         self.start()
+        try:
+            self.wait_ready()
+        except BaseException:
+            self.stop()
+            raise
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -155,8 +155,8 @@ class TeleopSession:
         self._attach_video(engine.telemetry_name)
 
     def _attach_video(self, telemetry_name: str | None) -> None:
-        """Start the headset video on first use (a failure is a notice, never an error) and point it at
-        the engine's telemetry; a task switch points it at the new engine."""
+        """Start the headset video on first use, without waiting for it (a failure is a notice, never an
+        error) and point it at the engine's telemetry; a task switch points it at the new engine."""
         config = self.config.headset_video
         if config is None or self.video_notice is not None:
             return
@@ -177,9 +177,13 @@ class TeleopSession:
         config = self.config.headset_video
         if config is None:
             return None
-        if self._video is None:
-            return {"notice": self.video_notice or "starting", "port": config.port}
-        return {"port": self._video.port, "host": config.host, **self._video.stats()}
+        video = self._video
+        if video is None:
+            return {"notice": (self.video_notice or "starting").removeprefix("headset video: "), "port": config.port}
+        stats = video.stats()
+        if video.error is not None:
+            return {"notice": video.error.removeprefix("headset video: "), "port": config.port}
+        return {"port": video.port or config.port, "host": config.host, **stats}
 
     def toggle_headset_camera(self) -> str:
         """Switch the headset view between the operator's head and the overview camera; the new mode."""

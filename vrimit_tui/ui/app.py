@@ -55,7 +55,7 @@ _ACTIONS: tuple[tuple[str, str, str], ...] = (
     ("h", "home", "release the clutch and move the arm home"),
     ("t", "task", "switch task (reach, pick-and-place)"),
     ("l", "cycle_panel", "side panel: hand / latency / connection (small screens)"),
-    ("v", "headset_camera", "headset view: the operator's head camera / the overview camera"),
+    ("v", "headset_camera", "headset view: head / overview camera"),
     *((k.key, k.action.removeprefix("app."), k.help) for k in NAV_KEYS),
     ("?", "help", "this help"),
     ("q", "quit", "quit (asks first when a demo is in memory); ctrl+q too"),
@@ -89,6 +89,7 @@ class VrimitApp(App[None]):
         self._stopping = False
         self._engine_lost = False
         self._stats_failed = False
+        self._video_noticed = False
 
     # -- start-up and shutdown -----------------------------------------------------------------
     def compose(self) -> ComposeResult:
@@ -118,8 +119,6 @@ class VrimitApp(App[None]):
             video=self.session.video_stats if self.session.config.headset_video is not None else None,
         )
         self.push_screen(screen)
-        if self.session.video_notice is not None:
-            self.notify(self.session.video_notice, severity="warning", timeout=8)
         self._set_subtitle()
         self.set_interval(1.0 / self.config.refresh_hz, self.poll)
         self.set_interval(STORE_POLL_S, self.poll_store)
@@ -189,10 +188,21 @@ class VrimitApp(App[None]):
             self.sub_title = "ENGINE STOPPED"
             self.notify("the engine process stopped; quit (q) and start vrimit again", severity="error",
                         timeout=30)
+        if not self._video_noticed and self.session.config.headset_video is not None:
+            self._notice_video()
         screen = self.screen
         show = getattr(screen, "show", None)
         if show is not None:
             show(t)
+
+    def _notice_video(self) -> None:
+        """Say once, in one line, why the headset view is off (its port taken, the media packages missing)."""
+        stats = self.session.video_stats() or {}
+        if stats.get("notice", "starting") != "starting":
+            self._video_noticed = True
+            self.notify(f"headset video: {stats['notice']}", severity="warning", timeout=8)
+        elif stats.get("state"):
+            self._video_noticed = True  # it serves: nothing to say
 
     def poll_store(self) -> None:
         self.call_session("reading the store", self.session.store_summary, done=self._got_store)
