@@ -183,7 +183,9 @@ class TeleopSession:
         stats = video.stats()
         if video.error is not None:
             return {"notice": video.error.removeprefix("headset video: "), "port": config.port}
-        return {"port": video.port or config.port, "host": config.host, **stats}
+        if video.port is None:
+            return {"notice": "starting", "port": config.port}
+        return {"port": video.port, "host": config.host, **stats}
 
     def toggle_headset_camera(self) -> str:
         """Switch the headset view between the operator's head and the overview camera; the new mode."""

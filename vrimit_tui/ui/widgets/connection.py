@@ -54,6 +54,8 @@ class ConnectionPanel(Panel):
 
 def video_line(stats: dict[str, Any]) -> Text:
     """One line on the headset video: off and why, waiting on its port, or its client, fps and frame age."""
+    if stats.get("notice") == "starting":
+        return Text("headset video starting…", style="dim")
     if "notice" in stats:
         return Text(f"headset video off: {stats['notice']}", style="yellow")
     if not stats.get("client"):
