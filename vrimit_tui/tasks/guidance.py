@@ -24,7 +24,8 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from vrimit_tui.operators.plan import GRASP_TCP_ABOVE_CUBE_CENTRE_M
-from vrimit_tui.robot.sim import ARM_POINTS, TABLE_TOP_Z_M
+from vrimit_tui.robot.model import ARM_POINTS
+from vrimit_tui.robot.sim import TABLE_TOP_Z_M
 from vrimit_tui.tasks.pick_place import PickPlaceConfig
 from vrimit_tui.tasks.reach import ReachConfig
 from vrimit_tui.transforms import quat_to_matrix
