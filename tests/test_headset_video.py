@@ -6,11 +6,11 @@ from __future__ import annotations
 import asyncio
 import itertools
 import json
-import math
 import os
 import socket
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -31,12 +31,33 @@ from vrimit_tui.headset.peer import HeadsetPeer
 from vrimit_tui.headset.process import HeadsetVideo
 from vrimit_tui.headset.scene import OVERVIEW, RenderConfig, SceneMirror
 from vrimit_tui.headset.server import HeadsetVideoServer
+from vrimit_tui.transforms import matrix_to_quat
 
 FIXTURE = Path(__file__).parent / "fixtures" / "telemetry-pick-idle.json"
 FRAMES_DIR = Path(os.environ.get("VRIMIT_HEADSET_FRAMES", "/work/notes"))
 """Where the pick test saves a few decoded frames as PNG (for the issue's closing note), if it exists."""
-LOOK_DOWN_XYZW = (-math.sin(math.radians(17.5)), 0.0, 0.0, math.cos(math.radians(17.5)))
-"""The operator's head pitched 35 degrees down, at their hand (headset frame)."""
+
+
+def looking_at(eye: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """The headset-frame orientation of a head at ``eye`` looking at ``at`` (its −Z forward, +Y up)."""
+    z = (eye - at) / np.linalg.norm(eye - at)
+    x = np.cross([0.0, 1.0, 0.0], z)
+    x /= np.linalg.norm(x)
+    return matrix_to_quat(np.column_stack([x, np.cross(z, x), z]))
+
+
+class HeadStream(threading.Thread):
+    """HTS's head pose lines at 30 Hz towards the engine, as the headset sends them beside the hands."""
+
+    def __init__(self, target: tuple[str, int], pos_m: np.ndarray, quat_xyzw: np.ndarray) -> None:
+        super().__init__(daemon=True)
+        self.target, self.line = target, encode_hts_head(pos_m, quat_xyzw)
+        self.stop = threading.Event()
+
+    def run(self) -> None:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+            while not self.stop.wait(1 / 30):
+                tx.sendto(self.line, self.target)
 
 
 def fixture_telemetry(**changes) -> Telemetry:
@@ -174,25 +195,27 @@ def test_beyond_loopback_needs_an_allow_list_and_a_taken_port_is_one_line() -> N
 def test_the_stream_follows_the_engine_during_a_pick_and_the_engine_keeps_running() -> None:
     cfg = replace(EngineConfig(), receiver=ReceiverConfig(port=0))
     start = np.array(DEFAULT_CENTER_M["right"])
-    head_xr = start + [0.0, 0.40, 0.55]  # 40 cm above the hand, 55 cm behind it
-    with EngineProcess(cfg, task="pick_place") as engine, \
-            HeadsetVideo(HeadsetVideoConfig(port=0)) as video, \
-            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as head_tx:
+    # The operator's head 30 cm to the right of the hand, 30 cm above it, 10 cm behind, looking at the table
+    # below the hand (headset frame: +X right, +Y up, +Z back).
+    head_xr = start + [0.30, 0.30, 0.10]
+    head_quat = looking_at(head_xr, start + [0.0, -0.10, 0.0])
+    with EngineProcess(cfg, task="pick_place") as engine, HeadsetVideo(HeadsetVideoConfig(port=0)) as video:
         sender = HandSender(SenderConfig(target=engine.address, fmt="hts", rate_hz=90.0), make_path("pick"))
         sender.start()
+        heads = HeadStream(engine.address, head_xr, head_quat)
+        heads.start()
         video.attach(engine.telemetry_name, "pick_place")
         before = engine.snapshot()
         saved: list[np.ndarray] = []
 
-        def head(k: int) -> None:
-            head_tx.sendto(encode_hts_head(head_xr, LOOK_DOWN_XYZW), engine.address)
+        def switch(k: int) -> None:
             if k == 24:
                 video.set_camera("overview")
 
         async def run():
             async with HeadsetPeer(video.port) as peer:
-                frames = await peer.frames(36, between=head)
-                saved.extend(frames[::6])
+                frames = await peer.frames(36, between=switch)
+                saved.extend(frames[3::6])
                 return frames
 
         try:
@@ -201,6 +224,7 @@ def test_the_stream_follows_the_engine_during_a_pick_and_the_engine_keeps_runnin
             stats = video.stats()
         finally:
             sender.stop()
+            heads.stop.set()
     changes = [np.abs(a.astype(float) - b).mean() for a, b in itertools.pairwise(frames)]
     assert max(changes) > 2.0, "the frames never changed while the arm moved"
     assert after.tick - before.tick > 0.5 * (after.t_ns - before.t_ns) * 1e-9 * cfg.rate_hz
