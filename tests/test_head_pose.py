@@ -50,14 +50,17 @@ def test_head_pose_beside_hand_lines_leaves_the_hand_sample() -> None:
     assert split_hts_head(HTS_DOC_DATAGRAM, 0) == (None, HTS_DOC_DATAGRAM)
 
 
-@pytest.mark.parametrize(("line", "reason"), [
-    (b"Head pose:, 0.1, 1.6, -0.2, 0, 0, 0", "malformed"),
-    (b"Head pose:, 0.1, 1.6, -0.2, 0, 0, 0, 2", "malformed"),
-    (b"Head pose:, 0.1, nan, -0.2, 0, 0, 0, 1", "non_finite"),
-    (b"Head pose:, 0.1, 9.0, -0.2, 0, 0, 0, 1", "out_of_range"),
-    (b"Head pose:, 0,1, 1,6, 0,2, 0, 0, 0, 1", "decimal_comma"),
-    (HEAD_LINE + b"\n" + HEAD_LINE, "malformed"),
-])
+@pytest.mark.parametrize(
+    ("line", "reason"),
+    [
+        (b"Head pose:, 0.1, 1.6, -0.2, 0, 0, 0", "malformed"),
+        (b"Head pose:, 0.1, 1.6, -0.2, 0, 0, 0, 2", "malformed"),
+        (b"Head pose:, 0.1, nan, -0.2, 0, 0, 0, 1", "non_finite"),
+        (b"Head pose:, 0.1, 9.0, -0.2, 0, 0, 0, 1", "out_of_range"),
+        (b"Head pose:, 0,1, 1,6, 0,2, 0, 0, 0, 1", "decimal_comma"),
+        (HEAD_LINE + b"\n" + HEAD_LINE, "malformed"),
+    ],
+)
 def test_bad_head_pose_lines_are_refused_with_a_reason(line: bytes, reason: str) -> None:
     with pytest.raises(DecodeError) as err:
         split_hts_head(line, 0)
@@ -92,9 +95,11 @@ def test_engine_publishes_the_head_in_the_base_frame_by_the_hands_calibration() 
     path = WaypointPath([Waypoint(tuple(start), duration_s=0.0, hold_s=2.0)], start_pos_m=start)
     head_xr = start + [0.0, 0.35, 0.30]  # 35 cm above the hand and 30 cm behind it (headset +Z is back)
     cfg = replace(EngineConfig(), receiver=ReceiverConfig(port=0))
-    with Engine(cfg) as engine, HandSender(SenderConfig(target=engine.receiver.address, fmt="hts",
-                                                        rate_hz=90.0), path), \
-            socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx:
+    with (
+        Engine(cfg) as engine,
+        HandSender(SenderConfig(target=engine.receiver.address, fmt="hts", rate_hz=90.0), path),
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as tx,
+    ):
         engine.run(duration_s=0.3)
         assert np.isnan(engine.telemetry.snapshot().head_pos_m).all()  # no head pose yet
         engine.run(duration_s=0.6)

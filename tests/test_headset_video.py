@@ -83,6 +83,7 @@ class LiveTelemetry:
 
 def serve(telemetry, coro_fn, **config):
     """Run ``coro_fn(server)`` against an in-process video server on a free port."""
+
     async def main():
         server = HeadsetVideoServer(HeadsetVideoConfig(port=0, **config), telemetry)
         server.maker.task = "pick_place"
@@ -91,12 +92,13 @@ def serve(telemetry, coro_fn, **config):
             return await coro_fn(server)
         finally:
             await server.stop()
+
     return asyncio.run(main())
 
 
 def patch(image: np.ndarray, cr: tuple[int, int], r: int = 7) -> np.ndarray:
     c, row = cr
-    return image[max(0, row - r):row + r + 1, max(0, c - r):c + r + 1].astype(float)
+    return image[max(0, row - r) : row + r + 1, max(0, c - r) : c + r + 1].astype(float)
 
 
 def test_signaling_and_frames_reach_the_peer_and_the_gripper_shows_in_them() -> None:
@@ -187,8 +189,13 @@ def test_beyond_loopback_needs_an_allow_list_and_a_taken_port_is_one_line() -> N
             video.wait_ready()
         video.stop()
     assert "\n" not in str(err.value)
-    out = subprocess.run([sys.executable, "-m", "vrimit_tui", "--headset-video", "0.0.0.0:8765"],
-                         capture_output=True, text=True, timeout=60, stdin=subprocess.DEVNULL)
+    out = subprocess.run(
+        [sys.executable, "-m", "vrimit_tui", "--headset-video", "0.0.0.0:8765"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        stdin=subprocess.DEVNULL,
+    )
     assert out.returncode == 2 and "--allow" in out.stderr and "Traceback" not in out.stderr
 
 
@@ -253,10 +260,15 @@ async def test_the_app_serves_the_headset_shows_its_client_and_switches_the_came
         port = app.session.video_stats()["port"]
         async with HeadsetPeer(port) as peer:
             await peer.frames(3)
-            await wait_until(pilot, lambda: "headset 127.0.0.1:" in panel.text and "fps" in panel.text,
-                             START_TIMEOUT_S, "the panel to show the headset")
+            await wait_until(
+                pilot,
+                lambda: "headset 127.0.0.1:" in panel.text and "fps" in panel.text,
+                START_TIMEOUT_S,
+                "the panel to show the headset",
+            )
             await pilot.press("v")
             await peer.frames(3)
-            await wait_until(pilot, lambda: app.session.video_stats().get("camera") == "overview", 10,
-                             "the overview camera")
+            await wait_until(
+                pilot, lambda: app.session.video_stats().get("camera") == "overview", 10, "the overview camera"
+            )
     assert app.session.video_stats() is not None

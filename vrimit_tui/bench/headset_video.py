@@ -63,23 +63,35 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
     with EngineProcess(config, task="pick_place") as engine:
         engine.command("reset_episode", seed=0)
         with SyntheticSource(engine.address, SyntheticConfig(path="pick").sender_args("right")):
-            print(f"vrimit bench headset-video: engine without the stream for {args.seconds:g} s", file=sys.stderr,
-                  flush=True)
+            print(
+                f"vrimit bench headset-video: engine without the stream for {args.seconds:g} s",
+                file=sys.stderr,
+                flush=True,
+            )
             time.sleep(WARMUP_S)
             first = engine.snapshot().counters()
             time.sleep(args.seconds)
             without = window_on_time(first, engine.snapshot().counters())
             with HeadsetVideo(video_config) as video:
                 video.attach(engine.telemetry_name, "pick_place")
-                print(f"vrimit bench headset-video: engine with the stream for {args.seconds:g} s",
-                      file=sys.stderr, flush=True)
+                print(
+                    f"vrimit bench headset-video: engine with the stream for {args.seconds:g} s",
+                    file=sys.stderr,
+                    flush=True,
+                )
                 streamed = asyncio.run(_watch(HeadsetPeer, video, engine, args.seconds))
     with_stream = window_on_time(streamed.pop("first"), streamed.pop("last"))
     return {
-        "seconds": args.seconds, "rate_hz": args.rate, "fps_asked": args.fps, "size": f"{width}x{height}",
-        "loadavg_before": [round(v, 2) for v in load_before], "loadavg_after": [round(v, 2) for v in os.getloadavg()],
-        "cpu_count": os.cpu_count(), **streamed,
-        "engine_without_stream": without, "engine_with_stream": with_stream,
+        "seconds": args.seconds,
+        "rate_hz": args.rate,
+        "fps_asked": args.fps,
+        "size": f"{width}x{height}",
+        "loadavg_before": [round(v, 2) for v in load_before],
+        "loadavg_after": [round(v, 2) for v in os.getloadavg()],
+        "cpu_count": os.cpu_count(),
+        **streamed,
+        "engine_without_stream": without,
+        "engine_with_stream": with_stream,
         "on_time_drop": round(without["on_time_fraction"] - with_stream["on_time_fraction"], 5),
     }
 
@@ -99,8 +111,15 @@ async def _watch(peer_type: Any, video: Any, engine: Any, seconds: float) -> dic
         last = engine.snapshot().counters()
         await asyncio.sleep(0.6)  # the renderer's next statistics cover the whole window
         stats = video.stats()
-    return {"first": first, "last": last, "fps_delivered": round(n / elapsed, 2),
-            "frame_age_ms": {"p50": round(stats.get("age_ms_p50", float("nan")), 1),
-                             "p99": round(stats.get("age_ms_p99", float("nan")), 1)},
-            "render_ms_p50": round(stats.get("render_ms_p50", float("nan")), 1),
-            "renderer_cpu_share": round((cpu1 - cpu0) / elapsed, 3), "frames": n}
+    return {
+        "first": first,
+        "last": last,
+        "fps_delivered": round(n / elapsed, 2),
+        "frame_age_ms": {
+            "p50": round(stats.get("age_ms_p50", float("nan")), 1),
+            "p99": round(stats.get("age_ms_p99", float("nan")), 1),
+        },
+        "render_ms_p50": round(stats.get("render_ms_p50", float("nan")), 1),
+        "renderer_cpu_share": round((cpu1 - cpu0) / elapsed, 3),
+        "frames": n,
+    }

@@ -46,9 +46,11 @@ class HeadsetVideoConfig:
             except (TypeError, ValueError):
                 raise ConfigError(f"allow-list entry {source!r} is not an IP address or network") from None
         if not loopback and not self.allow_sources:
-            raise ConfigError(f"serving the headset video on {self.host} lets anyone on the network watch and "
-                              "start it: give an allow-list of headset addresses (--allow) or serve on 127.0.0.1 "
-                              "(with adb reverse over USB)")
+            raise ConfigError(
+                f"serving the headset video on {self.host} lets anyone on the network watch and "
+                "start it: give an allow-list of headset addresses (--allow) or serve on 127.0.0.1 "
+                "(with adb reverse over USB)"
+            )
         if not (math.isfinite(self.fps) and 1.0 <= self.fps <= 60.0):
             raise ConfigError(f"headset video rate must be in [1, 60] fps, got {self.fps}")
         if self.camera not in CAMERA_MODES:

@@ -45,8 +45,11 @@ def overlay_lines(t: Telemetry, task: str, camera: str) -> list[tuple[str, tuple
     state = "SUCCESS" if g.success else (g.phase or "no task")
     dist = "  ".join(f"{name} {cm:4.1f}cm" for name, cm in guidance_cm(t, task if task != "free" else None).items())
     name = task if task not in ("", "free") else g.task
-    return [(f"{rec[0]}  {clutch}  [{camera}]", rec[1]), (f"{name}: {state}", _GREEN if g.success else _WHITE),
-            (dist, _WHITE)]
+    return [
+        (f"{rec[0]}  {clutch}  [{camera}]", rec[1]),
+        (f"{name}: {state}", _GREEN if g.success else _WHITE),
+        (dist, _WHITE),
+    ]
 
 
 def draw_overlay(image: np.ndarray, t: Telemetry, task: str, camera: str) -> np.ndarray:

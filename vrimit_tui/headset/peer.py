@@ -65,8 +65,10 @@ class HeadsetPeer:
         if f.format.name != "yuv420p":
             raise AssertionError(f"the headset decoded {f.format.name}, expected yuv420p")
         w, h = f.width, f.height
-        planes = [np.frombuffer(p, dtype=np.uint8).reshape(-1, p.line_size)[:rows, :cols]
-                  for p, rows, cols in zip(f.planes, (h, h // 2, h // 2), (w, w // 2, w // 2), strict=True)]
+        planes = [
+            np.frombuffer(p, dtype=np.uint8).reshape(-1, p.line_size)[:rows, :cols]
+            for p, rows, cols in zip(f.planes, (h, h // 2, h // 2), (w, w // 2, w // 2), strict=True)
+        ]
         i420 = np.concatenate([p.reshape(-1) for p in planes]).reshape(h * 3 // 2, w)
         return cv2.cvtColor(i420, cv2.COLOR_YUV2RGB_I420)
 

@@ -51,8 +51,10 @@ class HeadsetVideo:
         once when the media packages are not installed."""
         missing = [name for name in _MEDIA_MODULES if importlib.util.find_spec(name) is None]
         if missing:
-            raise ConfigError(f"headset video: {', '.join(missing)} not installed "
-                              "(pip install 'vrimit[headset-video]'); the headset view is off")
+            raise ConfigError(
+                f"headset video: {', '.join(missing)} not installed "
+                "(pip install 'vrimit[headset-video]'); the headset view is off"
+            )
         ctx = mp.get_context("spawn")
         parent, child = ctx.Pipe()
         self._conn = parent
@@ -196,8 +198,11 @@ async def _serve(config: HeadsetVideoConfig, conn: Connection) -> None:
         await server.start()
     except OSError as exc:
         where = f"{config.host}:{config.port}"
-        text = (f"headset video: {where} is already in use (another vrimit?); the headset view is off"
-                if exc.errno == errno.EADDRINUSE else f"headset video: cannot listen on {where}: {exc.strerror or exc}")
+        text = (
+            f"headset video: {where} is already in use (another vrimit?); the headset view is off"
+            if exc.errno == errno.EADDRINUSE
+            else f"headset video: cannot listen on {where}: {exc.strerror or exc}"
+        )
         conn.send(("error", text))
         await server.stop()
         return

@@ -75,17 +75,25 @@ class SceneMirror:
         self._sim = Sim(SimConfig(with_table=True, urdf_path=render_urdf_path()))
         cid = self._cid = self._sim.client_id
         half = [cube_size_m / 2] * 3
-        self._cube = self._marker(pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=[0.85, 0.2, 0.2, 1],
-                                                       physicsClientId=cid))
-        self._goal = self._marker(pb.createVisualShape(pb.GEOM_SPHERE, radius=0.02, rgbaColor=[0.1, 0.8, 0.2, 0.6],
-                                                       physicsClientId=cid))
-        self._target = self._marker(pb.createVisualShape(pb.GEOM_SPHERE, radius=0.008,
-                                                         rgbaColor=[1.0, 0.85, 0.1, 1], physicsClientId=cid))
+        self._cube = self._marker(
+            pb.createVisualShape(pb.GEOM_BOX, halfExtents=half, rgbaColor=[0.85, 0.2, 0.2, 1], physicsClientId=cid)
+        )
+        self._goal = self._marker(
+            pb.createVisualShape(pb.GEOM_SPHERE, radius=0.02, rgbaColor=[0.1, 0.8, 0.2, 0.6], physicsClientId=cid)
+        )
+        self._target = self._marker(
+            pb.createVisualShape(pb.GEOM_SPHERE, radius=0.008, rgbaColor=[1.0, 0.85, 0.1, 1], physicsClientId=cid)
+        )
         self._projection = pb.computeProjectionMatrixFOV(c.fov_deg, c.width / c.height, c.near_m, c.far_m)
 
     def _marker(self, visual: int) -> int:
-        return pb.createMultiBody(baseMass=0.0, baseCollisionShapeIndex=-1, baseVisualShapeIndex=visual,
-                                  basePosition=_HIDDEN, physicsClientId=self._cid)
+        return pb.createMultiBody(
+            baseMass=0.0,
+            baseCollisionShapeIndex=-1,
+            baseVisualShapeIndex=visual,
+            basePosition=_HIDDEN,
+            physicsClientId=self._cid,
+        )
 
     def update(self, t: Telemetry) -> None:
         """Teleport the arm, gripper, cube, goal and target to what ``t`` says (NaN hides a marker)."""
@@ -100,8 +108,15 @@ class SceneMirror:
         c = self.config
         view = pb.computeViewMatrix(camera.eye_m, camera.at_m, camera.up)
         _w, _h, rgba, _depth, _seg = pb.getCameraImage(
-            c.width, c.height, view, self._projection, renderer=pb.ER_TINY_RENDERER,
-            flags=pb.ER_NO_SEGMENTATION_MASK, lightDirection=[-0.4, -0.3, 1.0], shadow=0, physicsClientId=self._cid,
+            c.width,
+            c.height,
+            view,
+            self._projection,
+            renderer=pb.ER_TINY_RENDERER,
+            flags=pb.ER_NO_SEGMENTATION_MASK,
+            lightDirection=[-0.4, -0.3, 1.0],
+            shadow=0,
+            physicsClientId=self._cid,
         )
         return np.asarray(rgba, dtype=np.uint8).reshape(c.height, c.width, 4)[:, :, :3].copy()
 

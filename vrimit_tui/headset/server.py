@@ -50,8 +50,11 @@ class FrameMaker:
             return self._blank.copy(), 0, "no engine"
         self.scene.update(t)
         camera = OVERVIEW
-        if self.camera_mode == "head" and t.head_sample_ns and time.time_ns() - t.head_sample_ns < \
-                HEAD_POSE_MAX_AGE_S * 1e9:
+        if (
+            self.camera_mode == "head"
+            and t.head_sample_ns
+            and time.time_ns() - t.head_sample_ns < HEAD_POSE_MAX_AGE_S * 1e9
+        ):
             camera = head_camera(t) or OVERVIEW
         image = self.scene.render(camera)
         if self.config.overlay:
@@ -76,9 +79,16 @@ class VideoStats:
         recent = [t for t in self.sent_ns if now - t < 2e9]
         ages = np.array(self.age_ms) if self.age_ms else np.array([np.nan])
         renders = np.array(self.render_ms) if self.render_ms else np.array([np.nan])
-        return {"client": self.client, "state": self.state, "frames": self.frames, "fps": len(recent) / 2.0,
-                "age_ms_p50": float(np.median(ages)), "age_ms_p99": float(np.percentile(ages, 99)),
-                "render_ms_p50": float(np.median(renders)), "camera": self.camera}
+        return {
+            "client": self.client,
+            "state": self.state,
+            "frames": self.frames,
+            "fps": len(recent) / 2.0,
+            "age_ms_p50": float(np.median(ages)),
+            "age_ms_p99": float(np.percentile(ages, 99)),
+            "render_ms_p50": float(np.median(renders)),
+            "camera": self.camera,
+        }
 
 
 class TelemetrySource(VideoSourceAdapter):
@@ -172,9 +182,11 @@ class HeadsetVideoServer:
         self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="headset-render")
         """The one thread that renders (and re-attaches the telemetry, so no frame reads a closed buffer)."""
         self._service = _Service(
-            config, self.stats,
-            config=VideoServiceConfig(signaling_host=config.host, signaling_port=config.port, source="test",
-                                      preset="480p"),
+            config,
+            self.stats,
+            config=VideoServiceConfig(
+                signaling_host=config.host, signaling_port=config.port, source="test", preset="480p"
+            ),
             sender_factory=self._sender,
         )
 
