@@ -117,3 +117,29 @@ def test_engine_publishes_the_head_in_the_base_frame_by_the_hands_calibration() 
     np.testing.assert_allclose(snap.head_pos_m, expected, atol=0.01)
     forward = quat_to_matrix(snap.head_quat_xyzw) @ [0.0, 0.0, -1.0]
     np.testing.assert_allclose(forward, [1.0, 0.0, 0.0], atol=1e-6)  # looking along the robot's +X
+
+
+def test_to_base_needs_anchors_and_follows_each_engage() -> None:
+    from vrimit_tui.teleop.retarget import Retargeter
+    from vrimit_tui.types import HandState
+
+    r = Retargeter()
+    head = np.array([0.0, 1.6, 0.3])
+    assert r.to_base(head, [0.0, 0.0, 0.0, 1.0]) is None  # no engage yet: no calibration
+    count = r.anchor_count
+    r.engage(
+        HandState(tracked=True, wrist_m=np.array([0.0, 1.2, 0.0])),
+        np.array([0.3, 0.0, 0.2]),
+        np.array([1.0, 0.0, 0.0, 0.0]),
+    )
+    first, _ = r.to_base(head, [0.0, 0.0, 0.0, 1.0])
+    np.testing.assert_allclose(first, [0.3 - 0.3, 0.0, 0.2 + 0.4])  # 30 cm behind (headset +Z), 40 cm up
+    r.release()
+    r.engage(
+        HandState(tracked=True, wrist_m=np.array([0.1, 1.2, 0.0])),
+        np.array([0.3, 0.0, 0.2]),
+        np.array([1.0, 0.0, 0.0, 0.0]),
+    )
+    again, _ = r.to_base(head, [0.0, 0.0, 0.0, 1.0])
+    assert r.anchor_count == count + 2
+    np.testing.assert_allclose(again - first, [0.0, 0.1, 0.0])  # the hand was 10 cm further right: head is left

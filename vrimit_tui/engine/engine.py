@@ -157,6 +157,8 @@ class Engine:
         self._pinch_m = float("nan")
         self._wire = 0
         self._sender: tuple[tuple[str, int] | None, str] = (None, "")
+        self._head_seen: tuple[object, int, np.ndarray, np.ndarray] = (None, -1, _NAN3, _NAN4)
+        """The head pose last mapped to the base frame, the anchors it was mapped with, and the result."""
         self.reset_arm()
 
     # -- operator commands ---------------------------------------------------------------------
@@ -436,8 +438,11 @@ class Engine:
         else:
             goal, obj, obj_quat, grip, success = _NAN3, None, None, None, math.nan
         head = self.receiver.head
-        head_base = None if head is None else self.retargeter.to_base(head.pos_m, head.quat_xyzw)
-        head_pos, head_quat = (_NAN3, _NAN4) if head_base is None else head_base
+        if head is not self._head_seen[0] or self.retargeter.anchor_count != self._head_seen[1]:
+            # Only on a new head pose or new anchors: HTS sends the head at its frame rate, publishes are 250 Hz.
+            base = None if head is None else self.retargeter.to_base(head.pos_m, head.quat_xyzw)
+            self._head_seen = (head, self.retargeter.anchor_count, *((_NAN3, _NAN4) if base is None else base))
+        _, _, head_pos, head_quat = self._head_seen
         self.telemetry.publish(
             head_pos_m=head_pos, head_quat_xyzw=head_quat, head_sample_ns=0 if head is None else head.t_recv_ns,
             tick=self.tick_count, rate_hz=self.config.rate_hz, running=1.0,

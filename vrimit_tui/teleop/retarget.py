@@ -71,12 +71,15 @@ class Retargeter:
         self._lo = np.asarray(c.workspace_min_m, dtype=np.float64)
         self._hi = np.asarray(c.workspace_max_m, dtype=np.float64)
         self._fixed_quat = quat_normalize(np.asarray(c.fixed_quat_xyzw))
+        self.anchor_count = 0
+        """Changes whenever the anchors do (engage, reset): what ``to_base`` maps with is then new."""
         self.reset()
 
     def reset(self) -> None:
         """Forget anchors and latch: released clutch, open gripper, no target."""
         self._engaged = False
         self._anchored = False
+        self.anchor_count += 1
         self._hand_anchor_m = np.zeros(3)
         self._hand_anchor_quat: np.ndarray | None = None
         self._tcp_anchor_m = np.zeros(3)
@@ -103,6 +106,7 @@ class Retargeter:
         self._tcp_anchor_quat = quat_normalize(tcp_quat_xyzw)
         self._engaged = True
         self._anchored = True
+        self.anchor_count += 1
 
     def to_base(self, pos_xr_m: np.ndarray, quat_xr_xyzw: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """A headset-frame pose (the operator's head) in the base frame by the hands' calibration: the map
