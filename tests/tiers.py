@@ -12,6 +12,8 @@ MARKS_BY_FILE: dict[str, tuple[str, ...]] = {
     "test_engine.py": ("engine", "subprocess"),
     "test_engine_operator.py": ("engine", "subprocess"),
     "test_faults.py": ("engine", "subprocess"),
+    "test_head_pose.py": ("engine",),
+    "test_headset_video.py": ("engine", "app", "subprocess"),
     "test_hts.py": ("engine",),
     "test_interrupt.py": ("subprocess", "slow"),
     "test_jobs.py": ("subprocess",),

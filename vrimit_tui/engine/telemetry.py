@@ -38,9 +38,14 @@ _SCALARS: tuple[tuple[str, int], ...] = (
     ("episode_seed", 1), ("has_episode", 1), ("recording_s", 1), ("success_now", 1),
     ("pinch_m", 1), ("fingers_tracked", 1), ("last_sample_ns", 1), ("wire", 1), ("sender", TEXT_BYTES // 8),
     ("arm_points_m", 3 * len(ARM_POINTS)), ("goal_pos_m", 3), ("object_pos_m", 3),
+    ("object_quat_xyzw", 4), ("object_held", 1), ("object_lifted", 1),
+    ("head_pos_m", 3), ("head_quat_xyzw", 4), ("head_sample_ns", 1),
 )
 
-_UNSET_NAN: tuple[str, ...] = ("episode_seed", "success_now", "pinch_m", "goal_pos_m", "object_pos_m")
+_UNSET_NAN: tuple[str, ...] = (
+    "episode_seed", "success_now", "pinch_m", "goal_pos_m", "object_pos_m", "object_quat_xyzw", "object_held",
+    "object_lifted", "head_pos_m", "head_quat_xyzw",
+)
 """Fields that read as "none" (NaN) until the engine first writes them."""
 
 
@@ -110,6 +115,19 @@ class Telemetry:
     """The task's goal (reach target, place position) [m]; NaN without a task."""
     object_pos_m: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, np.nan))
     """The task's object (the cube) [m]; NaN when the task has none."""
+    object_quat_xyzw: np.ndarray = dataclasses.field(default_factory=lambda: np.full(4, np.nan))
+    """The task's object's orientation (xyzw); NaN when the task has none."""
+    object_held: bool | None = None
+    """Both gripper sides touch the object now (None when the task has none)."""
+    object_lifted: bool | None = None
+    """The object was lifted while held this episode, the task's lift record (None without an object)."""
+    head_pos_m: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, np.nan))
+    """The operator's head (Hand Tracking Streamer's head pose) in the base frame by the hands' calibration
+    (``Retargeter.to_base``) [m]; NaN before a head pose and an engage."""
+    head_quat_xyzw: np.ndarray = dataclasses.field(default_factory=lambda: np.full(4, np.nan))
+    """The head's orientation in the base frame (it looks along its −Z, +Y up); NaN like ``head_pos_m``."""
+    head_sample_ns: int = 0
+    """Receive time of the newest head pose (0 = none yet), ``time.time_ns`` clock."""
 
     def stage_percentiles(self, q: float) -> dict[str, float]:
         """Percentile ``q`` of each stage's compute time [µs] (NaN when no tick ran yet)."""
@@ -181,6 +199,10 @@ def _optional(value: float) -> float | None:
     return None if value != value else value
 
 
+def _flag(value: float) -> bool | None:
+    return None if value != value else bool(value)
+
+
 def window_on_time(first: dict[str, Any], last: dict[str, Any]) -> dict[str, float | int]:
     """On-time and overrun fractions between two ``Telemetry.counters()`` (a skipped slot is not on time)."""
     slots = last["slots_total"] - first["slots_total"]
@@ -193,7 +215,9 @@ def window_on_time(first: dict[str, Any], last: dict[str, Any]) -> dict[str, flo
 class TelemetryBuffer:
     """The flat layout; writer methods are for the engine only, ``snapshot`` for any reader."""
 
-    def __init__(self, drop_reasons: tuple[str, ...], buffer: memoryview | None = None) -> None:
+    def __init__(self, drop_reasons: tuple[str, ...], buffer: memoryview | None = None, attach: bool = False) -> None:
+        """A new layout (over ``buffer`` if given, which it clears); ``attach`` reads a live engine's
+        ``buffer`` as it is (another process's reader: the headset renderer)."""
         self.drop_reasons = drop_reasons
         offsets: dict[str, slice] = {}
         pos = 0
@@ -207,10 +231,11 @@ class TelemetryBuffer:
         self.size = pos
         self._slot = offsets
         self.array = np.ndarray((pos,), dtype=np.float64, buffer=buffer) if buffer is not None else np.zeros(pos)
-        if buffer is not None:
+        if buffer is not None and not attach:
             self.array[:] = 0.0
-        for name in _UNSET_NAN:
-            self.array[offsets[name]] = np.nan
+        if not attach:
+            for name in _UNSET_NAN:
+                self.array[offsets[name]] = np.nan
         self._i = {name: s.start for name, s in offsets.items()}
         self._ring_start = {name: s.start for name, s in self._rings.items()}
         self._ring_n = 0
@@ -321,4 +346,8 @@ class TelemetryBuffer:
             sender=_floats_to_text(a[self._slot["sender"]]),
             arm_points_m=vec("arm_points_m").reshape(len(ARM_POINTS), 3),
             goal_pos_m=vec("goal_pos_m"), object_pos_m=vec("object_pos_m"),
+            object_quat_xyzw=vec("object_quat_xyzw"), object_held=_flag(one("object_held")),
+            object_lifted=_flag(one("object_lifted")),
+            head_pos_m=vec("head_pos_m"), head_quat_xyzw=vec("head_quat_xyzw"),
+            head_sample_ns=int(one("head_sample_ns")),
         )
