@@ -143,8 +143,11 @@ async def append_rows(arrays: dict[str, AsyncArray], writes: Sequence[tuple[str,
 
     async def one(key: str, start: int, rows: np.ndarray) -> None:
         arr = arrays[key]
-        if arr.shape[0] != start + len(rows):
-            await arr.resize((start + len(rows), *arr.shape[1:]), delete_outside_chunks=arr.shape[0] > start)
+        end = start + len(rows)
+        if arr.shape[0] > end:
+            await _shrink(arr, end)
+        elif arr.shape[0] < end:
+            await arr.resize((end, *arr.shape[1:]), delete_outside_chunks=False)
         await arr.setitem(slice(start, start + len(rows)), rows)
 
     await asyncio.gather(*(one(*w) for w in writes))
@@ -210,9 +213,53 @@ async def read_rows(arrays: dict[str, AsyncArray], reads: Sequence[tuple[str, in
     return list(await asyncio.gather(*(one(*r) for r in reads)))
 
 
+def on_disk_rows(arr: AsyncArray) -> int:
+    """The rows of ``arr`` its chunk files can hold: its shape, bounded by the last chunk on disk.
+
+    The shape is only a number in ``.zarray``; one that says 10^12 rows must not make a recovery read
+    (or zarr's resize walk) rows that were never written. Rows past the last chunk file are fill values."""
+    c = int(arr.chunks[0])
+    sep = getattr(arr.metadata, "dimension_separator", ".")
+    folder = Path(arr.store_path.store.root) / arr.store_path.path
+    last = -1
+    try:
+        with os.scandir(folder) as entries:
+            for entry in entries:
+                head = entry.name.split(sep, 1)[0]
+                if head.isdigit():
+                    last = max(last, int(head))
+    except OSError:
+        return 0
+    return min(int(arr.shape[0]), (last + 1) * c)
+
+
+async def _shrink(arr: AsyncArray, n: int) -> None:
+    """Cut ``arr`` to ``n`` rows, removing the chunk files past the new end itself: zarr's own cut walks every
+    chunk the old shape spans, which for a shape its metadata inflated (10^12 rows) would never end."""
+    c = int(arr.chunks[0])
+    sep = getattr(arr.metadata, "dimension_separator", ".")
+    folder = Path(arr.store_path.store.root) / arr.store_path.path
+    first_gone = -(-n // c)
+    with os.scandir(folder) as entries:
+        names = [e.name for e in entries if e.name.split(sep, 1)[0].isdigit()]
+    for name in names:
+        if int(name.split(sep, 1)[0]) >= first_gone:
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(folder / name)
+    await arr.resize((n, *arr.shape[1:]), delete_outside_chunks=False)
+
+
 async def resize(arrays: dict[str, AsyncArray], rows: dict[str, int]) -> None:
     """Cut (or grow) each array ``key`` to ``rows[key]`` rows."""
-    await asyncio.gather(*(arrays[k].resize((n, *arrays[k].shape[1:])) for k, n in rows.items()))
+
+    async def one(key: str, n: int) -> None:
+        arr = arrays[key]
+        if n < arr.shape[0]:
+            await _shrink(arr, n)
+        else:
+            await arr.resize((n, *arr.shape[1:]))
+
+    await asyncio.gather(*(one(k, n) for k, n in rows.items()))
 
 
 def check_widths(path: Path, arrays: dict[str, AsyncArray], schema: Schema) -> None:

@@ -19,7 +19,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from vrimit_tui.store import fsio
-from vrimit_tui.store.arrays import RowsUnreadable, column_count, read_rows, zsync
+from vrimit_tui.store.arrays import RowsUnreadable, column_count, on_disk_rows, read_rows, zsync
 from vrimit_tui.store.commit import Schema
 from vrimit_tui.store.episode import Episode, normalized
 from vrimit_tui.store.errors import EpisodeError, ForeignEpisodesError, StoreCorruptError
@@ -94,14 +94,20 @@ def find_foreign(path: Path, arrays: dict[str, AsyncArray], committed_ends: list
     the data arrays' lengths; None when there are none."""
     mirror = arrays.get("meta/episode_ends")
     n = len(committed_ends)
-    if mirror is None or mirror.shape[0] <= n:
+    # Entries past its last chunk file are only a number in .zarray (damage the writer's mirror check repairs).
+    listed_n = on_disk_rows(mirror) if mirror is not None else 0
+    if listed_n <= n:
         return None
     start = committed_ends[-1] if committed_ends else 0
     others = _other_arrays(path)
     try:
-        listed = [int(e) for e in zsync(read_rows(arrays, [("meta/episode_ends", 0, mirror.shape[0])]))[0]]
+        listed = [int(e) for e in zsync(read_rows(arrays, [("meta/episode_ends", 0, listed_n)]))[0]]
     except RowsUnreadable as exc:
         return ForeignEpisodes(start, (), f"meta/episode_ends does not decode ({exc})", others)
+    while len(listed) > n and listed[-1] == 0:
+        listed.pop()  # fill values of a chunk past the real entries: no episode ends at row 0 after others
+    if len(listed) <= n:
+        return None
     if listed[:n] != committed_ends:
         return ForeignEpisodes(start, tuple(listed[n:]), "its first ends disagree with the episodes vrimit "
                                "saved, so the other tool rewrote rows of saved episodes", others)

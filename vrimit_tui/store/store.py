@@ -38,6 +38,7 @@ from vrimit_tui.store.arrays import (
     episode_blocks,
     flush_rows,
     init_layout,
+    on_disk_rows,
     open_arrays,
     read_rows,
     remove_temp_files,
@@ -135,6 +136,27 @@ def _mib(n: int) -> str:
     return f"{n / 2**20:.2f} MiB"
 
 
+def real_path(path: str | os.PathLike[str]) -> Path:
+    """``path`` with its symbolic links resolved (once, when a store is opened): a store reached through a
+    link is compacted, locked and repaired where it lies, never by replacing the link. Unchanged without links."""
+    given = Path(path)
+    real = Path(os.path.realpath(given))
+    return given if real == Path(os.path.abspath(given)) else real
+
+
+def _need_writable_dir(path: Path) -> None:
+    """A clear StoreError, before anything is written, for a store that cannot be written here."""
+    if os.access(path, os.W_OK | os.X_OK):
+        return
+    try:
+        read_only = bool(os.statvfs(path).f_flag & os.ST_RDONLY)
+    except OSError:
+        read_only = False
+    why = "lies on a read-only file system" if read_only else "is not writable by this user"
+    raise StoreError(f"demo store {path} {why}: saving, labelling and compacting need write access. Commands that "
+                     "only read it work (list, show, verify, export, train); or copy it somewhere writable")
+
+
 def save_failed(path: Path, exc: OSError) -> StoreError:
     """The error of a save the file system refused, in words an operator can act on."""
     if exc.errno in (errno.ENOSPC, errno.EDQUOT):
@@ -177,7 +199,7 @@ class DemoStore:
     @classmethod
     def create(cls, path: str | os.PathLike[str], *, options: StoreOptions | None = None) -> DemoStore:
         """Create an empty store at ``path`` (absent or an empty directory) and open it for writing."""
-        path = Path(path)
+        path = real_path(path)
         opts = options or StoreOptions()
         if (path.exists() or path.is_symlink()) and (not path.is_dir() or any(path.iterdir())):
             try:
@@ -200,6 +222,8 @@ class DemoStore:
             os.rename(tmp, path)
         except OSError as exc:
             fsio.remove_tree(tmp)
+            if exc.errno in (errno.ENOTEMPTY, errno.EEXIST) and (path / ".zattrs").is_file():
+                return cls.open(path, writable=True, options=opts)  # another process created it meanwhile
             raise StoreError(f"cannot create a demo store at {path}: {exc}") from None
         if opts.durable:
             fsio.fsync_path(path.parent)
@@ -225,7 +249,7 @@ class DemoStore:
             raise ConfigError(f"foreign must be refuse or keep, got {foreign!r}")
         if create and not writable:
             raise ConfigError("create=True needs writable=True")
-        path = Path(path)
+        path = real_path(path)
         opts = options or StoreOptions()
         notices: list[str] = []
         if not path.exists():
@@ -246,6 +270,7 @@ class DemoStore:
         read_marker(path)
         lock = None
         if writable:
+            _need_writable_dir(path)
             lock = fsio.DirLock.try_acquire(path)
             if lock is None:
                 raise fsio.locked_error(path, read_holder(path))
@@ -471,7 +496,7 @@ class DemoStore:
         self._inspect_pending()
         committed = self._ends()
         arrays = self._zarrays()
-        rows = {k: a.shape[0] for k, a in arrays.items()}
+        rows = {k: on_disk_rows(a) for k, a in arrays.items()}
         if self._infos:
             for spec in ARRAYS:
                 need = committed[SPACE_INDEX[spec.space]]
@@ -506,7 +531,7 @@ class DemoStore:
                     fsio.remove_tree(self.path / spec.key)
         self._arrays = None
         arrays = self._zarrays()
-        rows = {k: a.shape[0] for k, a in arrays.items()}
+        rows = {k: on_disk_rows(a) for k, a in arrays.items()}
         if self.unfinished is not None:
             target = tuple(int(e) for e in self._pending["record"]["ends"])  # type: ignore[index]
             complete = all(rows.get(s.key, 0) == target[SPACE_INDEX[s.space]] for s in ARRAYS)
@@ -527,23 +552,32 @@ class DemoStore:
             # The other tool's rows stay; an optional array it wrote only part of is cut back like any tail.
             keep.update({s.key: self.foreign.end for s in ARRAYS
                          if s.space == "data" and rows.get(s.key, 0) >= self.foreign.end})
-        tail = {k: n for k, n in keep.items() if rows.get(k, 0) > n}
+        shapes = {k: int(a.shape[0]) for k, a in arrays.items()}
+        tail = {k: n for k, n in keep.items() if shapes.get(k, 0) > n}
         if tail:
-            pairs = rows.get("data/state", 0) - keep["data/state"]
+            pairs = max(0, rows.get("data/state", 0) - keep["data/state"])
             where = self._cut(arrays, tail, rows, "an interrupted save: rows past the committed ends")
-            self.notices.append(f"{self.path}: removed an incomplete save ({pairs} pairs) left by an interrupted "
-                                f"writer; every saved episode is intact, and the rows cut are kept in {where}")
+            if where is None:
+                self.notices.append(f"{self.path}: cut back arrays whose metadata claimed rows no chunk file holds "
+                                    f"({', '.join(sorted(tail))}); every saved episode is intact")
+            else:
+                self.notices.append(f"{self.path}: removed an incomplete save ({pairs} pairs) left by an interrupted "
+                                    f"writer; every saved episode is intact, and the rows cut are kept in {where}")
         if self.foreign is None:
             self._sync_mirrors(check=True)
 
-    def _cut(self, arrays: dict[str, AsyncArray], tail: dict[str, int], rows: dict[str, int], reason: str) -> Path:
-        """Cut each array ``key`` back to ``tail[key]`` rows, once the rows cut are copied into
-        ``<store>.recovered/``; returns the folder that holds them."""
+    def _cut(self, arrays: dict[str, AsyncArray], tail: dict[str, int], rows: dict[str, int],
+             reason: str) -> Path | None:
+        """Cut each array ``key`` back to ``tail[key]`` rows, once the rows cut that are on disk (``rows``) are
+        copied into ``<store>.recovered/``; returns the folder that holds them (None: there were none)."""
         details: dict[str, Any] = {"committed_ends": list(self._ends()), "commit_seq": int(self._commit["seq"])}
         if self._pending:
             details["unfinished_save"] = self._pending
-        folder = keep_cut_rows(self.path, arrays, {k: (n, rows[k]) for k, n in tail.items()}, reason=reason,
-                               details=details, durable=self.options.durable)
+        cuts = {k: (n, rows[k]) for k, n in tail.items() if rows.get(k, 0) > n}
+        folder = None
+        if cuts:
+            folder = keep_cut_rows(self.path, arrays, cuts, reason=reason, details=details,
+                                   durable=self.options.durable)
         zsync(resize(arrays, tail))
         return folder
 
@@ -554,7 +588,9 @@ class DemoStore:
                         dtype=np.int64).reshape(-1, 3)
         if check:
             try:
-                current = zsync(read_rows(arrays, [(k, 0, arrays[k].shape[0]) for k, _s in MIRRORS]))
+                current = zsync(read_rows(arrays, [(k, 0, on_disk_rows(arrays[k])) for k, _s in MIRRORS]))
+                if any(on_disk_rows(arrays[k]) != arrays[k].shape[0] for k, _s in MIRRORS):
+                    current = None  # a length its chunks do not hold: rebuilt
             except RowsUnreadable:
                 current = None  # a damaged mirror: rebuilt from the commit like a stale one
             if current is not None and all(np.array_equal(c, ends[:, i]) for i, c in enumerate(current)):
@@ -609,9 +645,9 @@ class DemoStore:
         """Cut every array back to the committed ends; with ``keep_copy``, copy the rows cut aside first."""
         arrays = self._zarrays()
         committed = self._ends()
-        rows = {k: a.shape[0] for k, a in arrays.items()}
+        rows = {k: on_disk_rows(a) for k, a in arrays.items()}
         tail = {s.key: committed[SPACE_INDEX[s.space]] for s in ARRAYS
-                if s.key in arrays and rows[s.key] > committed[SPACE_INDEX[s.space]]}
+                if s.key in arrays and arrays[s.key].shape[0] > committed[SPACE_INDEX[s.space]]}
         where = None
         if tail and keep_copy:
             where = self._cut(arrays, tail, rows, "an unfinished save was discarded")
