@@ -213,7 +213,8 @@ def test_a_megabyte_line_and_a_client_that_never_sends_a_newline_are_bounded() -
 
 def test_a_thousand_connections_are_refused_beyond_the_limit_and_the_headset_keeps_streaming() -> None:
     with tcp_receiver(max_connections=4) as rx, connect(rx) as headset:
-        drain_until(rx, lambda: rx.stats.connections == 1)
+        headset.sendall(sample("right", 0))  # its slot is earned by valid samples
+        drain_until(rx, lambda: rx.stats.accepted >= 1)
         clients: list[socket.socket] = []
         most_open = 0
         try:
@@ -229,20 +230,29 @@ def test_a_thousand_connections_are_refused_beyond_the_limit_and_the_headset_kee
                     headset.sendall(sample("right", k))
             # A connect the full accept queue turned away is retried by the kernel after 1, 3, 7, 15 s: the
             # last few of the flood may still be waiting for a retry when the wait ends.
-            drain_until(rx, lambda: rx.stats.dropped["connection_limit"] >= 997, timeout_s=12.0)
+            drain_until(rx, lambda: refused(rx) >= 997, timeout_s=12.0)
             # A tick busy accepting leaves its lines to the next; a sample handed over as two halves counts once.
-            drain_until(rx, lambda: rx.stats.accepted - rx.stats.partial["landmarks_only"] >= 125)
+            drain_until(rx, lambda: rx.stats.accepted - rx.stats.partial["landmarks_only"] >= 126)
             stats = rx.stats
+            refused_now = refused(rx)
         finally:
             for client in clients:
                 client.close()
     assert stats.connections == most_open == 4  # the headset and three of the flood
-    assert 950 <= stats.dropped["connection_limit"] <= 997  # never one more than the flood beyond the limit
+    # Never one more than the flood beyond the limit: the flood's connections, earning nothing, replace each other.
+    # Replacing costs a tick more than refusing, so on a loaded machine more of the burst overflows the listen
+    # backlog and waits for the kernel's retries (up to a minute): most, not all, are counted by now.
+    assert 700 <= refused_now <= 997
     # Every sample the headset sent during the flood was decoded. A tick that came later than the pairing
     # wait (a busy machine) hands a sample over as its two halves, each used: count those as one.
     halves = stats.partial
     assert halves["wrist_only"] == halves["landmarks_only"]
-    assert stats.accepted - halves["landmarks_only"] == 125
+    assert stats.accepted - halves["landmarks_only"] == 126
+
+
+def refused(rx: TcpReceiver) -> int:
+    """Connections turned away or replaced for want of a slot."""
+    return rx.stats.dropped["connection_limit"] + rx.stats.dropped["evicted"]
 
 
 def test_the_engine_runs_headless_on_a_tcp_listener() -> None:

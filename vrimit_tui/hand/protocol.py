@@ -45,6 +45,7 @@ DECODE_REASONS: Final[tuple[str, ...]] = (
 """Why ``decode`` rejected a datagram (see docs/protocol.md for each)."""
 RECEIVER_REASONS: Final[tuple[str, ...]] = (
     "stale_seq", "source_not_allowed", "connection_limit", "overflow", "clock_skew", "replayed",
+    "blank_line", "evicted",
 )
 """Why the receiver dropped a datagram that may well decode (or, over TCP, a connection)."""
 DROP_REASONS: Final[tuple[str, ...]] = DECODE_REASONS + RECEIVER_REASONS

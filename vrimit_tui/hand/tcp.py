@@ -7,12 +7,16 @@ the UDP path decodes, so both transports share decoding, checks, counters and ra
 (``Intake``). vrimit JSON samples, one per line, work too; the binary format does not (its bytes
 may hold a newline).
 
-Bounded and non-blocking: one ``select(0)`` per drain; at most ``max_connections`` connections
-(more are refused, counted ``connection_limit``, unless the oldest has been silent for
-``IDLE_EVICT_S``: a reconnecting headset replaces the half-open connection it left behind); a
-line longer than ``MAX_DATAGRAM_BYTES`` is discarded as it arrives (``oversized``), so no
-connection buffers more than ``READ_CAP_BYTES``; decoding stops at the receiver's per-drain
-budget and resumes on the next tick.
+Bounded and non-blocking: one ``select(0)`` per drain; at most ``max_connections`` connections. A
+slot is held by valid samples only: with every slot taken, a newcomer replaces (``evicted``) the
+connection that sent no valid sample for ``IDLE_EVICT_S`` (one that never sent one first, the oldest
+first), else it is refused (``connection_limit``); so neither a half-open connection a headset left
+behind nor clients trickling bytes keep a reconnecting headset out. A line longer than
+``MAX_DATAGRAM_BYTES`` is discarded as it arrives (``oversized``), so no connection buffers more
+than ``READ_CAP_BYTES``; a run of blank lines is skipped in one step, each beyond the first counted
+``blank_line``. Every line examined, blank runs and overlong tails included, counts against the
+per-drain limit (``max_datagrams_per_drain``, ``last_drain_work``), as does the time budget;
+the rest waits for the next tick.
 """
 
 from __future__ import annotations
@@ -37,10 +41,11 @@ PAIR_WAIT_S: Final = 0.005
 """A wrist line whose landmarks line has not come this long after it is taken as a wrist-only sample [s]
 (HTS writes both lines in one write, so they normally arrive together)."""
 IDLE_EVICT_S: Final = 1.0
-"""With every slot taken, a connection silent this long [s] gives its slot to a new one."""
+"""With every slot taken, a connection that sent no valid sample this long [s] gives its slot to a new one."""
 ACCEPT_BACKLOG: Final = 16
 _ACCEPTS_PER_DRAIN = 16
 _PAIR_LABEL = re.compile(rb"\s*(Right|Left) (wrist|landmarks)(?: \| f = (\d+) \| t = \d+)?:")
+_NOT_BLANK = re.compile(rb"[^ \t\r\n\x0b\x0c]")
 
 
 @dataclass(slots=True)
@@ -59,6 +64,14 @@ class _Connection:
     """The peer closed (or reset) the connection; it goes once its buffered lines are processed."""
     pending: dict[bytes, tuple[bytes, int, bytes | None]] = field(default_factory=dict)
     """Per side (b"Right"/b"Left"): the wrist line, its receive time and frame id, waiting for landmarks."""
+    accepted_ns: int = 0
+    """When the connection was accepted (``time.time_ns()``)."""
+    last_valid_ns: int = 0
+    """When a sample from it was last accepted (0: never). Only valid samples hold a slot."""
+    valid: int = 0
+    """Samples from it that were accepted."""
+    in_blank_run: bool = False
+    """The blank lines skipped last reached the end of the buffer: the run may go on in the next read."""
 
 
 class TcpReceiver(Intake):
@@ -87,6 +100,9 @@ class TcpReceiver(Intake):
         self._pair_wait_ns = round(PAIR_WAIT_S * 1e9)
         self._idle_evict_ns = round(IDLE_EVICT_S * 1e9)
         self._turn = 0
+        self.last_drain_work = 0
+        """Lines (and runs of blank lines) the last ``drain()`` examined: never more than
+        ``max_datagrams_per_drain``, whatever the clients send."""
 
     @property
     def address(self) -> tuple[str, int]:
@@ -127,6 +143,8 @@ class TcpReceiver(Intake):
         for conn in conns:
             if remaining > 0 and time.perf_counter_ns() <= give_up_ns:
                 remaining -= self._process(conn, latest, raw, remaining, give_up_ns)
+        self.last_drain_work = self.config.max_datagrams_per_drain - remaining
+        for conn in conns:
             self._expire_pending(conn, latest, raw)
             if conn.closed and not conn.buf:
                 self._close_connection(conn)
@@ -150,21 +168,25 @@ class TcpReceiver(Intake):
                 sock.close()
                 self.drop("source_not_allowed")
                 continue
-            if len(self._conns) >= self.config.max_connections and not self._evict_idle(now_ns):
+            if len(self._conns) >= self.config.max_connections and not self._evict_unearned(now_ns):
                 sock.close()
                 self.drop("connection_limit")
                 continue
             sock.setblocking(False)
-            conn = _Connection(sock, (addr[0], addr[1]), now_ns)
+            conn = _Connection(sock, (addr[0], addr[1]), now_ns, accepted_ns=now_ns)
             self._conns[sock.fileno()] = conn
             self._selector.register(sock, selectors.EVENT_READ, conn)
 
-    def _evict_idle(self, now_ns: int) -> bool:
-        """Close the connection silent longest if it has been so for ``IDLE_EVICT_S``; True if one was."""
-        oldest = min(self._conns.values(), key=lambda c: c.last_active_ns)
-        if now_ns - oldest.last_active_ns < self._idle_evict_ns:
+    def _evict_unearned(self, now_ns: int) -> bool:
+        """Close the connection that has earned its slot least, if no valid sample came from it for
+        ``IDLE_EVICT_S``: one that never sent one first, the oldest first; True if one was closed.
+
+        Bytes alone earn nothing: a client trickling junk or blank lines holds no slot against a headset."""
+        victim = min(self._conns.values(), key=lambda c: (c.last_valid_ns, c.accepted_ns))
+        if victim.last_valid_ns and now_ns - victim.last_valid_ns < self._idle_evict_ns:
             return False
-        self._close_connection(oldest)
+        self._close_connection(victim)
+        self.drop("evicted")
         return True
 
     def _read(self, conn: _Connection) -> None:
@@ -185,10 +207,13 @@ class TcpReceiver(Intake):
 
     def _process(self, conn: _Connection, latest: dict[str, HandFrame], raw: list[tuple[int, bytes]],
                  limit: int, give_up_ns: int) -> int:
-        """Take the complete lines ``conn`` holds, at most ``limit`` samples; returns how many were taken."""
+        """Examine at most ``limit`` of the lines ``conn`` holds (a run of blank lines, an overlong line's
+        tail and each sample line count one each), taking the samples; returns how many were examined."""
         buf = conn.buf
-        taken = 0
-        while taken < limit:
+        work = 0
+        while work < limit:
+            if not conn.skipping:
+                self._skip_blank(conn)
             end = buf.find(b"\n")
             if end < 0:
                 if len(buf) > MAX_DATAGRAM_BYTES:  # no newline within a sample's worth of bytes
@@ -196,25 +221,41 @@ class TcpReceiver(Intake):
                         self._received += 1
                         self.drop("oversized")
                         conn.skipping = True
+                        conn.in_blank_run = False
                     buf.clear()
                 break
+            work += 1
             line = bytes(buf[:end]).rstrip(b"\r")
             del buf[:end + 1]
+            conn.in_blank_run = False
             if conn.skipping:  # the tail of an overlong line
                 conn.skipping = False
-                continue
-            if not line.strip():
-                continue  # HTS's landmarks-only message starts with an empty line
-            if len(line) > MAX_DATAGRAM_BYTES:
+            elif len(line) > MAX_DATAGRAM_BYTES:
                 self._received += 1
                 self.drop("oversized")
-                continue
-            taken += self._line(conn, line, latest, raw)
+            elif line.strip():
+                self._line(conn, line, latest, raw)
             if time.perf_counter_ns() > give_up_ns:
                 break
         if conn.closed and buf.find(b"\n") < 0:
             buf.clear()  # an unterminated last line of a closed connection never completes
-        return taken
+        return work
+
+    def _skip_blank(self, conn: _Connection) -> None:
+        """Drop the complete blank lines at the front of ``conn.buf`` in one step, counting each beyond the
+        first of a run ``blank_line``: HTS's landmarks-only message starts with one empty line; more is junk."""
+        buf = conn.buf
+        first = _NOT_BLANK.search(buf)
+        cut = buf.rfind(b"\n", 0, len(buf) if first is None else first.start())
+        if cut < 0:
+            return
+        lines = buf.count(b"\n", 0, cut + 1)
+        extra = lines - (0 if conn.in_blank_run else 1)
+        if extra:
+            self._received += extra
+            self._dropped["blank_line"] += extra
+        del buf[:cut + 1]
+        conn.in_blank_run = first is None
 
     def _line(self, conn: _Connection, line: bytes, latest: dict[str, HandFrame],
               raw: list[tuple[int, bytes]]) -> int:
@@ -252,7 +293,11 @@ class TcpReceiver(Intake):
     def _take(self, conn: _Connection, data: bytes, t_ns: int, latest: dict[str, HandFrame],
               raw: list[tuple[int, bytes]]) -> None:
         self._received += 1
+        before = self._accepted
         self.take(data, t_ns, conn.peer, latest, raw)
+        if self._accepted > before:
+            conn.valid += 1
+            conn.last_valid_ns = time.time_ns()
 
     def flush(self) -> int:
         """Discard every pending byte unread and return how many lines that was: after a deliberate
