@@ -1,0 +1,143 @@
+"""TCP clients that attack the control loop's drain: blank lines, slow senders holding slots, and a
+hypothesis-drawn mix of blank, overlong, junk and valid lines, checking counts and the work each
+``drain()`` does (lines examined, a bound that does not depend on the machine's speed)."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from test_tcp import T0, connect, drain_until, sample, tcp_receiver
+
+from vrimit_tui.hand.protocol import encode_json
+from vrimit_tui.hand.synthetic import DEFAULT_CENTER_M, NATURAL_WRIST_QUAT_XYZW, SyntheticHand
+from vrimit_tui.hand.tcp import READ_CAP_BYTES, TcpReceiver
+
+_HAND = SyntheticHand("right", "openxr26")
+
+
+def json_line(seq: int) -> bytes:
+    frame = _HAND.frame(DEFAULT_CENTER_M["right"], NATURAL_WRIST_QUAT_XYZW["right"], 0.2, seq=seq,
+                        t_sample_s=T0 + seq / 90)
+    return encode_json(frame) + b"\n"
+
+
+def drain_all(rx: TcpReceiver, done: object, limit: int, timeout_s: float = 10.0) -> int:
+    """Drain until ``done()``; asserts every drain's work bound; returns the most lines one drain examined."""
+    most = 0
+    deadline = time.monotonic() + timeout_s
+    while not done() and time.monotonic() < deadline:  # type: ignore[operator]
+        rx.drain()
+        assert rx.last_drain_work <= limit
+        assert all(len(c.buf) <= READ_CAP_BYTES + 4096 for c in rx._conns.values())
+        most = max(most, rx.last_drain_work)
+        time.sleep(0.001)
+    return most
+
+
+def test_a_client_sending_only_blank_lines_is_counted_and_costs_one_step_per_read() -> None:
+    blank = b"\n" * 200_000 + b" \t\r\n" * 50_000
+    with tcp_receiver() as rx, connect(rx) as attacker, connect(rx) as headset:
+        attacker.sendall(blank)
+        for seq in range(20):
+            headset.sendall(sample("right", seq))
+        total = 250_000
+        most = drain_all(rx, lambda: rx.stats.dropped["blank_line"] == total - 1
+                         and rx.stats.accepted - rx.stats.partial["landmarks_only"] >= 20, limit=256)
+        stats = rx.stats
+    assert stats.dropped["blank_line"] == total - 1  # one empty line is HTS framing; the rest is counted
+    assert stats.accepted - stats.partial["landmarks_only"] == 20
+    assert stats.received == stats.accepted + sum(stats.dropped.values())
+    assert most <= 256
+
+
+def test_slow_senders_holding_every_slot_give_way_to_a_headset() -> None:
+    with tcp_receiver(max_connections=8) as rx:
+        slow = [connect(rx) for _ in range(8)]
+        try:
+            drain_until(rx, lambda: rx.stats.connections == 8)
+            for _ in range(3):  # one byte now and then: bytes, never a valid sample
+                for s in slow:
+                    s.sendall(b"x")
+                drain_until(rx, lambda: False, timeout_s=0.05)
+            with connect(rx) as headset:
+                for seq in range(10):
+                    headset.sendall(sample("right", seq))
+                drain_until(rx, lambda: rx.stats.accepted - rx.stats.partial["landmarks_only"] >= 10)
+                stats = rx.stats
+                with connect(rx):  # another newcomer replaces a slow sender, never the headset
+                    drain_until(rx, lambda: rx.stats.dropped["evicted"] >= 2)
+                headset.sendall(sample("right", 10))
+                drain_until(rx, lambda: rx.stats.accepted - rx.stats.partial["landmarks_only"] >= 11)
+                assert rx.stats.accepted - rx.stats.partial["landmarks_only"] == 11
+        finally:
+            for s in slow:
+                s.close()
+    assert stats.dropped["connection_limit"] == 0 and stats.dropped["evicted"] == 1
+    assert stats.connections == 8
+
+
+_ITEM = st.one_of(
+    st.tuples(st.just("valid"), st.just(0)),
+    st.tuples(st.just("blank"), st.integers(1, 40)),
+    st.tuples(st.just("long"), st.integers(4097, 30_000)),
+    st.tuples(st.just("junk"), st.integers(1, 200)),
+)
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(items=st.lists(_ITEM, min_size=1, max_size=30), cuts=st.lists(st.integers(1, 9000), max_size=20),
+       spaces=st.sampled_from([b"", b" ", b"\t ", b"\r"]))
+def test_framing_of_blank_long_junk_and_valid_lines_counts_everything_with_bounded_work(
+    items: list[tuple[str, int]], cuts: list[int], spaces: bytes,
+) -> None:
+    stream = bytearray()
+    valid = long = junk = 0
+    lines: list[bytes] = []
+    for kind, n in items:
+        if kind == "valid":
+            lines.append(json_line(valid))
+            valid += 1
+        elif kind == "blank":
+            lines += [spaces + b"\n"] * n
+        elif kind == "long":
+            lines.append(b"x" * n + b"\n")
+            long += 1
+        else:
+            lines.append(b"y" * n + b"\n")
+            junk += 1
+    for line in lines:
+        stream += line
+    # Blank lines beyond the first of each run are counted blank_line.
+    expected_blank = 0
+    run = 0
+    for line in [*lines, b"end\n"]:
+        if line.strip():
+            expected_blank += max(run - 1, 0)
+            run = 0
+        else:
+            run += 1
+    limit = 8
+    with tcp_receiver(max_datagrams_per_drain=limit) as rx:
+        with connect(rx) as client:
+            client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+            at = 0
+            for cut in cuts:  # written in pieces that split lines anywhere
+                if at >= len(stream):
+                    break
+                client.sendall(bytes(stream[at:at + cut]))
+                at += cut
+                rx.drain()
+                assert rx.last_drain_work <= limit
+            client.sendall(bytes(stream[at:]))
+            drain_all(rx, lambda: rx.stats.accepted + rx.stats.dropped_total >= valid + long + junk
+                      + expected_blank, limit=limit)
+        drain_all(rx, lambda: rx.stats.connections == 0, limit=limit)
+        stats = rx.stats
+    assert stats.accepted == valid
+    assert stats.dropped["oversized"] == long
+    assert stats.dropped["blank_line"] == expected_blank
+    assert stats.dropped_total - stats.dropped["oversized"] - stats.dropped["blank_line"] == junk
+    assert stats.received == stats.accepted + stats.dropped_total
