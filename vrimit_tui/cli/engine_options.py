@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -54,20 +55,24 @@ def engine_config_from(args: argparse.Namespace) -> EngineConfig:
     from vrimit_tui.engine.engine import EngineConfig
     from vrimit_tui.engine.realtime import RealtimeConfig
     from vrimit_tui.hand.protocol import load_key
-    from vrimit_tui.hand.receiver import ReceiverConfig
+    from vrimit_tui.hand.receiver import ReceiverConfig, allows_everyone
     from vrimit_tui.smooth.kalman import SmootherConfig
 
     loaded = load_key(args.key_file)
     key = loaded[0] if loaded is not None else None
     base = EngineConfig()
     listen = args.listen
+    receiver = ReceiverConfig(host=listen.host, port=listen.port, transport=listen.transport,
+                              allow_sources=tuple(args.allow), key=key, max_skew_s=args.max_skew)
+    everyone = allows_everyone(receiver.allow_sources)
+    if everyone is not None:
+        print(f"vrimit: warning: --allow {everyone} allows every address: anyone who can reach this machine can "
+              "drive the arm; name the headset's address or network instead", file=sys.stderr)
     return EngineConfig(
         rate_hz=args.rate,
         hand=args.hand,
         auto_engage=not args.manual_clutch,
-        receiver=ReceiverConfig(host=listen.host, port=listen.port, transport=listen.transport,
-                                allow_sources=tuple(args.allow), key=key,
-                                max_skew_s=args.max_skew),
+        receiver=receiver,
         smoother=replace(SmootherConfig(), lost_timeout_s=args.lost_timeout_ms / 1000.0),
         retarget=replace(base.retarget, scale=args.scale, orientation=args.orientation),
         realtime=RealtimeConfig(enabled=args.realtime, priority=args.rt_priority),

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import hmac
 import json
+import logging
 import os
 import re
+import stat
 import struct
 from collections.abc import Mapping
 from pathlib import Path
@@ -23,6 +25,8 @@ from vrimit_tui.errors import ConfigError, VrimitError
 from vrimit_tui.hand.layout import JOINT_COUNT, LAYOUT_CODES, MEDIAPIPE21_TO_OPENXR26, WRIST
 from vrimit_tui.transforms import quat_to_matrix
 from vrimit_tui.types import HandFrame
+
+_log = logging.getLogger(__name__)
 
 DEFAULT_PORT: Final = 9000
 """UDP port of the contract; Hand Tracking Streamer's default too, so it works without configuration."""
@@ -500,12 +504,38 @@ def encode_hts(frame: HandFrame, debug: bool = False) -> bytes:
     return f"{wrist_line}\n{landmark_line}".encode()
 
 
+MAX_KEY_FILE_BYTES: Final = 4096
+"""A key file holds one key: anything longer (``/dev/zero``, a log named by mistake) is refused unread."""
+
+
 def read_key_file(path: str | Path) -> bytes:
-    """The shared HMAC key: the file's bytes without surrounding whitespace, at least ``MIN_KEY_BYTES`` long."""
+    """The shared HMAC key: the file's bytes without surrounding whitespace, at least ``MIN_KEY_BYTES`` long.
+
+    Only a regular file is read (a FIFO would block, a device never end), at most ``MAX_KEY_FILE_BYTES``;
+    a file other users may read or write is used with a warning, as ssh does for its keys."""
     try:
-        key = Path(path).read_bytes().strip()
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
     except OSError as exc:
         raise ConfigError(f"cannot read key file {path}: {exc.strerror or exc}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigError(f"key file {path} is not a regular file; name the file that holds the key")
+        if st.st_size > MAX_KEY_FILE_BYTES:
+            raise ConfigError(f"key file {path} holds {st.st_size} bytes; a key file holds only the key "
+                              f"(at most {MAX_KEY_FILE_BYTES} bytes)")
+        data = os.read(fd, MAX_KEY_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ConfigError(f"cannot read key file {path}: {exc.strerror or exc}") from None
+    finally:
+        os.close(fd)
+    if len(data) > MAX_KEY_FILE_BYTES:
+        raise ConfigError(f"key file {path} holds more than {MAX_KEY_FILE_BYTES} bytes; a key file holds only the key")
+    if st.st_mode & 0o077:
+        _log.warning("vrimit: key file %s is %s by other users (mode %s): anyone who reads it can sign hand samples; "
+                     "run `chmod 600 %s`", path, "writable" if st.st_mode & 0o022 else "readable",
+                     oct(stat.S_IMODE(st.st_mode)), path)
+    key = data.strip()
     if len(key) < MIN_KEY_BYTES:
         raise ConfigError(f"key file {path} holds {len(key)} bytes; a shared key needs at least {MIN_KEY_BYTES}")
     return key

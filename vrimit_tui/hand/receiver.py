@@ -163,6 +163,15 @@ class ReceiverStats:
         return sum(self.dropped.values())
 
 
+def allows_everyone(allow_sources: tuple[str, ...]) -> str | None:
+    """The allow-list entry that admits every address (``0.0.0.0/0``, ``::/0``), if any: an allow-list
+    in name only, worth a warning."""
+    for source in allow_sources:
+        if ipaddress.ip_network(source, strict=False).prefixlen == 0:
+            return source
+    return None
+
+
 def bind_error(transport: str, host: str, port: int, exc: OSError) -> ConfigError:
     """The configuration error a failed ``bind`` means, in words an operator can act on."""
     where = f"{transport.upper()} {host}:{port}"
