@@ -33,12 +33,14 @@ def process_start_ticks(pid: int) -> int | None:
 
 
 def is_running(record: JobRecord) -> bool:
-    """True while the job's process runs: its pid exists and started when the job's did."""
+    """True while the job's process runs: its pid exists and started when the job's did. Where the system
+    tells start times, a record without one (edited, or from elsewhere) cannot prove the process is its
+    own, and so is never taken for running (nor signalled)."""
     if record.pid is None:
         return False
     ticks = process_start_ticks(record.pid)
     if ticks is not None:
-        return record.pid_start_ticks is None or ticks == record.pid_start_ticks
+        return record.pid_start_ticks is not None and ticks == record.pid_start_ticks
     if Path("/proc").is_dir():
         return False
     try:  # no /proc: all we can ask is whether the pid exists
@@ -77,6 +79,9 @@ def cancel(record: JobRecord, *, force: bool = False) -> None:
     write_cancel(record.folder, force)
     try:
         if force:
+            if os.getpgid(record.pid) != record.pid:  # a job leads its own process group (start_new_session)
+                raise JobError(f"job {record.id} (pid {record.pid}) does not lead a process group of its own; "
+                               "not signalling that group")
             os.killpg(record.pid, signal.SIGTERM)
         else:
             os.kill(record.pid, signal.SIGINT)
