@@ -22,6 +22,7 @@ from multiprocessing.shared_memory import SharedMemory
 from pathlib import Path
 from typing import Any
 
+from vrimit_tui.engine import segments
 from vrimit_tui.engine.engine import Engine, EngineConfig
 from vrimit_tui.engine.realtime import Scheduling
 from vrimit_tui.engine.telemetry import Telemetry, TelemetryBuffer
@@ -70,7 +71,8 @@ class EngineProcess:
 
     def _start(self, timeout_s: float) -> None:
         ctx = mp.get_context("spawn")
-        self._shm = SharedMemory(create=True, size=TelemetryBuffer.nbytes(DROP_REASONS))
+        segments.remove_orphans()  # left by an app or engine host killed before it could unlink its own
+        self._shm = segments.create_segment(TelemetryBuffer.nbytes(DROP_REASONS))
         self._telemetry = TelemetryBuffer(DROP_REASONS, self._shm.buf)
         parent, child = ctx.Pipe()
         self._conn = parent
