@@ -7,8 +7,10 @@ optimizer and RNG state. It is written to a temporary file beside the target and
 with ``os.replace``, so a reader (or a crash, or Ctrl-C) only ever sees a whole checkpoint; like
 every file a run writes it gets the mode the umask gives. Before ``torch.load(weights_only=True)``
 (which refuses anything but data) reads it, the zip archive's directory and every entry's CRC are
-checked: torch reads a file with damaged tensor bytes without a word. A damaged file, whatever the
-damage, is one ``CheckpointError``: "CKPT is damaged or truncated: …".
+checked: torch reads a file with damaged tensor bytes without a word; before that, an archive that
+unpacks to more than it takes on disk (a zip bomb: torch never compresses) is refused unpacked. A
+damaged file, whatever the damage, is one ``CheckpointError``: "CKPT is damaged or truncated: …"; a
+pickle that asks to run code is refused as that, naming what it asks for.
 
 torch is imported where it is used, so a command can check a ``--policy`` file without loading it.
 """
@@ -17,6 +19,7 @@ from __future__ import annotations
 
 import io
 import pickle
+import re
 import time
 import zipfile
 from dataclasses import dataclass
@@ -95,6 +98,7 @@ def check_file(path: str | Path) -> None:
     source = Path(path)
     try:
         with zipfile.ZipFile(source) as archive:
+            _check_sizes(source, archive)
             bad = archive.testzip()
     except zipfile.BadZipFile:
         raise damaged(source, "it is not a whole checkpoint archive (a file `vrimit train` writes)") from None
@@ -102,6 +106,31 @@ def check_file(path: str | Path) -> None:
         raise damaged(source, f"its archive cannot be read ({exc})") from None
     if bad is not None:
         raise damaged(source, f"its entry {bad} does not match its checksum")
+
+
+def _check_sizes(source: Path, archive: zipfile.ZipFile) -> None:
+    """CheckpointError for an archive that unpacks to more than it takes on disk, before a byte is unpacked:
+    torch stores every entry uncompressed, so only a foreign file (a zip bomb) expands."""
+    on_disk = source.stat().st_size
+    unpacked = sum(info.file_size for info in archive.infolist())
+    if unpacked > on_disk:
+        raise CheckpointError(f"{source} is not a checkpoint vrimit writes: its {on_disk} bytes unpack to {unpacked} "
+                              "(torch stores a checkpoint uncompressed); refused without unpacking it")
+
+
+_GLOBAL = re.compile(r"(?:unsupported|Unsupported global:) GLOBAL ([\w.]+)")
+
+
+def _refused_pickle(source: Path, exc: Exception) -> CheckpointError | None:
+    """The error for a pickle that asks to run code (what ``weights_only`` refuses), naming what it asked for."""
+    text = str(exc)
+    if "Weights only load failed" not in text:
+        return None
+    m = _GLOBAL.search(text)
+    what = f" (it asks for {m.group(1)})" if m else ""
+    return CheckpointError(f"{source} asks to run code when loaded{what}, which a checkpoint vrimit writes never "
+                           "does: refused without running it. Load it only if you trust who made it, and not "
+                           "with vrimit")
 
 
 def load_checkpoint(path: str | Path, kind: str | None = None) -> Checkpoint:
@@ -115,6 +144,9 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> Checkpoint:
     try:
         data = torch.load(source, map_location="cpu", weights_only=True)
     except (OSError, EOFError, RuntimeError, ValueError, pickle.UnpicklingError) as exc:
+        refused = _refused_pickle(source, exc)
+        if refused is not None:
+            raise refused from None
         # torch's messages run to a paragraph; its first sentence says what failed
         reason = str(exc).strip().split("\n")[0].split(". ")[0] or type(exc).__name__
         raise damaged(source, reason) from None
