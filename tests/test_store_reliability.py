@@ -162,3 +162,27 @@ def test_the_lock_error_names_the_process_that_holds_the_lock(tmp_path: Path) ->
         DemoStore.open(path, writable=True)
     assert f"pid {os.getpid()}" in str(err.value)
     assert holder is not None
+
+
+def test_verify_checks_the_episode_ends_mirrors_and_a_writable_open_repairs_them(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str],
+) -> None:
+    import numpy as np
+    import zarr
+
+    path = _store(tmp_path / "demos.zarr", 3)
+    with DemoStore.open(path) as store:
+        assert store.verify().mirrors == ()
+        ends = [i.spans.data[1] for i in store.episodes(status=None)]
+    mirror = zarr.open_array(str(path / "meta" / "episode_ends"), mode="r+", zarr_format=2)
+    mirror[:] = np.array([7, 3, 99], dtype=np.int64)  # garbage other tools would read
+    with DemoStore.open(path) as store:
+        report = store.verify()
+    assert report.damaged == () and len(report.mirrors) == 1 and "meta/episode_ends" in report.mirrors[0]
+    assert main(["demos", "verify", "--store", str(path)]) == 1
+    assert "demos recover" in capsys.readouterr().out
+    assert main(["demos", "recover", "--store", str(path)]) == 0
+    assert "rebuilt the episode_ends" in capsys.readouterr().err
+    assert list(zarr.open_array(str(path / "meta" / "episode_ends"), mode="r", zarr_format=2)[:]) == ends
+    with DemoStore.open(path) as store:
+        assert store.verify().mirrors == ()

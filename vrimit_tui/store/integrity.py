@@ -98,11 +98,15 @@ class VerifyReport:
     bytes_decoded: int
     damaged: tuple[DamagedEpisode, ...]
     wall_s: float
+    mirrors: tuple[str, ...] = ()
+    """What is wrong with the ``episode_ends`` arrays other tools read (``MIRRORS``): each disagrees with the
+    commit record, or does not decode. A writable open rebuilds them from the commit."""
 
     def to_json(self) -> dict[str, Any]:
         return {"episodes": self.episodes, "by_checksum": self.by_checksum,
                 "by_decoding_only": self.episodes - self.by_checksum, "bytes_decoded": self.bytes_decoded,
-                "damaged": [d.to_json() for d in self.damaged], "wall_s": round(self.wall_s, 3)}
+                "damaged": [d.to_json() for d in self.damaged], "mirrors": list(self.mirrors),
+                "wall_s": round(self.wall_s, 3)}
 
 
 async def _inspect_rows(arr: AsyncArray, key: str, a: int, b: int, crc: int | None,

@@ -948,10 +948,43 @@ class DemoStore:
                     damaged.append(DamagedEpisode(info.id, info.index, info.status, tuple(damage)))
                 if progress is not None:
                     progress(done, len(infos))
+            mirrors = self._check_mirrors(arrays, infos)
             if self.writable or read_marker(self.path)["generation"] == generation:
-                return VerifyReport(len(infos), by_checksum, decoded, tuple(damaged), time.perf_counter() - t0)
+                return VerifyReport(len(infos), by_checksum, decoded, tuple(damaged), time.perf_counter() - t0,
+                                    mirrors)
             self._arrays = None
         raise StoreError(f"{self.path} kept being compacted while it was verified; try again")
+
+    def _check_mirrors(self, arrays: dict[str, AsyncArray], infos: list[EpisodeInfo]) -> tuple[str, ...]:
+        """What is wrong with each ``episode_ends`` mirror against the commit's ends. Entries past the saved
+        episodes are another tool's (``adopt``), and a mirror one save behind while a writer holds the lock is a
+        save in progress: neither is damage."""
+        problems = []
+        for key, space in MIRRORS:
+            want = [getattr(i.spans, space)[1] for i in infos]
+            if key not in arrays:
+                if want:
+                    problems.append(f"{key} is missing")
+                continue
+            n = on_disk_rows(arrays[key])
+            if n < arrays[key].shape[0]:
+                problems.append(f"{key} claims {arrays[key].shape[0]} entries but its chunk files hold at most {n}")
+                continue
+            try:
+                got = [int(e) for e in zsync(read_rows(arrays, [(key, 0, n)]))[0]]
+            except RowsUnreadable as exc:
+                problems.append(f"{key} does not decode ({exc})")
+                continue
+            if got[:len(want)] == want:
+                continue
+            saving = not self.writable and fsio.is_locked(self.path)
+            if saving and got == want[:len(got)] and len(want) - len(got) == 1:
+                continue
+            first = next((j for j, (a, b) in enumerate(zip(got, want, strict=False)) if a != b),
+                         min(len(got), len(want)))
+            problems.append(f"{key} disagrees with the saved episodes from entry {first} on (it holds {len(got)} "
+                            f"entries, {got[first:first + 3]}…, where the commit says {want[first:first + 3]}…)")
+        return tuple(problems)
 
     # -- compact and export --------------------------------------------------------------------
     def compact(self) -> CompactReport:

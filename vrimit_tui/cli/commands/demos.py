@@ -372,7 +372,13 @@ def _verify(args: argparse.Namespace) -> int:
             if ids:
                 print(f"leave them out of training and export with `vrimit demos discard --store {args.store} {ids}`"
                       "; `vrimit train --skip-damaged` skips them without discarding")
-    return 1 if report.damaged else 0
+        for problem in report.mirrors:
+            print(f"episode ends: {problem}")
+        if report.mirrors:
+            print("the episode_ends arrays other tools read (Diffusion Policy's ReplayBuffer) are wrong; vrimit does "
+                  f"not use them. Any writable open rebuilds them from the commit: `vrimit demos recover --store "
+                  f"{args.store}`")
+    return 1 if report.damaged or report.mirrors else 0
 
 
 def _adopt(args: argparse.Namespace) -> int:
