@@ -16,6 +16,8 @@ from store_helpers.episodes import make_episode
 
 from vrimit_tui.cli.main import main
 from vrimit_tui.errors import StoreError
+from vrimit_tui.store import fsio
+from vrimit_tui.store.commit import read_holder
 from vrimit_tui.store.errors import StoreLockedError
 from vrimit_tui.store.store import DemoStore
 
@@ -156,12 +158,23 @@ def test_a_zarray_claiming_a_trillion_rows_is_bounded_by_the_chunks_on_disk(tmp_
     assert sum(f.stat().st_size for f in tmp_path.rglob("*") if f.is_file()) < 50 * 2**20
 
 
-def test_the_lock_error_names_the_process_that_holds_the_lock(tmp_path: Path) -> None:
-    path = _store(tmp_path / "demos.zarr", 1)
-    with DemoStore.open(path, writable=True) as holder, pytest.raises(StoreLockedError) as err:
-        DemoStore.open(path, writable=True)
-    assert f"pid {os.getpid()}" in str(err.value)
-    assert holder is not None
+def test_the_lock_error_names_the_process_that_holds_the_lock_not_an_earlier_writer(tmp_path: Path) -> None:
+    path = tmp_path / "demos.zarr"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
+    code = "import sys; from vrimit_tui.store.store import DemoStore; DemoStore.open(sys.argv[1], writable=True, " \
+           "create=True).close()"
+    earlier = subprocess.run([sys.executable, "-c", code, str(path)], env=env, timeout=60)
+    assert earlier.returncode == 0
+    recorded = read_holder(path)
+    assert recorded is not None and recorded.pid != os.getpid()
+    lock = fsio.DirLock.try_acquire(path)  # a writer that has the lock but has not recorded itself yet
+    assert lock is not None
+    try:
+        with pytest.raises(StoreLockedError) as err:
+            DemoStore.open(path, writable=True)
+    finally:
+        lock.release()
+    assert f"pid {os.getpid()} " in str(err.value) and f"pid {recorded.pid} " not in str(err.value)
 
 
 def test_verify_checks_the_episode_ends_mirrors_and_a_writable_open_repairs_them(

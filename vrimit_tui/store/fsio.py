@@ -240,8 +240,36 @@ def is_locked(path: Path) -> bool:
     return False
 
 
+def lock_holder_pid(path: Path) -> int | None:
+    """The pid the kernel says holds the exclusive ``flock`` on directory ``path`` (Linux ``/proc/locks``)."""
+    try:
+        st = os.stat(path)
+        text = Path("/proc/locks").read_text()
+    except OSError:
+        return None
+    where = f"{os.major(st.st_dev):02x}:{os.minor(st.st_dev):02x}:{st.st_ino}"
+    for line in text.splitlines():
+        fields = line.split()
+        if len(fields) >= 6 and "->" not in fields and fields[1] == "FLOCK" and fields[3] == "WRITE" \
+                and fields[5] == where and fields[4].isdigit():
+            return int(fields[4])
+    return None
+
+
+def _process_command(pid: int) -> str:
+    try:
+        raw = Path(f"/proc/{pid}/cmdline").read_bytes()
+    except OSError:
+        return "?"
+    return " ".join(a.decode(errors="replace") for a in raw.split(b"\0") if a)[:120] or "?"
+
+
 def locked_error(path: Path, holder: Holder | None) -> StoreLockedError:
-    """The error for a store someone else writes to, naming the holder when known."""
+    """The error for a store someone else writes to, naming the holder: the one the kernel says holds the
+    lock, when it tells (the recorded writer may be an earlier one that exited, or one not yet recorded)."""
+    actual = lock_holder_pid(path)
+    if actual is not None and (holder is None or holder.pid != actual or holder.host != socket.gethostname()):
+        holder = Holder(actual, socket.gethostname(), _process_command(actual), "now")
     who = holder.describe() if holder is not None else "another process"
     return StoreLockedError(
         f"demo store {path} is open for writing by {who}; only one writer at a time: "
