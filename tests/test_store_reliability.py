@@ -18,7 +18,7 @@ from vrimit_tui.cli.main import main
 from vrimit_tui.errors import StoreError
 from vrimit_tui.store import fsio
 from vrimit_tui.store.commit import read_holder
-from vrimit_tui.store.errors import StoreLockedError
+from vrimit_tui.store.errors import StoreGoneError, StoreLockedError
 from vrimit_tui.store.store import DemoStore
 
 
@@ -199,3 +199,17 @@ def test_verify_checks_the_episode_ends_mirrors_and_a_writable_open_repairs_them
     assert list(zarr.open_array(str(path / "meta" / "episode_ends"), mode="r", zarr_format=2)[:]) == ends
     with DemoStore.open(path) as store:
         assert store.verify().mirrors == ()
+
+
+def test_a_store_deleted_under_its_writer_says_so_and_no_half_store_is_made(tmp_path: Path) -> None:
+    path = _store(tmp_path / "demos.zarr", 1)
+    with DemoStore.open(path, writable=True) as store:
+        shutil.rmtree(path)
+        for write in (lambda: store.append_episode(make_episode(2, n_pairs=12)), lambda: store.label("ep-00001", "x"),
+                      store.compact):
+            with pytest.raises(StoreGoneError, match="deleted or moved away") as err:
+                write()
+            assert "damaged" not in str(err.value) and "keeps its previous" not in str(err.value)
+    assert not path.exists()  # nothing half-made for later commands to refuse
+    with DemoStore.open(path, writable=True, create=True) as store:  # the path is free for a new store
+        store.append_episode(make_episode(3, n_pairs=12))

@@ -11,6 +11,12 @@ class StoreLockedError(StoreError):
     title = "Demo store is busy"
 
 
+class StoreGoneError(StoreError):
+    """The store directory a writer holds was deleted or moved away; nothing is written any more."""
+
+    title = "Demo store is gone"
+
+
 class StoreCorruptError(StoreError):
     """The store's files contradict each other or cannot be parsed; nothing is changed."""
 

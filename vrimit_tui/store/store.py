@@ -73,6 +73,7 @@ from vrimit_tui.store.errors import (
     ForeignEpisodesError,
     SchemaMismatchError,
     StoreCorruptError,
+    StoreGoneError,
     UnfinishedSaveError,
     UnknownEpisodeError,
 )
@@ -434,6 +435,21 @@ class DemoStore:
     def _need_writer(self) -> None:
         if not self.writable or self._lock is None:
             raise StoreError(f"demo store {self.path} is open read-only (or closed); open it with writable=True")
+        self._need_still_here()
+
+    def _need_still_here(self) -> None:
+        """StoreError, before anything is written, when the locked directory is no longer at ``path``: deleted
+        or moved away meanwhile. Writing on would make a half store there (zarr creates missing folders)."""
+        assert self._lock is not None
+        try:
+            here = os.path.samestat(os.fstat(self._lock.fd), os.stat(self.path))
+        except FileNotFoundError:
+            here = False
+        if not here:
+            raise StoreGoneError(
+                f"demo store {self.path} was deleted or moved away while this process had it open for writing: "
+                "nothing was saved there, and nothing more will be. Save into another store (the episodes saved "
+                "before the deletion went with the directory)")
 
     def _need_resolved(self) -> None:
         if self.unfinished is not None:
