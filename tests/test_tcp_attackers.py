@@ -141,3 +141,18 @@ def test_framing_of_blank_long_junk_and_valid_lines_counts_everything_with_bound
     assert stats.dropped["blank_line"] == expected_blank
     assert stats.dropped_total - stats.dropped["oversized"] - stats.dropped["blank_line"] == junk
     assert stats.received == stats.accepted + stats.dropped_total
+
+
+def test_a_connection_evicted_in_the_drain_that_found_it_readable_is_never_read() -> None:
+    with tcp_receiver(max_connections=1) as rx, connect(rx) as squatter:
+        drain_until(rx, lambda: rx.stats.connections == 1)
+        for _ in range(20):  # epoll's order varies: make the listener ready before the squatter's bytes, often
+            newcomer = connect(rx)
+            time.sleep(0.01)
+            squatter.sendall(b"x")
+            time.sleep(0.01)
+            rx.drain()  # today: ValueError (Invalid file descriptor) from the control loop's drain
+            squatter.close()
+            squatter = newcomer
+        assert rx.stats.dropped["evicted"] == 20
+        squatter.close()

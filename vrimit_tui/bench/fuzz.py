@@ -14,6 +14,9 @@ A mutation that still decodes as a valid right-hand sample is a valid sample, no
 engine rightly follows it, so it is not sent (``withheld_valid_right``), else the TCP check would
 measure the fuzzer's poses. Valid left-hand mutants are sent and accepted (the engine follows the
 right hand).
+
+``--transport tcp`` attacks a TCP listener instead: blank-line and slow-sender clients beside a headset's
+stream (``bench/_fuzz_tcp.py``).
 """
 
 from __future__ import annotations
@@ -27,6 +30,7 @@ from multiprocessing.connection import Connection
 
 import numpy as np
 
+from vrimit_tui.bench import _fuzz_tcp as fuzz_tcp
 from vrimit_tui.bench import _reliability as rel
 from vrimit_tui.cli.args import float_in, int_in
 from vrimit_tui.hand.protocol import DECODE_REASONS
@@ -59,6 +63,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stream-format", choices=rel.STREAM_FORMATS, default="binary",
                         help="wire format of the valid stream (binary)")
     parser.add_argument("--seed", type=int, default=12, help="seed of the fuzzer (12)")
+    parser.add_argument("--transport", choices=("udp", "tcp"), default="udp",
+                        help="udp: bad datagrams beside a valid stream; tcp: blank-line and slow-sender clients "
+                             "beside a headset's HTS stream (bench/_fuzz_tcp.py)")
+    fuzz_tcp.add_arguments(parser)
 
 
 def _sender(conn: Connection, target: tuple[str, int], n_bad: int, rate: float, fmt: str, seed: int,
@@ -186,6 +194,8 @@ def _path_time(run: dict) -> tuple[np.ndarray, np.ndarray]:
 
 
 def run(args: argparse.Namespace) -> dict:
+    if args.transport == "tcp":
+        return fuzz_tcp.run(args)
     ref_s = rel.HOLD_S + SETTLE_S + REFERENCE_PERIODS * rel.CIRCLE_PERIOD_S
     load_before = rel.loadavg()
     reference = _run(args, 0, ref_s)

@@ -190,7 +190,8 @@ class TcpReceiver(Intake):
         return True
 
     def _read(self, conn: _Connection) -> None:
-        if len(conn.buf) >= READ_CAP_BYTES or conn.closed:
+        if len(conn.buf) >= READ_CAP_BYTES or conn.closed or conn.sock.fileno() < 0:
+            # (a negative descriptor: evicted by an accept earlier in this drain, after select reported it)
             return  # still processing what we hold; the kernel buffer and TCP flow control wait
         try:
             data = conn.sock.recv(READ_CAP_BYTES)
