@@ -110,7 +110,9 @@ def _sender(conn: Connection, target: tuple[str, int], blank: int, slow: int, du
                 headset.close()
                 headset = None
             k += 1
-        time.sleep(0.0005)
+        # Sleep to the next thing due, so the sender costs the engine (on the same cores) little CPU.
+        due = min([t0 + k / rel.STREAM_RATE_HZ, *(t_start + a.next_s for a in attackers)])
+        rel.sleep_until(due)
     if headset is not None:
         headset.close()
     for a in attackers:
@@ -150,12 +152,23 @@ def _run(args: argparse.Namespace, blank: int, slow: int) -> dict:
                 engine.run(duration_s=args.seconds + 60.0, between_ticks=between_ticks)
             except Exception as exc:  # the figure this bench exists for: report it, never hide it
                 error = f"{type(exc).__name__}: {exc}"
+            _drain(engine)
             stats = engine.receiver.stats
         finally:
             rel.stop_child(proc, conn)
         return {"t0_wall": t0_wall, "samples": np.asarray(samples, dtype=np.float64), "sent": state["done"],
                 "error": error, "stats": stats, "max_drain_work": state["work"],
                 "loop": engine.log.summary(round(1e9 / args.engine_rate))}
+
+
+def _drain(engine) -> None:
+    """Take what the headset sent that is still queued (the attackers have closed), so its count is whole."""
+    idle = 0
+    while idle < 20:
+        before = engine.receiver.stats.received
+        engine.receiver.drain()
+        idle = idle + 1 if engine.receiver.stats.received == before else 0
+        time.sleep(0.002)
 
 
 def _path_time(run: dict) -> tuple[np.ndarray, np.ndarray]:

@@ -100,6 +100,7 @@ class TcpReceiver(Intake):
         self._pair_wait_ns = round(PAIR_WAIT_S * 1e9)
         self._idle_evict_ns = round(IDLE_EVICT_S * 1e9)
         self._turn = 0
+        """Counts drains: which connection of each group goes first."""
         self.last_drain_work = 0
         """Lines (and runs of blank lines) the last ``drain()`` examined: never more than
         ``max_datagrams_per_drain``, whatever the clients send."""
@@ -130,15 +131,19 @@ class TcpReceiver(Intake):
         latest: dict[str, HandFrame] = {}
         raw: list[tuple[int, bytes]] = []
         give_up_ns = time.perf_counter_ns() + self._budget_ns
+        readable: list[_Connection] = []
         for key, _events in self._selector.select(0):
             if key.data is None:
                 self._accept(give_up_ns)
             else:
-                self._read(key.data)
-        conns = list(self._conns.values())
-        if conns:  # a different connection goes first each tick, so a flood on one cannot starve the others
-            self._turn = (self._turn + 1) % len(conns)
-            conns = conns[self._turn:] + conns[:self._turn]
+                readable.append(key.data)
+        now_ns = time.time_ns()
+        self._turn += 1
+        for conn in self._served_order(readable, now_ns):
+            if time.perf_counter_ns() > give_up_ns and not self._earned(conn, now_ns):
+                continue  # over budget: its bytes wait in the kernel for the next tick (select is level-triggered)
+            self._read(conn)
+        conns = self._served_order(list(self._conns.values()), now_ns)
         remaining = self.config.max_datagrams_per_drain
         for conn in conns:
             if remaining > 0 and time.perf_counter_ns() <= give_up_ns:
@@ -149,6 +154,19 @@ class TcpReceiver(Intake):
             if conn.closed and not conn.buf:
                 self._close_connection(conn)
         return ReceiveBatch(latest, raw)
+
+    def _earned(self, conn: _Connection, now_ns: int) -> bool:
+        """Whether ``conn`` sent a valid sample within ``IDLE_EVICT_S``: such connections are served first."""
+        return conn.last_valid_ns != 0 and now_ns - conn.last_valid_ns < self._idle_evict_ns
+
+    def _served_order(self, conns: list[_Connection], now_ns: int) -> list[_Connection]:
+        """``conns`` in the order a drain serves them: those that earned their slot first, so clients that send
+        no valid sample cannot spend the budget before the headset's turn; within each group a different one
+        first each tick, so a flood on one cannot starve the others."""
+        if conns:
+            k = self._turn % len(conns)
+            conns = conns[k:] + conns[:k]
+        return sorted(conns, key=lambda c: not self._earned(c, now_ns))
 
     def _accept(self, give_up_ns: int) -> None:
         listener = self._open()
