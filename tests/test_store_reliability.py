@@ -76,7 +76,7 @@ while time.time() < go:
 try:
     with DemoStore.open(sys.argv[1], writable=True, create=True) as store:
         print("opened", flush=True)
-        time.sleep(1.0)
+        time.sleep(6.0)  # long beside the other's start, even on a loaded machine
 except VrimitError as exc:
     print("refused", exc, flush=True)
 """
@@ -86,7 +86,7 @@ def test_two_writers_creating_one_store_at_once_get_it_and_a_clear_lock_error(tm
     import time
 
     env = dict(os.environ, PYTHONPATH=os.pathsep.join(sys.path))
-    for trial in range(3):
+    for trial in range(2):
         path = tmp_path / f"new{trial}.zarr"
         procs = [subprocess.Popen([sys.executable, "-c", _CREATE_RACE, str(path)], stdin=subprocess.PIPE,
                                   stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)

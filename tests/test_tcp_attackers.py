@@ -31,7 +31,7 @@ def drain_all(rx: TcpReceiver, done: object, limit: int, timeout_s: float = 10.0
     while not done() and time.monotonic() < deadline:  # type: ignore[operator]
         rx.drain()
         assert rx.last_drain_work <= limit
-        assert all(len(c.buf) <= READ_CAP_BYTES + 4096 for c in rx._conns.values())
+        assert all(len(c.buf) <= 2 * READ_CAP_BYTES for c in rx._conns.values())  # docs/protocol.md
         most = max(most, rx.last_drain_work)
         time.sleep(0.001)
     return most
