@@ -15,6 +15,8 @@ MARKS_BY_FILE: dict[str, tuple[str, ...]] = {
     "test_engine_operator.py": ("engine", "subprocess"),
     "test_export_safety.py": ("subprocess", "slow"),
     "test_faults.py": ("engine", "subprocess"),
+    "test_head_pose.py": ("engine",),
+    "test_headset_video.py": ("engine", "app", "subprocess"),
     "test_hts.py": ("engine",),
     "test_interrupt.py": ("subprocess", "slow"),
     "test_jobs.py": ("subprocess",),

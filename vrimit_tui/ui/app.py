@@ -67,6 +67,7 @@ _ACTIONS: tuple[tuple[str, str, str], ...] = (
     ("h", "home", "release the clutch and move the arm home"),
     ("t", "task", "switch task (reach, pick-and-place)"),
     ("l", "cycle_panel", "side panel: hand / latency / connection (small screens)"),
+    ("v", "headset_camera", "headset view: head / overview camera"),
     *((k.key, k.action.removeprefix("app."), k.help) for k in NAV_KEYS),
     ("?", "help", "this help"),
     ("q", "quit", "quit (asks first when a demo is in memory); ctrl+q too"),
@@ -100,6 +101,7 @@ class VrimitApp(App[None]):
         self._stopping = False
         self._engine_lost = False
         self._stats_failed = False
+        self._video_noticed = False
         self.notices: collections.deque[Notice] = collections.deque(maxlen=NOTICES_KEPT)
         """What the app told the operator in toasts, newest last (the scenario runner and the tests read it)."""
 
@@ -134,6 +136,7 @@ class VrimitApp(App[None]):
         screen = TeleopScreen(
             self.session.task, _workspace(self.session), self.session.listen, self.session.transport,
             scheduling=str(getattr(scheduling, "message", scheduling or "")),
+            video=self.session.video_stats if self.session.config.headset_video is not None else None,
         )
         self.push_screen(screen)
         self._set_subtitle()
@@ -206,10 +209,21 @@ class VrimitApp(App[None]):
             self.sub_title = "ENGINE STOPPED"
             self.notify("the engine process stopped; quit (q) and start vrimit again", severity="error",
                         timeout=30)
+        if not self._video_noticed and self.session.config.headset_video is not None:
+            self._notice_video()
         screen = self.screen
         show = getattr(screen, "show", None)
         if show is not None:
             show(t)
+
+    def _notice_video(self) -> None:
+        """Say once, in one line, why the headset view is off (its port taken, the media packages missing)."""
+        stats = self.session.video_stats() or {}
+        if stats.get("notice", "starting") != "starting":
+            self._video_noticed = True
+            self.notify(f"headset video: {stats['notice']}", severity="warning", timeout=8)
+        elif stats.get("state"):
+            self._video_noticed = True  # it serves: nothing to say
 
     def poll_store(self) -> None:
         self.call_session("reading the store", self.session.store_summary, done=self._got_store)
@@ -271,6 +285,10 @@ class VrimitApp(App[None]):
 
     def action_home(self) -> None:
         self.call_session("homing", self.session.home)
+
+    def action_headset_camera(self) -> None:
+        self.call_session("switching the headset view", self.session.toggle_headset_camera,
+                          done=lambda mode: self.notify(f"headset view: {mode} camera", timeout=3))
 
     def action_task(self) -> None:
         self.push_screen(TaskDialog(TASK_NAMES, self.session.task), self._switch_task)
