@@ -1,4 +1,4 @@
-"""The values that flow between the stages of the data path (see docs/architecture in DESIGN.md).
+"""The values that flow between the stages of the data path, as drawn below.
 
 receive ──HandFrame──▶ smooth ──HandState──▶ retarget ──EETarget──▶ ik ──JointTarget──▶ sim
 
@@ -45,6 +45,18 @@ class HandFrame:
     partial: Literal["wrist_only", "landmarks_only"] | None = None
     """Which half of a Hand Tracking Streamer sample this is (its runtime lost one pose); None = whole.
     The missing half's joints are marked invalid in ``valid``."""
+
+
+@dataclass(frozen=True, slots=True)
+class HeadPose:
+    """The operator's head (the headset) as Hand Tracking Streamer reports it, in the headset frame."""
+
+    pos_m: np.ndarray
+    """(3,) position [m], headset frame (OpenXR axes, like ``HandFrame.joints_m``)."""
+    quat_xyzw: np.ndarray
+    """(4,) orientation, headset frame; the head looks along its own −Z, +Y up."""
+    t_recv_ns: int
+    """Receive time, ``time.time_ns()`` clock."""
 
 
 @dataclass(slots=True)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from dataclasses import replace
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -40,9 +41,12 @@ def add_engine_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--rate", type=float_in(10, 2000, "rate"), default=500.0, help="control rate [Hz] (500)")
     parser.add_argument("--hand", choices=("right", "left"), default="right", help="hand that drives the arm")
     parser.add_argument("--scale", type=float_in(0.05, 10, "scale"), default=1.0, help="robot m per hand m")
-    parser.add_argument("--orientation", choices=("top_down", "follow_wrist"), default="top_down")
+    parser.add_argument("--orientation", choices=("top_down", "follow_wrist"), default="top_down",
+                        help="gripper orientation: held pointing down (top_down), or following the wrist")
     parser.add_argument("--manual-clutch", action="store_true", help="engage only on command, not when tracked")
-    parser.add_argument("--lost-timeout-ms", type=int_in(10, 10_000, "lost timeout"), default=200)
+    parser.add_argument("--lost-timeout-ms", type=int_in(10, 10_000, "lost timeout"), default=200,
+                        help="the hand counts as lost (and the clutch releases) after this long without a "
+                             "sample [ms] (200)")
     parser.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=True,
                         help="run the loop under SCHED_FIFO where permitted, else at a negative nice (on)")
     parser.add_argument("--rt-priority", type=int_in(1, 99, "real-time priority"), default=50,
@@ -54,20 +58,24 @@ def engine_config_from(args: argparse.Namespace) -> EngineConfig:
     from vrimit_tui.engine.engine import EngineConfig
     from vrimit_tui.engine.realtime import RealtimeConfig
     from vrimit_tui.hand.protocol import load_key
-    from vrimit_tui.hand.receiver import ReceiverConfig
+    from vrimit_tui.hand.receiver import ReceiverConfig, allows_everyone
     from vrimit_tui.smooth.kalman import SmootherConfig
 
     loaded = load_key(args.key_file)
     key = loaded[0] if loaded is not None else None
     base = EngineConfig()
     listen = args.listen
+    receiver = ReceiverConfig(host=listen.host, port=listen.port, transport=listen.transport,
+                              allow_sources=tuple(args.allow), key=key, max_skew_s=args.max_skew)
+    everyone = allows_everyone(receiver.allow_sources)
+    if everyone is not None:
+        print(f"vrimit: warning: --allow {everyone} allows every address: anyone who can reach this machine can "
+              "drive the arm; name the headset's address or network instead", file=sys.stderr)
     return EngineConfig(
         rate_hz=args.rate,
         hand=args.hand,
         auto_engage=not args.manual_clutch,
-        receiver=ReceiverConfig(host=listen.host, port=listen.port, transport=listen.transport,
-                                allow_sources=tuple(args.allow), key=key,
-                                max_skew_s=args.max_skew),
+        receiver=receiver,
         smoother=replace(SmootherConfig(), lost_timeout_s=args.lost_timeout_ms / 1000.0),
         retarget=replace(base.retarget, scale=args.scale, orientation=args.orientation),
         realtime=RealtimeConfig(enabled=args.realtime, priority=args.rt_priority),

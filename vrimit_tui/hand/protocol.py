@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import hmac
 import json
+import logging
 import os
 import re
+import stat
 import struct
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
@@ -23,7 +25,9 @@ import numpy as np
 from vrimit_tui.errors import ConfigError, VrimitError
 from vrimit_tui.hand.layout import JOINT_COUNT, LAYOUT_CODES, MEDIAPIPE21_TO_OPENXR26, WRIST, Layout
 from vrimit_tui.transforms import quat_to_matrix
-from vrimit_tui.types import HandFrame
+from vrimit_tui.types import HandFrame, HeadPose
+
+_log = logging.getLogger(__name__)
 
 DEFAULT_PORT: Final = 9000
 """UDP port of the contract; Hand Tracking Streamer's default too, so it works without configuration."""
@@ -46,6 +50,7 @@ DECODE_REASONS: Final[tuple[str, ...]] = (
 """Why ``decode`` rejected a datagram (see docs/protocol.md for each)."""
 RECEIVER_REASONS: Final[tuple[str, ...]] = (
     "stale_seq", "source_not_allowed", "connection_limit", "overflow", "clock_skew", "replayed",
+    "blank_line", "evicted",
 )
 """Why the receiver dropped a datagram that may well decode (or, over TCP, a connection)."""
 DROP_REASONS: Final[tuple[str, ...]] = DECODE_REASONS + RECEIVER_REASONS
@@ -98,6 +103,8 @@ _HTS_STARTS = (b"Right ", b"Left ", b"Head ")
 _HTS_LANDMARKS = 21
 _HTS_TO_SIDE = {hand: side for side, hand in _HTS_SIDES.items()}
 _HTS_WRIST_VALUES = 7
+_HTS_HEAD_LABEL = re.compile(r"Head pose(?: \| f = \d{1,10} \| t = \d{1,20})?:")
+_HTS_HEAD_MARK = b"Head pose"
 _DECIMAL_COMMA_TOKEN = re.compile(r"-?\d+(?:,\d+)?")  # "0,2502" or HTS's "0" of a missing joint
 _QUAT_NORM_TOL = 0.05  # 3 printed decimals put a real quaternion within ±0.001 of unit norm; more is not one
 _NUMBER_TYPES = frozenset((int, float))  # type() not isinstance(): bool is an int subclass
@@ -320,11 +327,48 @@ def _hts_values(kind: str, text: str, expected: int) -> np.ndarray:
         raise DecodeError("decimal_comma", f"{kind} line writes numbers with a decimal comma ({tokens[0]!r})")
     if values is None:
         raise DecodeError("malformed", f"{kind} line holds a value that is not a number")
-    if kind == "wrist":
-        raise DecodeError("malformed", f"wrist line has {values.size} values, expected 7 (x, y, z, qx, qy, qz, qw)")
+    if kind in ("wrist", "head pose"):
+        raise DecodeError("malformed", f"{kind} line has {values.size} values, expected 7 (x, y, z, qx, qy, qz, qw)")
     if values.size % 3:
         raise DecodeError("malformed", f"landmarks line has {values.size} values, not a multiple of 3")
     raise DecodeError("joint_count", f"{values.size // 3} landmarks, expected {_HTS_LANDMARKS}")
+
+
+def split_hts_head(datagram: bytes, t_recv_ns: int) -> tuple[HeadPose | None, bytes]:
+    """The Hand Tracking Streamer head pose a datagram (or TCP line) carries, and the hand lines beside it.
+
+    ``(None, datagram)`` when there is no ``Head pose:`` line (the hot path: one substring test);
+    the rest is ``b""`` when the datagram held the head pose alone. A bad head line raises
+    ``DecodeError`` (``malformed``, ``decimal_comma``, ``non_finite``, ``out_of_range``).
+    """
+    if datagram[:3] == _BINARY_FAMILY or _HTS_HEAD_MARK not in datagram:
+        return None, datagram
+    try:
+        text = datagram.decode("utf-8")
+    except UnicodeDecodeError:
+        raise DecodeError("malformed", "Hand Tracking Streamer text is not UTF-8") from None
+    head: HeadPose | None = None
+    rest: list[str] = []
+    for line in text.splitlines():
+        label, _, values = line.strip().partition(",")
+        if _HTS_HEAD_LABEL.fullmatch(label.strip()) is None:
+            rest.append(line)
+            continue
+        if head is not None:
+            raise DecodeError("malformed", "two head pose lines in one datagram")
+        pose = _hts_values("head pose", values, _HTS_WRIST_VALUES)
+        if not np.isfinite(pose).all():
+            raise DecodeError("non_finite", "a head pose value is NaN or infinite")
+        norm = float(np.linalg.norm(pose[3:])) if np.abs(pose[3:]).max() <= 1.0 + _QUAT_NORM_TOL else np.inf
+        if abs(norm - 1.0) > _QUAT_NORM_TOL:
+            raise DecodeError("malformed", f"head pose quaternion has norm {norm:.3f}, expected 1")
+        pos_m = pose[:3] * UNITY_TO_OPENXR
+        _check_coordinates(pos_m)
+        head = HeadPose(pos_m=pos_m, quat_xyzw=unity_to_openxr_quat(pose[3:] / norm), t_recv_ns=t_recv_ns)
+    if head is None:
+        return None, datagram
+    remainder = "\n".join(rest)
+    return head, remainder.encode() if remainder.strip() else b""
 
 
 def _decode_hts(datagram: bytes, t_recv_ns: int, wrists: HtsWristMemory | None) -> HandFrame:
@@ -343,7 +387,7 @@ def _decode_hts(datagram: bytes, t_recv_ns: int, wrists: HtsWristMemory | None) 
         match = _HTS_LABEL.fullmatch(label.strip())
         if match is None:
             if label.startswith("Head "):
-                raise DecodeError("unsupported", "Hand Tracking Streamer head pose (not a hand sample)")
+                raise DecodeError("unsupported", "Hand Tracking Streamer head pose (``split_hts_head`` reads it)")
             raise DecodeError("malformed", f"unknown Hand Tracking Streamer line label {label[:40]!r}")
         line_side, kind, frame_id, stamp = match.groups()
         if side is not None and line_side != side:
@@ -495,6 +539,17 @@ def encode_hts(frame: HandFrame, debug: bool = False) -> bytes:
     return f"{wrist_line}\n{landmark_line}".encode()
 
 
+def encode_hts_head(pos_m: np.ndarray, quat_xyzw: np.ndarray, debug: tuple[int, int] | None = None) -> bytes:
+    """A Hand Tracking Streamer head pose line from a headset-frame pose (Unity frame on the wire);
+    ``debug`` = (frame id, sample time [ns]) writes the labels of the app's debug option."""
+    quat = np.asarray(quat_xyzw, dtype=np.float64)
+    quat = quat / np.linalg.norm(quat)
+    values = [*(np.asarray(pos_m, dtype=np.float64) * UNITY_TO_OPENXR), *unity_to_openxr_quat(quat)]
+    header = "" if debug is None else f" | f = {debug[0]} | t = {debug[1]}"
+    text = ", ".join([_fixed(v, 4) for v in values[:3]] + [_fixed(v, 3) for v in values[3:]])
+    return f"Head pose{header}:, {text}".encode()
+
+
 # -- the codec table ----------------------------------------------------------------------------
 
 
@@ -549,12 +604,38 @@ def codec_named(name: str) -> Codec:
     return found
 
 
+MAX_KEY_FILE_BYTES: Final = 4096
+"""A key file holds one key: anything longer (``/dev/zero``, a log named by mistake) is refused unread."""
+
+
 def read_key_file(path: str | Path) -> bytes:
-    """The shared HMAC key: the file's bytes without surrounding whitespace, at least ``MIN_KEY_BYTES`` long."""
+    """The shared HMAC key: the file's bytes without surrounding whitespace, at least ``MIN_KEY_BYTES`` long.
+
+    Only a regular file is read (a FIFO would block, a device never end), at most ``MAX_KEY_FILE_BYTES``;
+    a file other users may read or write is used with a warning, as ssh does for its keys."""
     try:
-        key = Path(path).read_bytes().strip()
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOCTTY", 0))
     except OSError as exc:
         raise ConfigError(f"cannot read key file {path}: {exc.strerror or exc}") from None
+    try:
+        st = os.fstat(fd)
+        if not stat.S_ISREG(st.st_mode):
+            raise ConfigError(f"key file {path} is not a regular file; name the file that holds the key")
+        if st.st_size > MAX_KEY_FILE_BYTES:
+            raise ConfigError(f"key file {path} holds {st.st_size} bytes; a key file holds only the key "
+                              f"(at most {MAX_KEY_FILE_BYTES} bytes)")
+        data = os.read(fd, MAX_KEY_FILE_BYTES + 1)
+    except OSError as exc:
+        raise ConfigError(f"cannot read key file {path}: {exc.strerror or exc}") from None
+    finally:
+        os.close(fd)
+    if len(data) > MAX_KEY_FILE_BYTES:
+        raise ConfigError(f"key file {path} holds more than {MAX_KEY_FILE_BYTES} bytes; a key file holds only the key")
+    if st.st_mode & 0o077:
+        _log.warning("vrimit: key file %s is %s by other users (mode %s): anyone who reads it can sign hand samples; "
+                     "run `chmod 600 %s`", path, "writable" if st.st_mode & 0o022 else "readable",
+                     oct(stat.S_IMODE(st.st_mode)), path)
+    key = data.strip()
     if len(key) < MIN_KEY_BYTES:
         raise ConfigError(f"key file {path} holds {len(key)} bytes; a shared key needs at least {MIN_KEY_BYTES}")
     return key

@@ -16,18 +16,20 @@ from typing import ClassVar
 from rich.text import Text
 from textual.app import ComposeResult
 from textual.containers import Horizontal
-from textual.widgets import DataTable, Footer, Header
+from textual.widgets import DataTable, Header
 
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.jobs.board import JobBoard
 from vrimit_tui.jobs.record import JobRecord
 from vrimit_tui.jobs.specs import AUGMENTED_STORE, Checkpoint, JobSpec, find_checkpoints
 from vrimit_tui.jobs.status import JobStatus
+from vrimit_tui.learning.data import DemoCounts
 from vrimit_tui.paths import runs_root
 from vrimit_tui.ui.format import duration
 from vrimit_tui.ui.modals import ChoiceDialog
 from vrimit_tui.ui.screens.base import ROW_KEYS, Key, OperatorScreen, bindings, cut
 from vrimit_tui.ui.screens.job_forms import AugmentForm, EvalForm, TrainForm
+from vrimit_tui.ui.widgets.footer import FittingFooter
 from vrimit_tui.ui.widgets.plot import PlotPanel, Series, success_series
 from vrimit_tui.ui.widgets.textbox import TextBox
 
@@ -123,7 +125,7 @@ class JobsScreen(OperatorScreen):
         with Horizontal(id="job-plots"):
             yield PlotPanel("Loss", id="loss-plot")
             yield PlotPanel("Success (95% Wilson band)", id="success-plot")
-        yield Footer(compact=True)
+        yield FittingFooter()
 
     def on_mount(self) -> None:
         self.query_one(DataTable).add_columns("job", "state", "progress", "ETA", "what")
@@ -221,9 +223,9 @@ class JobsScreen(OperatorScreen):
             self.refresh_jobs()
 
     # -- starting ------------------------------------------------------------------------------
-    def _kept(self) -> int | None:
+    def _counts(self) -> DemoCounts | None:
         summary = getattr(self.app, "store_summary", None)
-        return None if summary is None or not summary.exists else summary.kept
+        return None if summary is None or not summary.exists else summary.counts
 
     def _newest_augmented(self, task: str) -> Path | None:
         for s in self.statuses:
@@ -234,12 +236,12 @@ class JobsScreen(OperatorScreen):
 
     def action_train(self) -> None:
         session = self.app.session
-        self.app.push_screen(TrainForm(session.task, session.store_path, self._kept(),
+        self.app.push_screen(TrainForm(session.task, session.store_path, self._counts(),
                                        self._newest_augmented(session.task)), self._start)
 
     def action_augment(self) -> None:
         session = self.app.session
-        self.app.push_screen(AugmentForm(session.task, session.store_path, self._kept()), self._start)
+        self.app.push_screen(AugmentForm(session.task, session.store_path, self._counts()), self._start)
 
     def action_evaluate(self) -> None:
         self.app.call_session("finding checkpoints", find_checkpoints, [self.board.root], done=self._eval_form)

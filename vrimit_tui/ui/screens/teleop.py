@@ -7,19 +7,21 @@ The screen only draws snapshots and turns keys into the app's session commands.
 
 from __future__ import annotations
 
-from typing import ClassVar
+from collections.abc import Callable
+from typing import Any, ClassVar
 
 from textual.app import ComposeResult
 from textual.binding import Binding, BindingType
 from textual.containers import Horizontal
 from textual.events import Resize
 from textual.screen import Screen
-from textual.widgets import ContentSwitcher, Footer, Header
+from textual.widgets import ContentSwitcher, Header
 
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.session.session import StoreSummary
 from vrimit_tui.ui.widgets.arm_view import ArmView, Box
 from vrimit_tui.ui.widgets.connection import ConnectionPanel
+from vrimit_tui.ui.widgets.footer import FittingFooter
 from vrimit_tui.ui.widgets.hand import HandPanel
 from vrimit_tui.ui.widgets.joints import JointsPanel
 from vrimit_tui.ui.widgets.latency import LatencyPanel
@@ -42,11 +44,13 @@ class TeleopScreen(Screen[None]):
         Binding("h", "app.home", "Home"),
         Binding("t", "app.task", "Task"),
         Binding("l", "cycle_panel", "Panels"),
+        Binding("v", "app.headset_camera", "View", show=False),
     ]
 
     def __init__(self, task: str, workspace: Box, listen: tuple[str, int], transport: str = "udp",
-                 scheduling: str = "") -> None:
+                 scheduling: str = "", video: Callable[[], dict[str, Any] | None] | None = None) -> None:
         super().__init__()
+        self.video = video
         self.task_name = task
         self.workspace = workspace
         self.listen = listen
@@ -76,11 +80,11 @@ class TeleopScreen(Screen[None]):
             with ContentSwitcher(initial="hand", id="side"):
                 yield HandPanel(self.listen, self.transport, id="hand")
                 yield LatencyPanel(self.scheduling, id="latency")
-                yield ConnectionPanel(self.listen, self.transport, id="connection")
+                yield ConnectionPanel(self.listen, self.transport, id="connection", video=self.video)
         with Horizontal(id="details"):
             yield LatencyPanel(self.scheduling, id="latency-wide")
-            yield ConnectionPanel(self.listen, self.transport, id="connection-wide")
-        yield Footer(compact=True)
+            yield ConnectionPanel(self.listen, self.transport, id="connection-wide", video=self.video)
+        yield FittingFooter()
 
     def on_resize(self, event: Resize) -> None:
         wide = event.size.width >= WIDE_MIN[0] and event.size.height >= WIDE_MIN[1]
