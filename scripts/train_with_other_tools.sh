@@ -21,7 +21,7 @@ $vrimit demos export --store "$store" --to "$work/demos.hdf5" --format robomimic
 
 if [ ! -x "$venv/bin/lerobot-train" ]; then
     "$py312" -m venv "$venv"
-    "$venv/bin/pip" install "lerobot[dataset,training]==0.7.1"  # lerobot-train needs datasets and accelerate
+    "$venv/bin/pip" install "lerobot[dataset,training,diffusion]==0.7.1"  # datasets, accelerate, diffusers
     "$venv/bin/pip" install --no-deps robomimic==0.3.0
     "$venv/bin/pip" install h5py tensorboardX termcolor psutil matplotlib
 fi
