@@ -208,6 +208,8 @@ class _Soak:
         self.saved: list[dict] = []
         self.save_errors: list[str] = []
         self.save_ms: list[float] = []
+        self.save_gap_ms: list[float] = []
+        """Per save: the largest gap between two tick starts from the hand-over until the save reported."""
         self.windows: list[tuple[float, str, int, int, int, int]] = []
         """(t, engine|bare, ticks, on-time ticks, skipped slots, slots the window's save took)."""
         self.errors: list[str] = []
@@ -229,15 +231,21 @@ class _Soak:
         engine.start_recording(operator="soak", source="synthetic")
         start = time.perf_counter()
         phase = {"saved_at": None, "k": 0}
+        gap = {"prev_ns": 0, "max_ns": 0, "watch": False}
 
         def between_ticks() -> bool:
             phase["k"] += 1
             if phase["k"] % 100 == 0:
                 self._sample_rss()
+            now_ns = time.perf_counter_ns()
+            if gap["watch"]:
+                gap["max_ns"] = max(gap["max_ns"], now_ns - gap["prev_ns"])
+            gap["prev_ns"] = now_ns
             now = time.perf_counter()
             if phase["saved_at"] is None and now - start >= args.episode_s:
                 pairs, ticks = engine.recorder.pair_count, engine.recorder.tick_count
                 t_save = time.perf_counter()
+                gap["watch"] = True
                 try:
                     with DemoStore.open(self.store_path, writable=True, create=True) as store:
                         episode_id = engine.save_recording(store, label="soak")
@@ -247,6 +255,9 @@ class _Soak:
                     engine.discard_recording()
                 self.save_ms.append((time.perf_counter() - t_save) * 1e3)
                 phase["saved_at"] = time.perf_counter()
+            elif gap["watch"] and phase["saved_at"] is not None:
+                gap["watch"] = False
+                self.save_gap_ms.append(gap["max_ns"] / 1e6)
             return phase["saved_at"] is not None and now - phase["saved_at"] >= AFTER_SAVE_S
 
         t_window = time.perf_counter() - self.t0
@@ -388,6 +399,7 @@ def run(args: argparse.Namespace) -> dict:
         "engine": {"ticks": ticks, "errors": soak.errors, "engage_count": len(engine.engage_events)},
         "episodes": {"saved": len(soak.saved), "save_errors": soak.save_errors,
                      "save_ms": _save_figures(soak.save_ms),
+                     "largest_tick_gap_during_save_ms": _save_figures(soak.save_gap_ms),
                      "store": store},
         "on_time_per_minute": minutes,
         "rss": rss,
