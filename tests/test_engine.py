@@ -320,7 +320,7 @@ def test_engine_process_records_and_saves_a_demo(tmp_path) -> None:
         snap = proc.snapshot()
         assert snap.recording and snap.pair_count >= 15
         pairs = proc.command("record_stop")
-        episode_id = proc.command("save", store=str(store_path), label="first")
+        episode_id = proc.saved(proc.command("save", store=str(store_path), label="first"))
     with DemoStore.open(store_path) as store:
         (info,) = store.episodes()
         assert info.id == episode_id and info.label == "first" and info.task == "free"

@@ -86,7 +86,7 @@ def test_recorded_demo_keeps_its_scene_seed(tmp_path: Path, pick_engine: EngineP
     store = tmp_path / "pick.zarr"
     pick_engine.command("record_start", operator="tester", store=str(store))
     wait_for(lambda: pick_engine.snapshot().pair_count >= 3, 10, "three pairs")
-    episode_id = pick_engine.command("save", store=str(store), label="seeded")
+    episode_id = pick_engine.saved(pick_engine.command("save", store=str(store), label="seeded"))
     with DemoStore.open(store) as s:
         info = s.info(episode_id)
     assert (info.seed, info.label, info.operator, info.task) == (7, "seeded", "tester", "pick_place")

@@ -127,7 +127,7 @@ def engine_trial(trial: Trial, store: Path, logs: Path) -> Trial:
                 if aimed:  # into the save: it runs in the engine once the command is read
                     threading.Timer(rng.uniform(0.0, 0.06), kill).start()
                 try:
-                    trial.saved.append(proc.command("save", store=str(store), label=f"t{trial.index}"))
+                    trial.saved.append(proc.saved(proc.command("save", store=str(store), label=f"t{trial.index}")))
                 except StoreLockedError:
                     proc.command("discard")
                 if aimed:

@@ -27,6 +27,12 @@ class ConfigError(VrimitError):
     title = "Invalid configuration"
 
 
+class PortInUseError(ConfigError):
+    """The port the receiver should listen on is taken (another receiver runs, or the OS has not let it go)."""
+
+    title = "Port in use"
+
+
 class RobotError(VrimitError):
     """The robot model or simulator could not be loaded or driven."""
 

@@ -3,13 +3,14 @@
 A real ``Engine`` ticks at 1 kHz in this process; a sender process streams the right hand at 90 Hz
 and injects a random fault every 1–3 s (``FAULT_KINDS``: a burst of held-back samples, reordered
 samples, duplicates, silence, the sender restarting on a new port with fresh sequence numbers, a
-second sender appearing for a while and leaving, garbage). The engine records an episode, saves it
-into a real zarr store from inside its loop (as the engine process does: the loop skips the ticks a
-save takes), runs on, then a bare ``RateSchedule`` loop runs a window on the same machine, and so
-on. It reports the resident memory every ``--rss-every`` s, the on-time fraction per minute of the
-engine and of the bare loop (both under normal scheduling, or with ``--realtime`` both under what the
-engine process asks for), and finally reopens the store, verifies every chunk of every episode
-against its checksums and reads each saved episode back.
+second sender appearing for a while and leaving, garbage). The engine records an episode, hands it
+to its writer, whose process saves it into a real zarr store while the loop keeps ticking (as in the
+engine process, with its switch interval), runs on, then a bare ``RateSchedule`` loop runs a window
+on the same machine, and so on. It reports the resident memory every ``--rss-every`` s, the largest
+gap between two ticks during each save, the on-time fraction per minute of the engine (over all
+slots, during its saves and outside them) and of the bare loop (both under normal scheduling, or
+with ``--realtime`` both under what the engine process asks for), and finally reopens the store,
+verifies every chunk of every episode against its checksums and reads each saved episode back.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import argparse
 import random
 import shutil
 import socket
+import sys
 import tempfile
 import time
 from collections import Counter
@@ -28,6 +30,7 @@ import numpy as np
 
 from vrimit_tui.bench import _reliability as rel
 from vrimit_tui.cli.args import float_in
+from vrimit_tui.engine.writer import SWITCH_INTERVAL_S
 
 NAME = "soak"
 HELP = "the engine for minutes under a faulty stream while episodes are saved: memory, on-time, store checks (JSON)"
@@ -42,6 +45,10 @@ RSS_GROWTH_BOUND_MB = 32.0
 """Most the resident memory may grow after warm-up: a leak of a few kB per episode or per fault stays
 well below it in 10 minutes; a leak per tick or per datagram does not."""
 _GARBAGE = (20, 200)
+SAVE_GAP_BOUND_MS = 5.0
+"""Largest gap between two tick starts during a save that issue 24 allows at 1 kHz [ms]."""
+WITH_SAVES_POINTS = 0.5
+"""Most the engine's on-time over all slots, saves included, may trail the bare loop's [points]."""
 
 
 def _duration(text: str) -> float:
@@ -210,8 +217,10 @@ class _Soak:
         self.save_ms: list[float] = []
         self.save_gap_ms: list[float] = []
         """Per save: the largest gap between two tick starts from the hand-over until the save reported."""
-        self.windows: list[tuple[float, str, int, int, int, int]] = []
-        """(t, engine|bare, ticks, on-time ticks, skipped slots, slots the window's save took)."""
+        self.other_gap_ms: list[float] = []
+        """Per engine window: the largest gap between two tick starts outside its save (the reference)."""
+        self.windows: list[tuple[float, str, int, int, int, int, int]] = []
+        """(t, engine|bare, ticks, on-time ticks, skipped slots, slots during the window's save, of them on time)."""
         self.errors: list[str] = []
 
     def _sample_rss(self) -> None:
@@ -221,17 +230,37 @@ class _Soak:
             self.next_rss += self.args.rss_every
 
     def episode(self) -> None:
-        """One engine window: record ``episode_s``, save from inside the loop, run on ``AFTER_SAVE_S``."""
+        """One engine window: record ``episode_s``, hand the episode to the engine's writer (as the engine
+        process does: the loop keeps ticking while it saves), run on until the save ended and at least
+        ``AFTER_SAVE_S`` after the hand-over."""
         from vrimit_tui.engine.runlog import RunLog
-        from vrimit_tui.store.store import DemoStore
 
         engine, args = self.engine, self.args
         engine.receiver.flush()  # what queued during the bare window is history, not input
         engine.log = log = RunLog()
         engine.start_recording(operator="soak", source="synthetic")
         start = time.perf_counter()
-        phase = {"saved_at": None, "k": 0}
-        gap = {"prev_ns": 0, "max_ns": 0, "watch": False}
+        phase: dict = {"saved_at": None, "ended": False, "k": 0, "figures": None, "at_save": None, "in_save": None}
+        gap = {"prev_ns": 0, "max_ns": 0, "watch": False, "other_ns": 0}
+
+        def counters() -> tuple[int, int, int]:
+            schedule = engine._schedule
+            return (schedule.slots_total, schedule.slots_skipped, engine.late_ticks) if schedule else (0, 0, 0)
+
+        def save_ended(now: float) -> None:
+            for outcome in engine.writer.outcomes():
+                pairs, ticks = phase["figures"]
+                if outcome.episode_id is not None:
+                    self.saved.append({"id": outcome.episode_id, "pairs": pairs, "ticks": ticks})
+                else:  # a failed save is a finding, reported; the soak goes on
+                    self.save_errors.append(f"{type(outcome.error).__name__}: {outcome.error}")
+                self.save_ms.append((now - phase["saved_at"]) * 1e3)
+                self.save_gap_ms.append(gap["max_ns"] / 1e6)
+                gap["watch"], phase["ended"] = False, True
+                slots, skipped, late = counters()
+                s0, k0, l0 = phase["at_save"]
+                # Slots of the save, and those of them that ran on time (neither skipped nor late).
+                phase["in_save"] = (slots - s0, (slots - s0) - (skipped - k0) - (late - l0))
 
         def between_ticks() -> bool:
             phase["k"] += 1
@@ -240,25 +269,27 @@ class _Soak:
             now_ns = time.perf_counter_ns()
             if gap["watch"]:
                 gap["max_ns"] = max(gap["max_ns"], now_ns - gap["prev_ns"])
+            elif phase["k"] > 1:
+                gap["other_ns"] = max(gap["other_ns"], now_ns - gap["prev_ns"])
             gap["prev_ns"] = now_ns
             now = time.perf_counter()
             if phase["saved_at"] is None and now - start >= args.episode_s:
-                pairs, ticks = engine.recorder.pair_count, engine.recorder.tick_count
-                t_save = time.perf_counter()
+                phase["figures"] = (engine.recorder.pair_count, engine.recorder.tick_count)
+                phase["at_save"] = counters()
+                phase["saved_at"] = now
                 gap["watch"] = True
                 try:
-                    with DemoStore.open(self.store_path, writable=True, create=True) as store:
-                        episode_id = engine.save_recording(store, label="soak")
-                    self.saved.append({"id": episode_id, "pairs": pairs, "ticks": ticks})
-                except Exception as exc:  # a failed save is a finding, reported; the soak goes on
+                    engine.save_beside(self.store_path, label="soak")
+                except Exception as exc:  # the hand-over itself failed: reported, the soak goes on
                     self.save_errors.append(f"{type(exc).__name__}: {exc}")
                     engine.discard_recording()
-                self.save_ms.append((time.perf_counter() - t_save) * 1e3)
-                phase["saved_at"] = time.perf_counter()
-            elif gap["watch"] and phase["saved_at"] is not None:
-                gap["watch"] = False
-                self.save_gap_ms.append(gap["max_ns"] / 1e6)
-            return phase["saved_at"] is not None and now - phase["saved_at"] >= AFTER_SAVE_S
+                    phase["ended"], gap["watch"] = True, False
+            elif gap["watch"] and engine.writer.ready:
+                save_ended(now)
+            if engine.writer.held:  # a failed save's episode: reported above, not kept
+                engine.take_back_failed()
+                engine.discard_recording()
+            return phase["ended"] and now - phase["saved_at"] >= AFTER_SAVE_S
 
         t_window = time.perf_counter() - self.t0
         try:
@@ -268,8 +299,9 @@ class _Soak:
             if engine.recorder.has_episode:
                 engine.discard_recording()
         log.flush()
-        save_slots = round(self.save_ms[-1] * args.rate / 1e3) if phase["saved_at"] is not None else 0
-        self.windows.append((t_window, "engine", log.n, log.on_time, log.skipped, save_slots))
+        self.other_gap_ms.append(gap["other_ns"] / 1e6)
+        save_slots, save_on = phase["in_save"] or (0, 0)
+        self.windows.append((t_window, "engine", log.n, log.on_time, log.skipped, save_slots, save_on))
 
     def bare(self) -> None:
         """One bare-loop window, counted in the minute of the engine window it follows (its cycle)."""
@@ -280,23 +312,26 @@ class _Soak:
         late_ns, _starts, skipped = reference_window(self.args.rate, self.args.bare_s,
                                                      self.engine.config.realtime.spin_us * 1000)
         ticks, on_time = late_ns.size, int(np.count_nonzero(late_ns < ON_TIME_NS))
-        self.windows.append((t_window, "bare", ticks, on_time, skipped, 0))
+        self.windows.append((t_window, "bare", ticks, on_time, skipped, 0, 0))
         self._sample_rss()
 
 
-def _per_minute(windows: list[tuple[float, str, int, int, int, int]]) -> list[dict]:
-    """On-time fractions per minute of the run: the engine's over all its slots, over its slots outside
-    the saves (a save of ``save_ms`` costs that many slots), and the bare loop's."""
+def _per_minute(windows: list[tuple[float, str, int, int, int, int, int]]) -> list[dict]:
+    """On-time fractions per minute of the run: the engine's over all its slots, over its slots during
+    the saves (from the hand-over until the writer reported) and outside them, and the bare loop's."""
     rows: dict[int, dict[str, list[int]]] = {}
     for t, kind, *figures in windows:
-        row = rows.setdefault(int(t // 60), {"engine": [0, 0, 0, 0], "bare": [0, 0, 0, 0]})
+        row = rows.setdefault(int(t // 60), {"engine": [0] * 5, "bare": [0] * 5})
         row[kind] = [a + b for a, b in zip(row[kind], figures, strict=True)]
     out = []
     for minute, row in sorted(rows.items()):
-        (n, on, skipped, save), (bn, bon, bskipped, _) = row["engine"], row["bare"]
-        out.append({"minute": minute, "engine_on_time": round(on / max(1, n + skipped), 4),
-                    "engine_on_time_outside_saves": round(on / max(1, n + max(0, skipped - save)), 4),
-                    "bare_on_time": round(bon / max(1, bn + bskipped), 4),
+        (n, on, skipped, save, save_on), (bn, bon, bskipped, _, _) = row["engine"], row["bare"]
+        bare = round(bon / max(1, bn + bskipped), 4)
+        all_slots = round(on / max(1, n + skipped), 4)
+        out.append({"minute": minute, "engine_on_time": all_slots,
+                    "engine_on_time_outside_saves": round((on - save_on) / max(1, n + skipped - save), 4),
+                    "engine_on_time_during_saves": round(save_on / save, 4) if save else None,
+                    "bare_on_time": bare, "engine_minus_bare_points": round(100 * (all_slots - bare), 2),
                     "engine_ticks": n, "engine_skipped_slots": skipped, "slots_in_saves": save,
                     "bare_ticks": bn, "bare_skipped_slots": bskipped})
     return out
@@ -358,9 +393,12 @@ def run(args: argparse.Namespace) -> dict:
         tmp = Path(tempfile.mkdtemp(prefix="vrimit-soak-"))
         store_path = tmp / "soak.zarr"
     load_before = rel.loadavg()
+    switch_interval = sys.getswitchinterval()
+    sys.setswitchinterval(SWITCH_INTERVAL_S)  # as the engine process runs its loop beside the writer
     try:
         with Engine(rel.engine_config(args.rate)) as engine:
             import vrimit_tui.store.store  # noqa: F401  (imported now, not inside the first save)
+            engine.writer.start()  # its thread and process keep normal scheduling, as in the engine process
 
             proc, conn = rel.start_child(_sender, engine.receiver.address, duration_s + 30.0,
                                          args.stream_format, args.seed)
@@ -383,6 +421,7 @@ def run(args: argparse.Namespace) -> dict:
         elapsed_s = time.perf_counter() - t0
         store = _check_store(store_path, soak.saved)
     finally:
+        sys.setswitchinterval(switch_interval)
         if tmp is not None:
             shutil.rmtree(tmp, ignore_errors=True)
     minutes = _per_minute(soak.windows)
@@ -400,6 +439,7 @@ def run(args: argparse.Namespace) -> dict:
         "episodes": {"saved": len(soak.saved), "save_errors": soak.save_errors,
                      "save_ms": _save_figures(soak.save_ms),
                      "largest_tick_gap_during_save_ms": _save_figures(soak.save_gap_ms),
+                     "largest_tick_gap_outside_saves_ms": _save_figures(soak.other_gap_ms),
                      "store": store},
         "on_time_per_minute": minutes,
         "rss": rss,
@@ -415,5 +455,9 @@ def run(args: argparse.Namespace) -> dict:
             "rss_flat_after_warmup": rss["max_growth_after_warmup_mb"] <= RSS_GROWTH_BOUND_MB,
             "engine_on_time_outside_saves_within_1_point_of_bare_every_minute": all(
                 m["engine_on_time_outside_saves"] >= m["bare_on_time"] - 0.01 for m in minutes),
+            "engine_on_time_with_saves_within_half_a_point_of_bare_every_minute": all(
+                m["engine_on_time"] >= m["bare_on_time"] - WITH_SAVES_POINTS / 100 for m in minutes),
+            f"largest_tick_gap_during_saves_at_most_{SAVE_GAP_BOUND_MS:g}_ms": bool(soak.save_gap_ms) and max(
+                soak.save_gap_ms) <= SAVE_GAP_BOUND_MS,
         },
     }

@@ -16,6 +16,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -25,6 +26,7 @@ from vrimit_tui.engine.rate import RateSchedule, Tick
 from vrimit_tui.engine.realtime import RealtimeConfig, Scheduling, enter_realtime, in_force
 from vrimit_tui.engine.runlog import RunLog
 from vrimit_tui.engine.telemetry import STAGES, WIRE_FORMATS, TelemetryBuffer
+from vrimit_tui.engine.writer import EpisodeWriter
 from vrimit_tui.errors import ConfigError
 from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE
 from vrimit_tui.hand.protocol import DROP_REASONS
@@ -133,6 +135,8 @@ class Engine:
         self.limit_clamps = 0
         """Ticks whose IK result the engine's own limits had to clamp (the IK keeps them itself: 0)."""
         self.recorder = EpisodeRecorder(c.recorder)
+        self.writer = EpisodeWriter(self.recorder)
+        """Saves handed-over episodes beside the loop (``writer.start()`` before any real-time request)."""
         self._sample_state = np.zeros(0)
         self.telemetry = telemetry or TelemetryBuffer(DROP_REASONS)
         self.log: RunLog | None = None
@@ -230,12 +234,33 @@ class Engine:
         self.receiver.keep_raw = False
 
     def save_recording(self, store: DemoStore, success: bool | None = None, label: str = "") -> str:
-        """Save the episode (success from the task when not given); returns its id."""
+        """Save the episode now, on this thread (success from the task when not given); returns its id."""
         if self.recorder.is_recording:
             self.stop_recording()
-        if success is None and self.task is not None:
-            success = self.task.success(self.sim)
-        return self.recorder.save(store, success=success, label=label)
+        return self.recorder.save(store, success=self.judge_success(success), label=label)
+
+    def save_beside(self, store: Path | str, success: bool | None = None, label: str = "") -> int:
+        """Hand the episode to the writer and return its ticket at once; the loop keeps ticking.
+        ``writer.outcomes()`` later says how it ended; a failed one comes back into the recorder."""
+        if self.recorder.is_recording:
+            self.stop_recording()
+        taken = self.recorder.hand_over(success=self.judge_success(success), label=label)
+        return self.writer.submit(taken, Path(store))
+
+    def take_back_failed(self) -> None:
+        """An episode whose save failed goes back in memory (unsaved) once the recorder is free."""
+        if self.writer.held and not self.recorder.has_episode:
+            taken = self.writer.take_failed()
+            if taken is not None:
+                self.recorder.take_back(taken)
+
+    def judge_success(self, success: bool | None) -> bool | None:
+        """Success as given, else as judged at a first save that failed, else as the task judges it now."""
+        if success is not None:
+            return success
+        if self.recorder.judged_success is not None:
+            return self.recorder.judged_success
+        return self.task.success(self.sim) if self.task is not None else None
 
     def discard_recording(self) -> None:
         """Throw the in-progress episode away."""
@@ -350,6 +375,8 @@ class Engine:
             self.recorder.on_tick(
                 t_ns, self.q_rad, self.q_cmd_rad, self.gripper_cmd, self._sample_state, not hand.tracked,
             )
+        elif self.writer.held:
+            self.take_back_failed()
         t6 = perf()
 
         stage_ns = [t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, self._last_publish_ns]
@@ -450,6 +477,7 @@ class Engine:
             last_sample_ns=self._stamps.to_wall(hand.t_last_sample_ns) if hand.t_last_sample_ns else 0,
             wire=self._wire, sender=self._sender[1], arm_points_m=self.sim.arm_points_m().reshape(-1),
             goal_pos_m=goal, object_pos_m=_NAN3 if obj is None else obj,
+            saves_in_flight=self.writer.in_flight, saves_held=self.writer.held, save_outcomes=self.writer.ready,
         )
         self._publishes += 1
         if self._publishes % 25 == 0:  # drop counters change rarely: ~10 Hz is plenty
@@ -511,7 +539,8 @@ class Engine:
         return out
 
     def close(self) -> None:
-        """Release the socket and the simulator."""
+        """Finish the saves in flight, then release the socket and the simulator."""
+        self.writer.close()
         self.receiver.close()
         self.sim.close()
 

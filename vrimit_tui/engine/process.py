@@ -1,10 +1,14 @@
 """The engine in a process of its own: commands over a pipe, telemetry in shared memory.
 
 A UI (or any client) never shares a GIL with the control loop, so a UI hiccup never stalls
-control, and a UI crash never takes the robot or an in-progress demo with it. The child ignores
-SIGINT and SIGHUP (the client decides when to stop: a dropped SSH link hangs up the whole process
-group), stops on SIGTERM, and exits by itself when the client goes away. However it stops, an
-episode still in memory is saved first into the store the client named, labelled ``interrupted``.
+control, and a UI crash never takes the robot or an in-progress demo with it. Commands are the
+dataclasses of ``engine/protocol.py``, each handled by its entry in one table; errors come back as
+their own class. A save is handed to the engine's writer (a thread shipping it to a writer
+process) and the loop keeps ticking; its outcome is fetched later (``SaveOutcomes``). The child
+ignores SIGINT and SIGHUP (the client decides when to stop: a dropped SSH link hangs up the whole
+process group), stops on SIGTERM, and exits by itself when the client goes away. However it stops,
+it lets the saves in flight finish, then saves an episode still in memory (and one whose save
+failed) into the store the client named, labelled ``interrupted``.
 """
 
 from __future__ import annotations
@@ -17,15 +21,18 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
 from pathlib import Path
 from typing import Any
 
+from vrimit_tui.engine import protocol as p
 from vrimit_tui.engine.engine import Engine, EngineConfig
 from vrimit_tui.engine.realtime import Scheduling
 from vrimit_tui.engine.telemetry import Telemetry, TelemetryBuffer
-from vrimit_tui.errors import ConfigError, RobotError, StoreError, VrimitError
+from vrimit_tui.engine.writer import SWITCH_INTERVAL_S, SaveOutcome
+from vrimit_tui.errors import ConfigError, RobotError, VrimitError
 from vrimit_tui.hand.protocol import DROP_REASONS
 from vrimit_tui.tasks.registry import make_task
 
@@ -35,12 +42,12 @@ INTERRUPTED_LABEL = "interrupted"
 """Label of an episode the engine saved by itself because its client vanished or it was told to stop."""
 RESCUE_WAIT_S = 5.0
 """How long the rescue save waits for a store another tool holds locked [s]."""
-
-_ERRORS: dict[str, type[VrimitError]] = {"ConfigError": ConfigError, "RobotError": RobotError, "StoreError": StoreError}
+DRAIN_S = 20.0
+"""How long a stopping engine waits for the saves in flight before its own rescue saves [s]."""
 
 
 class EngineProcess:
-    """Starts an ``Engine`` in a child process; ``snapshot()`` and ``command()`` talk to it."""
+    """Starts an ``Engine`` in a child process; ``snapshot()`` and ``request()`` talk to it."""
 
     def __init__(self, config: EngineConfig | None = None, task: str | None = None,
                  log_path: Path | None = None) -> None:
@@ -55,13 +62,15 @@ class EngineProcess:
         self._proc: mp.process.BaseProcess | None = None
         self._telemetry: TelemetryBuffer | None = None
         self._telemetry_lock = threading.Lock()
+        self._outcomes: dict[int, SaveOutcome] = {}
         self.address: tuple[str, int] | None = None
         self.scheduling: Scheduling | None = None
         """What the engine's loop runs under (policy, priority, nice, CPU, one-line message), from its ready message."""
 
     def start(self, timeout_s: float = 60.0) -> None:
-        """Spawn the engine and wait until it is ticking; raises the child's error if it fails.
-        Interrupted (Ctrl-C) while starting, it stops the child and frees the shared memory first."""
+        """Spawn the engine and wait until it is ticking; raises the child's error (as its own class:
+        ``PortInUseError`` for a taken port) if it fails. Interrupted (Ctrl-C) while starting, it stops
+        the child and frees the shared memory first."""
         try:
             self._start(timeout_s)
         except BaseException:
@@ -87,7 +96,7 @@ class EngineProcess:
             where = f" (see {self.log_path})" if self.log_path is not None else ""
             raise RobotError(f"the engine process died while starting{where}") from None
         if kind == "error":
-            raise _ERRORS.get(payload[0], VrimitError)(payload[1])
+            raise p.decode_error(*payload[0])
         self.address = tuple(payload[0])
         self.scheduling = payload[1]
 
@@ -99,20 +108,52 @@ class EngineProcess:
                 raise RobotError("the engine is not running")
             return self._telemetry.snapshot()
 
-    def command(self, name: str, timeout_s: float = 5.0, **kwargs: Any) -> Any:
-        """Send one command and return its reply: ``engage``, ``release``, ``reset``, ``home``,
-        ``reset_episode(seed)``, ``record_start(operator, source, store)`` (``store``: where the episode
-        goes if the engine must save it by itself), ``record_stop``, ``save(store, success, label)`` →
-        episode id, ``discard``, ``summary``."""
+    def request(self, cmd: p.Command, timeout_s: float = 5.0) -> Any:
+        """Send one command (``engine/protocol.py``) and return its reply; raises the engine's error as
+        its own class."""
         if self._conn is None or self._proc is None or not self._proc.is_alive():
             raise RobotError("the engine is not running")
-        self._conn.send((name, kwargs))
+        self._conn.send(cmd)
         if not self._conn.poll(timeout_s):
-            raise RobotError(f"the engine did not answer {name!r} within {timeout_s} s")
-        kind, payload = self._conn.recv()
+            raise RobotError(f"the engine did not answer {type(cmd).__name__} within {timeout_s} s")
+        try:
+            kind, payload = self._conn.recv()
+        except EOFError:
+            raise RobotError(f"the engine process died while answering {type(cmd).__name__}") from None
         if kind == "error":
-            raise _ERRORS.get(payload[0], VrimitError)(payload[1])
+            raise p.decode_error(*payload)
         return payload
+
+    def command(self, name: str, timeout_s: float = 5.0, **kwargs: Any) -> Any:
+        """``request`` for a command named as in ``protocol.COMMANDS`` (``save`` replies a ticket)."""
+        return self.request(p.command_named(name, **kwargs), timeout_s)
+
+    def save_outcomes(self) -> list[SaveOutcome]:
+        """Saves that ended and were not reported yet, oldest first; each is reported once."""
+        for wire in self.request(p.SaveOutcomes()):
+            outcome = p.outcome_from_wire(wire)
+            self._outcomes[outcome.ticket] = outcome
+        out = list(self._outcomes.values())
+        self._outcomes.clear()
+        return out
+
+    def saved(self, ticket: int, timeout_s: float = 60.0) -> str:
+        """Wait for save ``ticket`` to end: its episode id, or its error raised. Other saves that end
+        meanwhile stay for ``save_outcomes``."""
+        deadline = time.monotonic() + timeout_s
+        while ticket not in self._outcomes:
+            for wire in self.request(p.SaveOutcomes()):
+                outcome = p.outcome_from_wire(wire)
+                self._outcomes[outcome.ticket] = outcome
+            if ticket in self._outcomes:
+                break
+            if time.monotonic() > deadline:
+                raise RobotError(f"save {ticket} did not end within {timeout_s:.0f} s")
+            time.sleep(0.02)
+        outcome = self._outcomes.pop(ticket)
+        if outcome.error is not None:
+            raise outcome.error
+        return str(outcome.episode_id)
 
     @property
     def alive(self) -> bool:
@@ -123,11 +164,11 @@ class EngineProcess:
         """The engine process's id (its loop runs on the main thread, whose thread id this is too)."""
         return self._proc.pid if self._proc is not None else None
 
-    def stop(self, timeout_s: float = 5.0) -> None:
-        """Ask the engine to stop, wait for it, and free the shared memory."""
+    def stop(self, timeout_s: float = DRAIN_S + 2 * RESCUE_WAIT_S) -> None:
+        """Ask the engine to stop (it finishes its saves first), wait for it, and free the shared memory."""
         if self._conn is not None:
             with contextlib.suppress(BrokenPipeError, OSError):
-                self._conn.send(("stop", {}))
+                self._conn.send(p.Stop())
         if self._proc is not None and self._proc.pid is not None:  # started (a failed spawn never was)
             self._proc.join(timeout_s)
             if self._proc.is_alive():
@@ -156,6 +197,8 @@ def _child_main(config: EngineConfig, task_name: str | None, shm_name: str, conn
         _redirect_output(log_path)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
+    # The writer's shipping thread runs beside the loop: the loop waits at most this long for the GIL.
+    sys.setswitchinterval(SWITCH_INTERVAL_S)
     # With "spawn" the child shares the client's resource tracker, so attaching adds no second owner.
     shm = SharedMemory(name=shm_name)
     try:
@@ -164,8 +207,10 @@ def _child_main(config: EngineConfig, task_name: str | None, shm_name: str, conn
         # The store (zarr, numcodecs) now, not at the first save, where importing it stalls the loop ~0.5 s.
         importlib.import_module("vrimit_tui.store.store")
     except VrimitError as exc:
-        conn.send(("error", type(exc).__name__, exc.message))
+        conn.send(("error", p.encode_error(exc)))
         return
+    # The writer's thread and process start with normal scheduling, before the loop asks for more.
+    engine.writer.start()
     # Start-up done (models loaded, first allocations made): now ask for real-time scheduling.
     conn.send(("ready", engine.receiver.address, engine.enter_realtime()))
     commands = _Commands(engine, conn)
@@ -187,6 +232,21 @@ class _Commands:
         self.store: str | None = None
         """Where an episode in memory goes if the engine has to save it by itself."""
         self._terminate = False
+        e = engine
+        self._table: dict[type, Callable[[Any], Any]] = {
+            p.Engage: lambda _c: e.engage(),
+            p.Release: lambda _c: e.release(),
+            p.ResetArm: lambda _c: e.reset_arm(),
+            p.Home: lambda _c: e.home(),
+            p.Summary: lambda _c: e.summary(),
+            p.ResetEpisode: lambda c: e.reset_episode(int(c.seed)),
+            p.RecordStart: self._record_start,
+            p.RecordStop: self._record_stop,
+            p.Discard: lambda _c: e.discard_recording(),
+            p.Save: self._save,
+            p.SaveOutcomes: self._outcomes,
+        }
+        """One handler per command type (``Stop`` ends the loop in ``poll``)."""
 
     def on_sigterm(self, _signum: int, _frame: object) -> None:
         self._terminate = True
@@ -199,85 +259,88 @@ class _Commands:
             return False
         try:
             while self.conn.poll():
-                name, kwargs = self.conn.recv()
-                if name == "stop":
+                cmd = self.conn.recv()
+                if isinstance(cmd, p.Stop):
                     return True
-                self.conn.send(self._handle(name, kwargs))
+                self.conn.send(self._handle(cmd))
         except (EOFError, OSError):
             return True  # the client is gone: stop, never run unattended
         return False
 
-    def _save(self, kwargs: dict[str, Any]) -> str:
-        """Open the store just for this save, so other tools (``vrimit demos label``) can write between saves.
+    def _handle(self, cmd: object) -> tuple[str, Any]:
+        handler = self._table.get(type(cmd))
+        try:
+            if handler is None:
+                raise ConfigError(f"not an engine command: {cmd!r}")
+            return "ok", handler(cmd)
+        except VrimitError as exc:
+            return "error", p.encode_error(exc)
 
-        A save takes tens of ms; the loop skips those ticks (the simulated arm simply holds still).
-        """
-        from vrimit_tui.store.store import DemoStore
+    def _record_start(self, cmd: p.RecordStart) -> None:
+        self.engine.start_recording(operator=str(cmd.operator), source=str(cmd.source))
+        if cmd.store is not None:
+            self.store = str(cmd.store)
 
-        with DemoStore.open(kwargs["store"], writable=True, create=True) as store:
-            return self.engine.save_recording(store, success=kwargs.get("success"), label=str(kwargs.get("label", "")))
+    def _record_stop(self, _cmd: p.RecordStop) -> int:
+        self.engine.stop_recording()
+        return self.engine.recorder.pair_count
+
+    def _save(self, cmd: p.Save) -> int:
+        """Hand the episode to the writer (the loop goes on); the store is opened there for just this
+        save, so other tools (``vrimit demos label``) can write between saves."""
+        self.store = str(cmd.store)
+        return self.engine.save_beside(cmd.store, success=cmd.success, label=str(cmd.label))
+
+    def _outcomes(self, _cmd: p.SaveOutcomes) -> list[tuple]:
+        """The ended saves; a failed one is back in the recorder first if it is free, so a client that
+        reads the failure finds the episode in memory."""
+        outcomes = self.engine.writer.outcomes()  # a failed one is held before its outcome is out
+        self.engine.take_back_failed()
+        return [p.outcome_to_wire(o) for o in outcomes]
 
     def rescue(self) -> None:
-        """Save the episode in memory (labelled ``interrupted``) before the engine exits, so a dead client
-        never loses a demo; waits a little for a store another tool holds. Failures go to stderr."""
-        from vrimit_tui.store.errors import StoreLockedError
+        """Before the engine exits: let the saves in flight end, then save what is still in memory (the
+        episode being recorded, labelled ``interrupted``; one whose save failed, with its own label),
+        so a dead client never loses a demo; waits a little for a store another tool holds. What
+        happens goes to stderr (the engine's log)."""
+        writer = self.engine.writer
+        if not writer.drain(DRAIN_S):
+            _warn(f"saves still in flight after {DRAIN_S:.0f} s; the writer finishes them before exit")
+        for outcome in writer.outcomes():
+            if outcome.error is not None:
+                _warn(f"save {outcome.ticket} failed: {outcome.error.message}")
+        pending: list[tuple[Any, str]] = []
+        recorder = self.engine.recorder
+        if recorder.has_episode and self.store is not None:
+            try:
+                taken = recorder.hand_over(success=self.engine.judge_success(None), label=INTERRUPTED_LABEL)
+            except VrimitError as exc:
+                _warn(f"could not save the episode in progress into {self.store}: {exc.message}")
+            else:
+                pending.append((taken, self.store))
+        pending.extend((taken, str(store)) for taken, store in writer.failed_stores())
+        for taken, store in pending:
+            self._rescue_one(taken, store)
 
-        if not self.engine.recorder.has_episode or self.store is None:
-            return
+    def _rescue_one(self, taken: Any, store: str) -> None:
+        from vrimit_tui.store.errors import StoreLockedError
+        from vrimit_tui.store.store import DemoStore
+
         deadline = time.monotonic() + RESCUE_WAIT_S
         while True:
             try:
-                episode_id = self._save({"store": self.store, "label": INTERRUPTED_LABEL})
+                with DemoStore.open(store, writable=True, create=True) as s:
+                    episode_id = s.append_episode(taken.episode())
                 break
             except StoreLockedError as exc:
                 if time.monotonic() >= deadline:
-                    _warn(f"could not save the episode in progress into {self.store}: {exc.message}")
+                    _warn(f"could not save the episode in progress into {store}: {exc.message}")
                     return
                 time.sleep(0.1)
             except VrimitError as exc:
-                _warn(f"could not save the episode in progress into {self.store}: {exc.message}")
+                _warn(f"could not save the episode in progress into {store}: {exc.message}")
                 return
-        _warn(f"saved the episode in progress as {episode_id} ({INTERRUPTED_LABEL}) into {self.store}")
-
-    def _handle(self, name: str, kwargs: dict[str, Any]) -> tuple[str, Any]:
-        e = self.engine
-        try:
-            if name == "engage":
-                e.engage()
-                return "ok", None
-            if name == "release":
-                e.release()
-                return "ok", None
-            if name == "reset":
-                e.reset_arm()
-                return "ok", None
-            if name == "home":
-                e.home()
-                return "ok", None
-            if name == "summary":
-                return "ok", e.summary()
-            if name == "reset_episode":
-                e.reset_episode(int(kwargs.get("seed", 0)))
-                return "ok", None
-            if name == "record_start":
-                e.start_recording(
-                    operator=str(kwargs.get("operator", "")), source=str(kwargs.get("source", "operator")),
-                )
-                if kwargs.get("store") is not None:
-                    self.store = str(kwargs["store"])
-                return "ok", None
-            if name == "record_stop":
-                e.stop_recording()
-                return "ok", e.recorder.pair_count
-            if name == "discard":
-                e.discard_recording()
-                return "ok", None
-            if name == "save":
-                self.store = str(kwargs["store"])
-                return "ok", self._save(kwargs)
-            return "error", ("ConfigError", f"unknown engine command {name!r}")
-        except VrimitError as exc:
-            return "error", (type(exc).__name__, exc.message)
+        _warn(f"saved the episode in progress as {episode_id} ({taken.label}) into {store}")
 
 
 def _redirect_output(log_path: str) -> None:

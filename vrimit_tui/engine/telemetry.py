@@ -36,6 +36,7 @@ _SCALARS: tuple[tuple[str, int], ...] = (
     ("episode_seed", 1), ("has_episode", 1), ("recording_s", 1), ("success_now", 1),
     ("pinch_m", 1), ("fingers_tracked", 1), ("last_sample_ns", 1), ("wire", 1), ("sender", TEXT_BYTES // 8),
     ("arm_points_m", 3 * len(ARM_POINTS)), ("goal_pos_m", 3), ("object_pos_m", 3),
+    ("saves_in_flight", 1), ("saves_held", 1), ("save_outcomes", 1),
 )
 
 _UNSET_NAN: tuple[str, ...] = ("episode_seed", "success_now", "pinch_m", "goal_pos_m", "object_pos_m")
@@ -108,6 +109,12 @@ class Telemetry:
     """The task's goal (reach target, place position) [m]; NaN without a task."""
     object_pos_m: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, np.nan))
     """The task's object (the cube) [m]; NaN when the task has none."""
+    saves_in_flight: int = 0
+    """Episodes handed to the engine's writer whose save has not ended yet ("saving…")."""
+    saves_held: int = 0
+    """Episodes whose save failed, held by the writer until the recorder is free to take them back."""
+    save_outcomes: int = 0
+    """Ended saves the engine has not reported yet (a client fetches them with ``SaveOutcomes``)."""
 
     def stage_percentiles(self, q: float) -> dict[str, float]:
         """Percentile ``q`` of each stage's compute time [µs] (NaN when no tick ran yet)."""
@@ -319,4 +326,6 @@ class TelemetryBuffer:
             sender=_floats_to_text(a[self._slot["sender"]]),
             arm_points_m=vec("arm_points_m").reshape(len(ARM_POINTS), 3),
             goal_pos_m=vec("goal_pos_m"), object_pos_m=vec("object_pos_m"),
+            saves_in_flight=int(one("saves_in_flight")), saves_held=int(one("saves_held")),
+            save_outcomes=int(one("save_outcomes")),
         )

@@ -23,7 +23,7 @@ from collections import deque
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Final, Literal
 
-from vrimit_tui.errors import ConfigError, VrimitError
+from vrimit_tui.errors import ConfigError, PortInUseError, VrimitError
 from vrimit_tui.hand.protocol import (
     DEFAULT_PORT,
     DROP_HINTS,
@@ -167,7 +167,7 @@ def bind_error(transport: str, host: str, port: int, exc: OSError) -> ConfigErro
     """The configuration error a failed ``bind`` means, in words an operator can act on."""
     where = f"{transport.upper()} {host}:{port}"
     if exc.errno == errno.EADDRINUSE:
-        return ConfigError(f"{where} is already in use: is another vrimit or hand-tracking receiver running?")
+        return PortInUseError(f"{where} is already in use: is another vrimit or hand-tracking receiver running?")
     if exc.errno == errno.EADDRNOTAVAIL:
         return ConfigError(f"cannot listen on {where}: that address is not one of this machine's")
     if exc.errno == errno.EACCES:

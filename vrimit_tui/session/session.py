@@ -8,13 +8,16 @@ takes the task's demos before anything is recorded. It never ticks or steps anyt
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Protocol
 
+from vrimit_tui.engine import protocol as p
 from vrimit_tui.engine.telemetry import Telemetry
-from vrimit_tui.errors import ConfigError, RobotError, StoreError
+from vrimit_tui.engine.writer import SaveOutcome
+from vrimit_tui.errors import ConfigError, PortInUseError, RobotError, StoreError
 from vrimit_tui.evaluation.seeds import EVAL_SEED_BASE
 from vrimit_tui.session.config import SessionConfig
 from vrimit_tui.store.fit import check_store_fits
@@ -28,7 +31,9 @@ class EngineLike(Protocol):
 
     def snapshot(self) -> Telemetry: ...
 
-    def command(self, name: str, timeout_s: float = 5.0, **kwargs: Any) -> Any: ...
+    def request(self, cmd: p.Command, timeout_s: float = 5.0) -> Any: ...
+
+    def save_outcomes(self) -> list[SaveOutcome]: ...
 
     @property
     def alive(self) -> bool: ...
@@ -62,8 +67,11 @@ class ReplayEngine:
     def snapshot(self) -> Telemetry:
         return self._telemetry
 
-    def command(self, name: str, timeout_s: float = 5.0, **kwargs: Any) -> Any:
-        raise RobotError(f"this is a recorded snapshot: {name!r} cannot drive it")
+    def request(self, cmd: p.Command, timeout_s: float = 5.0) -> Any:
+        raise RobotError(f"this is a recorded snapshot: {type(cmd).__name__} cannot drive it")
+
+    def save_outcomes(self) -> list[SaveOutcome]:
+        return []
 
     @property
     def alive(self) -> bool:
@@ -87,7 +95,9 @@ class TeleopSession:
         self.seed: int | None = None
         """Scene seed of the current episode."""
         self.saved_ids: list[str] = []
-        """Episodes this session saved, oldest first."""
+        """Episodes this session saved (the store reported them durable), oldest first."""
+        self.saves_pending: set[int] = set()
+        """Tickets of the saves handed to the engine whose outcome has not been collected yet."""
 
     # -- lifecycle -----------------------------------------------------------------------------
     @property
@@ -180,15 +190,22 @@ class TeleopSession:
         """The synthetic sender's error text if it failed (None while it runs or when there is none)."""
         return self._source.check() if self._source is not None else None
 
-    def stop(self) -> None:
-        """Stop the hand source and the engine. An episode still in memory is saved by the engine
-        itself (labelled ``interrupted``): discard it first if it should go."""
+    def stop(self, saves_timeout_s: float = 30.0) -> list[SaveOutcome]:
+        """Stop the hand source and the engine, after the saves in flight ended (up to ``saves_timeout_s``);
+        returns their outcomes (``saved_ids`` has the saved ones). An episode still in memory is saved
+        by the engine itself (labelled ``interrupted``): discard it first if it should go."""
         if self._source is not None:
             self._source.stop()
             self._source = None
+        outcomes: list[SaveOutcome] = []
+        if self._engine is not None and self.saves_pending:
+            # An engine that died (RobotError) saved what it could; the rest is in its log.
+            with contextlib.suppress(RobotError):
+                outcomes = self.wait_saves(saves_timeout_s)
         if self._engine is not None and self._owns_engine:
             self._engine.stop()
             self._engine = None
+        return outcomes
 
     # -- reading -------------------------------------------------------------------------------
     def snapshot(self) -> Telemetry:
@@ -213,45 +230,75 @@ class TeleopSession:
     def toggle_clutch(self) -> bool:
         """Engage when released, release when engaged; returns True when it asked to engage."""
         engage = not self.snapshot().engaged
-        self.engine.command("engage" if engage else "release")
+        self.engine.request(p.Engage() if engage else p.Release())
         return engage
 
     def engage(self) -> None:
-        self.engine.command("engage")
+        self.engine.request(p.Engage())
 
     def release(self) -> None:
-        self.engine.command("release")
+        self.engine.request(p.Release())
 
     def toggle_recording(self) -> bool:
         """Start recording (refused while an unsaved episode is in memory) or stop it; True if it started."""
         t = self.snapshot()
         if t.recording:
-            self.engine.command("record_stop")
+            self.engine.request(p.RecordStop())
             return False
         if t.has_episode:
             raise ConfigError("an unsaved episode is in memory: save it (s) or discard it (x) first")
         source = self.config.source or ("synthetic" if self.config.synthetic is not None else "operator")
-        self.engine.command("record_start", operator=self.config.operator, source=source, store=str(self.store_path))
+        self.engine.request(p.RecordStart(operator=self.config.operator, source=source, store=str(self.store_path)))
         return True
 
-    def save(self, label: str = "", success: bool | None = None) -> str:
-        """Save the episode in memory (stopping it if recording) with ``label``; then the next scene.
-
-        ``success`` None lets the task judge. Returns the episode id.
-        """
+    def save(self, label: str = "", success: bool | None = None) -> int:
+        """Hand the episode in memory (stopping it if recording) to the engine's writer with ``label``,
+        then set the next scene; the loop never waits for the store. Returns the save's ticket: its
+        outcome (the episode id, or the error) comes from ``collect_saves``. ``success`` None lets the
+        task judge."""
         if not self.snapshot().has_episode:
             raise ConfigError("nothing recorded to save: start a recording first (r)")
-        episode_id = self.engine.command("save", timeout_s=30.0, store=str(self.store_path), label=label,
-                                         success=success)
-        self.saved_ids.append(episode_id)
+        ticket = int(self.engine.request(p.Save(store=str(self.store_path), success=success, label=label)))
+        self.saves_pending.add(ticket)
         self._set_scene(self._advance_seed())
-        return str(episode_id)
+        return ticket
+
+    def collect_saves(self) -> list[SaveOutcome]:
+        """The saves that ended since the last call (each once); the saved ones join ``saved_ids``.
+        A failed one is back in the engine's memory as soon as nothing else is: save it again or discard it."""
+        outcomes = self.engine.save_outcomes()
+        for outcome in outcomes:
+            self.saves_pending.discard(outcome.ticket)
+            if outcome.episode_id is not None:
+                self.saved_ids.append(outcome.episode_id)
+        return outcomes
+
+    def wait_saves(self, timeout_s: float = 30.0) -> list[SaveOutcome]:
+        """``collect_saves`` until no save of this session is in flight; RobotError after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        outcomes = self.collect_saves()
+        while self.saves_pending:
+            if time.monotonic() > deadline:
+                raise RobotError(f"{len(self.saves_pending)} save(s) did not end within {timeout_s:.0f} s")
+            time.sleep(0.02)
+            outcomes += self.collect_saves()
+        return outcomes
+
+    def save_and_wait(self, label: str = "", success: bool | None = None, timeout_s: float = 30.0) -> str:
+        """``save``, then wait for its outcome: the episode id, or the store's error raised as itself."""
+        ticket = self.save(label, success)
+        for outcome in self.wait_saves(timeout_s):
+            if outcome.ticket == ticket:
+                if outcome.error is not None:
+                    raise outcome.error
+                return str(outcome.episode_id)
+        raise RobotError(f"save {ticket} was not reported")
 
     def discard(self) -> None:
         """Throw the episode in memory away and set the same scene again, to retry it."""
         if not self.snapshot().has_episode:
             raise ConfigError("nothing recorded to discard")
-        self.engine.command("discard")
+        self.engine.request(p.Discard())
         self._set_scene(self.seed if self.seed is not None else self._advance_seed())
 
     def new_episode(self) -> int:
@@ -264,7 +311,7 @@ class TeleopSession:
 
     def home(self) -> None:
         """Release the clutch and bring the arm smoothly back to its ready pose."""
-        self.engine.command("home")
+        self.engine.request(p.Home())
 
     def switch_task(self, task: str, timeout_s: float = 60.0) -> None:
         """Restart the engine with ``task``'s scene on the same port; refused (before anything stops)
@@ -303,8 +350,8 @@ class TeleopSession:
             try:
                 self.start_engine(timeout_s)
                 return
-            except ConfigError as exc:
-                if "already in use" not in exc.message or time.monotonic() > deadline:
+            except PortInUseError:
+                if time.monotonic() > deadline:
                     raise
                 time.sleep(0.2)
 
@@ -331,5 +378,5 @@ class TeleopSession:
         return seed
 
     def _set_scene(self, seed: int) -> None:
-        self.engine.command("reset_episode", seed=seed)
+        self.engine.request(p.ResetEpisode(seed=seed))
         self.seed = seed

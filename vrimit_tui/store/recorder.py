@@ -4,6 +4,10 @@ It keeps the full-rate joint trajectory in preallocated buffers that grow by dou
 the paper's state-action pairs on the tick times at the demo rate, and keeps the raw datagrams.
 Pair k is (s_k, a_k) with a_k = (q_cmd, gripper_cmd) at sample k + 1, so the last sample, which
 has no successor, is dropped. A pair whose span saw a lost hand is flagged, never filled in.
+
+``hand_over`` gives the finished episode away without copying it (its buffers move to a
+``HandedOver``, the recorder takes spare ones), so an engine can save it on another thread and
+record the next episode meanwhile; ``recycle`` returns a saved episode's buffers for reuse.
 """
 
 from __future__ import annotations
@@ -11,9 +15,10 @@ from __future__ import annotations
 import math
 import time
 from array import array
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -25,6 +30,13 @@ if TYPE_CHECKING:
     from vrimit_tui.store.store import DemoStore
 
 _NEVER_NS = -(1 << 62)
+_BUFFERS = ("_nj", "_ns", "_cap", "_t", "_q", "_qc", "_g", "_lost", "_kcap", "_s_state", "_s_tick", "_pair_lost")
+"""The preallocated arrays of one episode and their shapes: what ``hand_over`` moves and ``recycle`` returns."""
+_TAKE = (*_BUFFERS, "_n", "_k", "_t0_ns", "_raw", "_raw_ends", "_raw_t", "_task", "_state_names", "_action_names",
+         "_operator", "_source", "_seed", "_created_unix_s", "_judged")
+"""Everything one recorded episode is: its buffers, how far they are filled, what it was recorded as."""
+SPARE_BUFFERS = 2
+"""Buffer sets kept for reuse after saves (more saves in flight than this allocate fresh, initial-size ones)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -58,6 +70,8 @@ class EpisodeRecorder:
         self._has_episode = False
         self.stopped_reason = ""
         """Why the last recording ended by itself ("" after a ``stop`` call)."""
+        self._spares: deque[dict[str, object]] = deque()
+        self._judged: bool | None = None
         self._alloc(6, 9, self.config.initial_ticks)
         self._reset_counters()
 
@@ -109,6 +123,7 @@ class EpisodeRecorder:
         if (len(actions) - 1, len(states)) != (self._nj, self._ns):
             self._alloc(len(actions) - 1, len(states), self._cap)
         self._reset_counters()
+        self._judged = None
         self._task, self._state_names, self._action_names = task, states, actions
         self._operator, self._source, self._seed = operator, source, seed
         self._created_unix_s = time.time()
@@ -200,33 +215,15 @@ class EpisodeRecorder:
         """The recorded episode as an ``Episode`` (copies; the recorder keeps its buffers)."""
         if not self._has_episode:
             raise RecorderError("nothing recorded: start a recording first")
-        k, n, nj = self._k, self._n, self._nj
-        if k < 2:
+        self._check_pairs()
+        return _episode_of(self, success, label, self.config.demo_rate_hz)
+
+    def _check_pairs(self) -> None:
+        if self._k < 2:
             raise RecorderError(
-                f"the recording has {k} demo sample(s); a state-action pair needs two "
+                f"the recording has {self._k} demo sample(s); a state-action pair needs two "
                 f"(record at least {2 / self.config.demo_rate_hz:g} s)"
             )
-        ticks = self._s_tick[:k]
-        action = np.empty((k - 1, nj + 1), np.float32)
-        action[:, :nj] = self._qc[ticks[1:]]
-        action[:, nj] = self._g[ticks[1:]]
-        return Episode(
-            task=self._task, state_names=self._state_names, action_names=self._action_names,
-            state=self._s_state[: k - 1].astype(np.float32),
-            action=action,
-            t_s=(self._t[ticks[: k - 1]] - self._t0_ns).astype(np.float64) * 1e-9,
-            lost=self._pair_lost[: k - 1].copy(),
-            traj_t_ns=self._t[:n].copy(),
-            traj_q_rad=self._q[:n].astype(np.float32),
-            traj_q_cmd_rad=self._qc[:n].astype(np.float32),
-            traj_gripper_cmd=self._g[:n].astype(np.float32),
-            traj_lost=self._lost[:n].copy(),
-            raw_bytes=np.frombuffer(bytes(self._raw), np.uint8),
-            raw_ends=np.frombuffer(self._raw_ends.tobytes(), np.int64).copy(),
-            raw_t_recv_ns=np.frombuffer(self._raw_t.tobytes(), np.int64).copy(),
-            operator=self._operator, source=self._source, success=success, label=label, seed=self._seed,
-            demo_rate_hz=self.config.demo_rate_hz, created_unix_s=self._created_unix_s,
-        )
 
     def save(self, store: DemoStore, success: bool | None = None, label: str = "") -> str:
         """Stop, write the episode to ``store`` and return its id. On failure it stays in memory."""
@@ -234,6 +231,52 @@ class EpisodeRecorder:
         episode_id = store.append_episode(self.episode(success=success, label=label))
         self.discard()
         return episode_id
+
+    def hand_over(self, success: bool | None = None, label: str = "") -> HandedOver:
+        """Stop and give the episode away as it is (no copy: its buffers move), to be saved elsewhere;
+        the recorder continues with spare buffers, or fresh ones of ``initial_ticks`` rows."""
+        if not self._has_episode:
+            raise RecorderError("nothing recorded: start a recording first")
+        self._check_pairs()
+        self._recording = False
+        taken = HandedOver({name: getattr(self, name) for name in _TAKE}, success, label, self.config.demo_rate_hz)
+        spare = self._spare_like(self._nj, self._ns)
+        if spare is not None:
+            for name, value in spare.items():
+                setattr(self, name, value)
+        else:
+            self._alloc(self._nj, self._ns, self.config.initial_ticks)
+        self._has_episode = False
+        self._judged = None
+        self._reset_counters()
+        return taken
+
+    def take_back(self, taken: HandedOver) -> None:
+        """Put a handed-over episode back in memory (its save failed), as stopped and unsaved; the
+        success it was judged with is kept (``judged_success``), since the scene has moved on since."""
+        if self._has_episode:
+            raise RecorderError("an episode is in memory: save or discard it before taking another back")
+        self.recycle_buffers({name: getattr(self, name) for name in _BUFFERS})
+        for name, value in taken.fields.items():
+            setattr(self, name, value)
+        self._judged = taken.success
+        self._recording = False
+        self._has_episode = True
+
+    def recycle(self, taken: HandedOver) -> None:
+        """Keep a saved episode's buffers for a later ``hand_over`` (callable from any thread)."""
+        self.recycle_buffers({name: taken.fields[name] for name in _BUFFERS})
+
+    def recycle_buffers(self, buffers: dict[str, object]) -> None:
+        if len(self._spares) < SPARE_BUFFERS:
+            self._spares.append(buffers)
+
+    def _spare_like(self, n_joints: int, n_state: int) -> dict[str, object] | None:
+        while self._spares:
+            spare = self._spares.popleft()
+            if (spare["_nj"], spare["_ns"]) == (n_joints, n_state):
+                return spare
+        return None
 
     # -- state ---------------------------------------------------------------------------------
     @property
@@ -260,6 +303,69 @@ class EpisodeRecorder:
         return float(self._t[self._n - 1] - self._t[0]) * 1e-9 if self._n else 0.0
 
     @property
+    def judged_success(self) -> bool | None:
+        """The success an episode taken back was saved with (None for one recorded since)."""
+        return self._judged
+
+    @property
     def next_sample_ns(self) -> int:
         """Tick time at or after which the next demo sample is taken (the state is used only then)."""
         return self._next_ns
+
+
+class HandedOver:
+    """An episode the recorder gave away: its buffers as they were filled, and how to save it."""
+
+    __slots__ = ("demo_rate_hz", "fields", "label", "success")
+
+    def __init__(self, fields: dict[str, object], success: bool | None, label: str, demo_rate_hz: float) -> None:
+        self.fields = fields
+        self.success = success
+        self.label = label
+        self.demo_rate_hz = demo_rate_hz
+
+    @property
+    def pair_count(self) -> int:
+        return int(self.fields["_k"]) - 1
+
+    @property
+    def tick_count(self) -> int:
+        return int(self.fields["_n"])
+
+    def episode(self) -> Episode:
+        """The ``Episode`` to store (copies out of the buffers; call it on the writer's thread)."""
+        return _episode_of(_Fields(self.fields), self.success, self.label, self.demo_rate_hz)
+
+
+class _Fields:
+    """Attribute access to a handed-over episode's fields, as ``_episode_of`` reads a recorder's."""
+
+    def __init__(self, fields: dict[str, object]) -> None:
+        self.__dict__.update(fields)
+
+
+def _episode_of(src: object, success: bool | None, label: str, demo_rate_hz: float) -> Episode:
+    """The ``Episode`` in a recorder's (or a handed-over episode's) buffers, copied out."""
+    r: Any = src
+    k, n, nj = r._k, r._n, r._nj
+    ticks = r._s_tick[:k]
+    action = np.empty((k - 1, nj + 1), np.float32)
+    action[:, :nj] = r._qc[ticks[1:]]
+    action[:, nj] = r._g[ticks[1:]]
+    return Episode(
+        task=r._task, state_names=r._state_names, action_names=r._action_names,
+        state=r._s_state[: k - 1].astype(np.float32),
+        action=action,
+        t_s=(r._t[ticks[: k - 1]] - r._t0_ns).astype(np.float64) * 1e-9,
+        lost=r._pair_lost[: k - 1].copy(),
+        traj_t_ns=r._t[:n].copy(),
+        traj_q_rad=r._q[:n].astype(np.float32),
+        traj_q_cmd_rad=r._qc[:n].astype(np.float32),
+        traj_gripper_cmd=r._g[:n].astype(np.float32),
+        traj_lost=r._lost[:n].copy(),
+        raw_bytes=np.frombuffer(bytes(r._raw), np.uint8),
+        raw_ends=np.frombuffer(r._raw_ends.tobytes(), np.int64).copy(),
+        raw_t_recv_ns=np.frombuffer(r._raw_t.tobytes(), np.int64).copy(),
+        operator=r._operator, source=r._source, success=success, label=label, seed=r._seed,
+        demo_rate_hz=demo_rate_hz, created_unix_s=r._created_unix_s,
+    )

@@ -25,6 +25,7 @@ from textual.screen import ModalScreen, Screen
 from textual.widgets import Footer, Header, Static
 
 from vrimit_tui.engine.telemetry import Telemetry
+from vrimit_tui.engine.writer import SaveOutcome
 from vrimit_tui.errors import VrimitError
 from vrimit_tui.session.session import EngineLike, StoreSummary, TeleopSession
 from vrimit_tui.store.fsio import atomic_write_bytes
@@ -88,6 +89,9 @@ class VrimitApp(App[None]):
         self._stopping = False
         self._engine_lost = False
         self._stats_failed = False
+        self._save_labels: dict[int, str] = {}
+        """Label of each save handed to the engine whose outcome has not been shown yet, by ticket."""
+        self._collecting = False
 
     # -- start-up and shutdown -----------------------------------------------------------------
     def compose(self) -> ComposeResult:
@@ -99,7 +103,11 @@ class VrimitApp(App[None]):
 
     def on_mount(self) -> None:
         self.sub_title = f"{self.session.task} · starting the engine…"
-        self.call_session("starting the engine", self._start_session, done=self._started)
+        self.call_session("starting the engine", self._start_session, done=self._started, failed=self._start_failed)
+
+    def _start_failed(self, exc: VrimitError) -> None:
+        self.start_error = exc
+        self.exit(return_code=exc.exit_status)
 
     def _start_session(self) -> None:
         # On the session thread: the synthetic sender is tied to the thread that starts it.
@@ -138,21 +146,22 @@ class VrimitApp(App[None]):
         self.sub_title = f"{self.session.task} · {self.session.transport.upper()} {host}:{port}"
 
     def call_session(self, what: str, fn: Callable[..., Any], *args: Any,
-                     done: Callable[[Any], None] | None = None) -> None:
+                     done: Callable[[Any], None] | None = None,
+                     failed: Callable[[VrimitError], None] | None = None) -> None:
         """Run ``fn(*args)`` on the session thread; ``done(result)`` then runs on the app's loop.
-        A VrimitError becomes an error notification; a failed start ends the app with ``start_error``."""
+        A VrimitError goes to ``failed(error)``, by default an error notification naming ``what``."""
         if self._stopping and fn is not self.session.stop:
             return
         future = self._worker.submit(fn, *args)
-        self.run_worker(self._settle(what, future, done), group="session")
+        self.run_worker(self._settle(what, future, done, failed), group="session")
 
-    async def _settle(self, what: str, future: concurrent.futures.Future, done: Callable[[Any], None] | None) -> None:
+    async def _settle(self, what: str, future: concurrent.futures.Future, done: Callable[[Any], None] | None,
+                      failed: Callable[[VrimitError], None] | None) -> None:
         try:
             result = await asyncio.wrap_future(future)
         except VrimitError as exc:
-            if what == "starting the engine":
-                self.start_error = exc
-                self.exit(return_code=exc.exit_status)
+            if failed is not None:
+                failed(exc)
             else:
                 self.notify(exc.message, title=f"{exc.title} ({what})", severity="error", timeout=8)
             return
@@ -185,6 +194,10 @@ class VrimitApp(App[None]):
             self.sub_title = "ENGINE STOPPED"
             self.notify("the engine process stopped; quit (q) and start vrimit again", severity="error",
                         timeout=30)
+        if (t.save_outcomes or (self._save_labels and not t.saves_in_flight)) and not self._collecting:
+            self._collecting = True
+            self.call_session("saving", self.session.collect_saves, done=self._saves_ended,
+                              failed=self._collect_failed)
         screen = self.screen
         show = getattr(screen, "show", None)
         if show is not None:
@@ -222,15 +235,31 @@ class VrimitApp(App[None]):
     def _save_with_label(self, label: str | None) -> None:
         if label is None:
             return
-        self.call_session("saving", self.session.save, label, done=lambda ep: self._saved(ep, label))
+        self.call_session("saving", self.session.save, label, done=lambda ticket: self._handed_over(ticket, label))
 
-    def _saved(self, episode_id: str, label: str) -> None:
-        text = f"{episode_id}" + (f" “{label}”" if label else "")
-        teleop = self._teleop()
-        if teleop is not None:
-            teleop.set_last_saved(text)
-        self.notify(f"saved {text} into {self.session.store_path}", timeout=4)
-        self.poll_store()
+    def _handed_over(self, ticket: int, label: str) -> None:
+        """The engine's writer has the episode (the panel says "saving…" until it reports)."""
+        self._save_labels[ticket] = label
+
+    def _saves_ended(self, outcomes: list[SaveOutcome]) -> None:
+        self._collecting = False
+        for outcome in outcomes:
+            label = self._save_labels.pop(outcome.ticket, "")
+            if outcome.error is not None:
+                self.notify(f"{outcome.error.message}. The demo is kept in memory: s saves it again, x discards it.",
+                            title=f"{outcome.error.title} (saving)", severity="error", timeout=12)
+                continue
+            text = f"{outcome.episode_id}" + (f" “{label}”" if label else "")
+            teleop = self._teleop()
+            if teleop is not None:
+                teleop.set_last_saved(text)
+            self.notify(f"saved {text} into {self.session.store_path}", timeout=4)
+        if outcomes:
+            self.poll_store()
+
+    def _collect_failed(self, exc: VrimitError) -> None:
+        self._collecting = False
+        self.notify(exc.message, title=f"{exc.title} (saving)", severity="error", timeout=8)
 
     def action_discard(self) -> None:
         t = self.telemetry
@@ -312,7 +341,8 @@ class VrimitApp(App[None]):
 
     def _quit_answer(self, answer: str | None) -> None:
         if answer == "save":
-            self.call_session("saving", self.session.save, "", done=lambda _ep: self._stop_and_exit())
+            # The session's stop waits for the save to end (the engine saves it by itself if it failed).
+            self.call_session("saving", self.session.save, "", done=lambda _ticket: self._stop_and_exit())
         elif answer == "discard":
             self.call_session("discarding", self.session.discard, done=lambda _r: self._stop_and_exit())
 

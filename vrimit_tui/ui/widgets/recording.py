@@ -1,5 +1,6 @@
-"""Recording panel: idle / recording / stopped, elapsed time and pairs, the task and its scene seed,
-whether the task counts as a success now, and what the store holds."""
+"""Recording panel: idle / recording / stopped, elapsed time and pairs, "saving…" while the engine's
+writer has a save in flight, the task and its scene seed, whether the task counts as a success now,
+and what the store holds."""
 
 from __future__ import annotations
 
@@ -34,6 +35,11 @@ class RecordingPanel(Panel):
         else:
             out.append("idle", style="bold")
             out.append("  r records", style="dim")
+        if t.saves_in_flight:
+            out.append(f"  saving{f' {t.saves_in_flight}' if t.saves_in_flight > 1 else ''}…", style="bold cyan")
+        if t.saves_held:
+            out.append(f"\n{t.saves_held} unsaved (its save failed): back in memory after this one",
+                       style="bold red")
         seed = "–" if t.episode_seed is None else str(t.episode_seed)
         out.append(f"\ntask {self.task_name}  seed {seed}  success now ")
         if t.success_now is None:
