@@ -105,7 +105,7 @@ def test_engine_without_rights_falls_back_and_says_how_to_grant_them() -> None:
     assert ready["nice"] == kernel["nice"] >= 0
     assert ready["watchdog_ms"] is None
     assert "SCHED_FIFO refused (no CAP_SYS_NICE, RLIMIT_RTPRIO 0)" in ready["message"]
-    assert "limits.conf" in ready["message"] and " - rtprio 50" in ready["message"]
+    assert "/etc/security/limits.d/" in ready["message"] and " - rtprio 50" in ready["message"]
     assert report["summary"] == ready
 
 
@@ -254,3 +254,103 @@ def test_bench_modes_switch_realtime_features() -> None:
     for bad in ("fast", "default+mlock", "realtime+spin5000", "realtime+gpu"):
         with pytest.raises(argparse.ArgumentTypeError):
             parse_mode(bad)
+
+
+AS_USER = """
+    import ctypes, json, os, sys
+    from dataclasses import replace
+    from vrimit_tui.engine.engine import Engine, EngineConfig
+    from vrimit_tui.hand.receiver import ReceiverConfig
+    # Start-up as the launching user (the interpreter and its packages live where only it may read),
+    # then become the unprivileged operator for good before the loop asks for anything.
+    engine = Engine(replace(EngineConfig(rate_hz=1000.0), receiver=ReceiverConfig(port=0)))
+    uid, gid, keep_sys_nice = int(sys.argv[1]), int(sys.argv[2]), sys.argv[3] == "cap_sys_nice"
+    libc = ctypes.CDLL(None, use_errno=True)
+    if keep_sys_nice:
+        libc.prctl(8, 1, 0, 0, 0)  # PR_SET_KEEPCAPS: keep the permitted set across the change of user
+    os.setgroups([])
+    os.setresgid(gid, gid, gid)
+    os.setresuid(uid, uid, uid)
+    if keep_sys_nice:  # only CAP_SYS_NICE left, as `setcap cap_sys_nice+ep` on an interpreter gives it
+        class Header(ctypes.Structure):
+            _fields_ = [("version", ctypes.c_uint32), ("pid", ctypes.c_int)]
+        class Data(ctypes.Structure):
+            _fields_ = [("effective", ctypes.c_uint32), ("permitted", ctypes.c_uint32),
+                        ("inheritable", ctypes.c_uint32)]
+        caps = (Data * 2)()
+        caps[0].effective = caps[0].permitted = 1 << 23
+        assert libc.syscall(126, ctypes.byref(Header(0x20080522, 0)), caps) == 0, ctypes.get_errno()  # capset
+    got = engine.enter_realtime()
+    caps = next(line.split()[1] for line in open("/proc/self/status") if line.startswith("CapEff:"))
+    print(json.dumps({"uid": os.getuid(), "caps": caps, "got": got.to_json(), "line": got.panel_line()}), flush=True)
+    engine.run(duration_s=3.0)
+    print(json.dumps({"ticks": engine.tick_count, "policy": engine.scheduling.policy}), flush=True)
+"""
+
+
+def _operator() -> tuple[int, int, str]:
+    """An unprivileged account to run the engine as (``nobody``; the suite runs as root in CI)."""
+    import pwd
+
+    entry = pwd.getpwnam("nobody")
+    return entry.pw_uid, entry.pw_gid, entry.pw_name
+
+
+def _can_grant_rtprio() -> bool:
+    """Whether ``prlimit`` can raise RLIMIT_RTPRIO to 50 here (CAP_SYS_RESOURCE, or a hard limit already there)."""
+    return subprocess.run(["prlimit", "--rtprio=50:50", "--", "true"], capture_output=True).returncode == 0
+
+
+def _engine_as_operator(rtprio: int, keep: str = "") -> tuple[dict, dict, dict]:
+    """The engine run as the unprivileged operator under ``prlimit --rtprio`` (the grant a limits.d line
+    gives at login), or holding only CAP_SYS_NICE (``keep="cap_sys_nice"``, the setcap grant): what it
+    reported, what the kernel says of its loop while it ticks, and its end."""
+    assert os.geteuid() == 0, "becoming another user needs root (CI runs the suite as root)"
+    uid, gid, _ = _operator()
+    cmd = ["prlimit", f"--rtprio={rtprio}:{rtprio}", "--nice=0:0", "--", sys.executable, "-c",
+           textwrap.dedent(AS_USER), str(uid), str(gid), keep or "-"]
+    with subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as child:
+        report = json.loads(child.stdout.readline() or "{}")
+        with open(f"/proc/{child.pid}/sched") as f:
+            sched = {k.strip(): v.strip() for k, _, v in (line.partition(":") for line in f) if v}
+        kernel = {"policy": POLICY[os.sched_getscheduler(child.pid) & ~os.SCHED_RESET_ON_FORK],
+                  "priority": os.sched_getparam(child.pid).sched_priority, "proc_sched_policy": int(sched["policy"]),
+                  "uid": os.stat(f"/proc/{child.pid}").st_uid}
+        end = json.loads(child.stdout.readline() or "{}")
+        err = child.stderr.read()
+    assert child.returncode == 0, err
+    return report, kernel, end
+
+
+@needs_fifo
+@pytest.mark.skipif(not _can_grant_rtprio(), reason="RLIMIT_RTPRIO cannot be raised here (no CAP_SYS_RESOURCE)")
+def test_an_unprivileged_operator_with_an_rtprio_grant_gets_sched_fifo_from_the_kernel() -> None:
+    report, kernel, end = _engine_as_operator(rtprio=50)
+    assert report["uid"] == kernel["uid"] == _operator()[0] != 0 and int(report["caps"], 16) == 0
+    assert kernel["policy"] == report["got"]["policy"] == "fifo" and kernel["proc_sched_policy"] == os.SCHED_FIFO
+    assert kernel["priority"] == report["got"]["priority"] == 50
+    assert report["line"].startswith("real-time: SCHED_FIFO priority 50")
+    assert end["ticks"] > 1000 and end["policy"] == "fifo"
+
+
+@needs_fifo
+def test_an_unprivileged_operator_holding_only_cap_sys_nice_gets_sched_fifo_from_the_kernel() -> None:
+    report, kernel, end = _engine_as_operator(rtprio=0, keep="cap_sys_nice")
+    assert report["uid"] == kernel["uid"] == _operator()[0] != 0 and int(report["caps"], 16) == 1 << 23
+    assert kernel["policy"] == report["got"]["policy"] == "fifo" and kernel["proc_sched_policy"] == os.SCHED_FIFO
+    assert kernel["priority"] == report["got"]["priority"] == 50
+    assert report["line"].startswith("real-time: SCHED_FIFO priority 50")
+    assert end["ticks"] > 1000 and end["policy"] == "fifo"
+
+
+def test_an_unprivileged_operator_without_a_grant_gets_the_fallback_and_the_hint() -> None:
+    report, kernel, end = _engine_as_operator(rtprio=0)
+    name = _operator()[2]
+    assert report["uid"] == kernel["uid"] != 0 and int(report["caps"], 16) == 0
+    assert kernel["policy"] == report["got"]["policy"] == "other" and kernel["proc_sched_policy"] == os.SCHED_OTHER
+    message = report["got"]["message"]
+    assert "SCHED_FIFO refused (no CAP_SYS_NICE, RLIMIT_RTPRIO 0)" in message
+    assert f"'{name} - rtprio 50'" in message and "/etc/security/limits.d/" in message and "setcap" in message
+    assert report["line"].startswith(f"no real-time (other, nice {report['got']['nice']}): grant rtprio once, "
+                                     "see docs/realtime.md")
+    assert end["ticks"] > 1000 and end["policy"] == "other"

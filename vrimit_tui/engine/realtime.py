@@ -40,6 +40,8 @@ _POLICY_NAMES = {
 _CAP_IPC_LOCK = 14
 _CAP_SYS_NICE = 23
 _MCL_CURRENT, _MCL_FUTURE = 1, 2
+LIMITS_FILE = "/etc/security/limits.d/90-vrimit.conf"
+"""Where docs/realtime.md puts the one-time rtprio/nice grant for the operator (read by pam_limits at login)."""
 _HARD_KILL_FACTOR = 4
 """The kernel kills a real-time process that ran this many watchdog periods without blocking."""
 
@@ -86,8 +88,9 @@ def grant_hint(config: RealtimeConfig) -> str:
         user = pwd.getpwuid(os.getuid()).pw_name
     except KeyError:  # a uid without a passwd entry (some containers)
         user = "<user>"
-    return (f"to grant it, add '{user} - rtprio {config.priority}' and '{user} - nice {config.nice}' to "
-            "/etc/security/limits.conf and log in again, or run as root or with CAP_SYS_NICE")
+    return (f"to grant it once, put '{user} - rtprio {config.priority}' and '{user} - nice {config.nice}' in "
+            f"{LIMITS_FILE} and log in again, or give a dedicated interpreter cap_sys_nice with setcap "
+            "(docs/realtime.md)")
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,6 +113,18 @@ class Scheduling:
 
     def to_json(self) -> dict[str, object]:
         return asdict(self)
+
+    @property
+    def realtime(self) -> bool:
+        return self.policy in ("fifo", "rr")
+
+    def panel_line(self) -> str:
+        """One short line for the app's loop panel: what the loop got and, short of real-time, how to get it."""
+        if self.realtime:
+            cpu = f", CPU {self.cpu}" if self.cpu is not None else ""
+            return f"real-time: SCHED_{self.policy.upper()} priority {self.priority}{cpu}"
+        return (f"no real-time ({self.policy}, nice {self.nice}): grant rtprio once, "
+                f"see docs/realtime.md ({LIMITS_FILE})")
 
 
 def current_scheduling(message: str = "") -> Scheduling:

@@ -24,6 +24,7 @@ from textual.binding import Binding, BindingType
 from textual.screen import ModalScreen, Screen
 from textual.widgets import Footer, Header, Static
 
+from vrimit_tui.engine.realtime import Scheduling
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.engine.writer import SaveOutcome
 from vrimit_tui.errors import VrimitError
@@ -121,7 +122,7 @@ class VrimitApp(App[None]):
         scheduling = getattr(engine, "scheduling", None)
         screen = TeleopScreen(
             self.session.task, _workspace(self.session), self.session.listen, self.session.transport,
-            scheduling=str(getattr(scheduling, "message", scheduling or "")),
+            scheduling=scheduling.panel_line() if isinstance(scheduling, Scheduling) else "",
         )
         self.push_screen(screen)
         self._set_subtitle()
