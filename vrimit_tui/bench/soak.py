@@ -30,7 +30,8 @@ import numpy as np
 
 from vrimit_tui.bench import _reliability as rel
 from vrimit_tui.cli.args import float_in
-from vrimit_tui.engine.writer import SWITCH_INTERVAL_S
+from vrimit_tui.engine.writer import SWITCH_INTERVAL_S, SaveOutcome
+from vrimit_tui.errors import VrimitError
 
 NAME = "soak"
 HELP = "the engine for minutes under a faulty stream while episodes are saved: memory, on-time, store checks (JSON)"
@@ -76,6 +77,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "asks for (SCHED_FIFO where permitted; default: normal scheduling, as `bench loop`'s "
                              "default mode)")
     parser.add_argument("--seed", type=int, default=12, help="seed of the faults (12)")
+    parser.add_argument("--saves", choices=("beside", "inline"), default="beside",
+                        help="beside: hand each episode to the engine's writer (as the engine process does); "
+                             "inline: save it on the loop's thread between two ticks, as before issue 24 (beside)")
 
 
 class _Faults:
@@ -240,7 +244,8 @@ class _Soak:
         engine.log = log = RunLog()
         engine.start_recording(operator="soak", source="synthetic")
         start = time.perf_counter()
-        phase: dict = {"saved_at": None, "ended": False, "k": 0, "figures": None, "at_save": None, "in_save": None}
+        phase: dict = {"saved_at": None, "ended": False, "k": 0, "figures": None, "at_save": None, "in_save": None,
+                       "inline": []}
         gap = {"prev_ns": 0, "max_ns": 0, "watch": False, "other_ns": 0}
 
         def counters() -> tuple[int, int, int]:
@@ -248,7 +253,8 @@ class _Soak:
             return (schedule.slots_total, schedule.slots_skipped, engine.late_ticks) if schedule else (0, 0, 0)
 
         def save_ended(now: float) -> None:
-            for outcome in engine.writer.outcomes():
+            inline, phase["inline"] = phase["inline"], []
+            for outcome in inline or engine.writer.outcomes():
                 pairs, ticks = phase["figures"]
                 if outcome.episode_id is not None:
                     self.saved.append({"id": outcome.episode_id, "pairs": pairs, "ticks": ticks})
@@ -279,12 +285,15 @@ class _Soak:
                 phase["saved_at"] = now
                 gap["watch"] = True
                 try:
-                    engine.save_beside(self.store_path, label="soak")
+                    if args.saves == "inline":
+                        phase["inline"] = [self._save_inline()]
+                    else:
+                        engine.save_beside(self.store_path, label="soak")
                 except Exception as exc:  # the hand-over itself failed: reported, the soak goes on
                     self.save_errors.append(f"{type(exc).__name__}: {exc}")
                     engine.discard_recording()
                     phase["ended"], gap["watch"] = True, False
-            elif gap["watch"] and engine.writer.ready:
+            elif gap["watch"] and (phase["inline"] or engine.writer.ready):
                 save_ended(now)
             if engine.writer.held:  # a failed save's episode: reported above, not kept
                 engine.take_back_failed()
@@ -302,6 +311,17 @@ class _Soak:
         self.other_gap_ms.append(gap["other_ns"] / 1e6)
         save_slots, save_on = phase["in_save"] or (0, 0)
         self.windows.append((t_window, "engine", log.n, log.on_time, log.skipped, save_slots, save_on))
+
+    def _save_inline(self) -> SaveOutcome:
+        """The save as the loop did it before issue 24: on its own thread, between two ticks."""
+        from vrimit_tui.store.store import DemoStore
+
+        try:
+            with DemoStore.open(self.store_path, writable=True, create=True) as store:
+                return SaveOutcome(0, self.engine.save_recording(store, label="soak"))
+        except VrimitError as exc:
+            self.engine.discard_recording()
+            return SaveOutcome(0, None, exc)
 
     def bare(self) -> None:
         """One bare-loop window, counted in the minute of the engine window it follows (its cycle)."""
@@ -430,7 +450,7 @@ def run(args: argparse.Namespace) -> dict:
     drops = {r: n for r, n in stats.dropped.items() if n}
     return {
         "seconds": round(elapsed_s, 1), "rate_hz": args.rate, "episode_s": args.episode_s, "bare_s": args.bare_s,
-        "stream_format": args.stream_format, "scheduling": scheduling,
+        "stream_format": args.stream_format, "saves": args.saves, "scheduling": scheduling,
         "faults": {"injected": dict(sorted(faults.items())), "total": sum(faults.values()),
                    "datagrams": sent["datagrams"] if sent else None,
                    "source_ports": sent["source_ports"] if sent else None},
