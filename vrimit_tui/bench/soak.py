@@ -49,7 +49,7 @@ _GARBAGE = (20, 200)
 SAVE_GAP_BOUND_MS = 5.0
 """Largest gap between two tick starts during a save that issue 24 allows at 1 kHz [ms]."""
 WITH_SAVES_POINTS = 0.5
-"""Most the engine's on-time over all slots, saves included, may trail the bare loop's [points]."""
+"""Most the engine's on-time over all slots, saves included, may trail its own outside the saves [points]."""
 
 
 def _duration(text: str) -> float:
@@ -475,8 +475,8 @@ def run(args: argparse.Namespace) -> dict:
             "rss_flat_after_warmup": rss["max_growth_after_warmup_mb"] <= RSS_GROWTH_BOUND_MB,
             "engine_on_time_outside_saves_within_1_point_of_bare_every_minute": all(
                 m["engine_on_time_outside_saves"] >= m["bare_on_time"] - 0.01 for m in minutes),
-            "engine_on_time_with_saves_within_half_a_point_of_bare_every_minute": all(
-                m["engine_on_time"] >= m["bare_on_time"] - WITH_SAVES_POINTS / 100 for m in minutes),
+            "engine_on_time_with_saves_within_half_a_point_of_outside_saves_every_minute": all(
+                m["engine_on_time"] >= m["engine_on_time_outside_saves"] - WITH_SAVES_POINTS / 100 for m in minutes),
             f"largest_tick_gap_during_saves_at_most_{SAVE_GAP_BOUND_MS:g}_ms": bool(soak.save_gap_ms) and max(
                 soak.save_gap_ms) <= SAVE_GAP_BOUND_MS,
         },

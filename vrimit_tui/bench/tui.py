@@ -71,6 +71,7 @@ def _engine_alone(seconds: float, rate_hz: float) -> dict[str, Any]:
 
     from vrimit_tui.engine.engine import EngineConfig
     from vrimit_tui.engine.process import EngineProcess
+    from vrimit_tui.engine.protocol import ResetEpisode
     from vrimit_tui.engine.source import SyntheticSource
     from vrimit_tui.engine.telemetry import window_on_time
     from vrimit_tui.hand.receiver import ReceiverConfig
@@ -79,7 +80,7 @@ def _engine_alone(seconds: float, rate_hz: float) -> dict[str, Any]:
     config = replace(EngineConfig(), rate_hz=rate_hz, receiver=ReceiverConfig(port=0))
     print(f"vrimit bench tui: engine alone for {seconds:g} s", file=sys.stderr, flush=True)
     with EngineProcess(config, task="reach") as engine:
-        engine.command("reset_episode", seed=0)
+        engine.request(ResetEpisode(seed=0))
         with SyntheticSource(engine.address, SyntheticConfig().sender_args("right")):
             time.sleep(WARMUP_S)
             first = engine.snapshot().counters()

@@ -98,6 +98,8 @@ class TeleopSession:
         """Episodes this session saved (the store reported them durable), oldest first."""
         self.saves_pending: set[int] = set()
         """Tickets of the saves handed to the engine whose outcome has not been collected yet."""
+        self._unreported: list[SaveOutcome] = []
+        """Outcomes a task switch waited for, kept for the next ``collect_saves``."""
 
     # -- lifecycle -----------------------------------------------------------------------------
     @property
@@ -266,12 +268,13 @@ class TeleopSession:
     def collect_saves(self) -> list[SaveOutcome]:
         """The saves that ended since the last call (each once); the saved ones join ``saved_ids``.
         A failed one is back in the engine's memory as soon as nothing else is: save it again or discard it."""
-        outcomes = self.engine.save_outcomes()
-        for outcome in outcomes:
+        fresh = self.engine.save_outcomes()
+        for outcome in fresh:
             self.saves_pending.discard(outcome.ticket)
             if outcome.episode_id is not None:
                 self.saved_ids.append(outcome.episode_id)
-        return outcomes
+        kept, self._unreported = self._unreported, []
+        return kept + fresh
 
     def wait_saves(self, timeout_s: float = 30.0) -> list[SaveOutcome]:
         """``collect_saves`` until no save of this session is in flight; RobotError after ``timeout_s``."""
@@ -324,6 +327,8 @@ class TeleopSession:
         if self._engine is not None and self.snapshot().has_episode:
             raise ConfigError("an unsaved episode is in memory: save it (s) or discard it (x) before switching task")
         self.check_store(task)
+        if self.saves_pending:  # the old engine's saves end (and are reported) before it stops
+            self._unreported = self.wait_saves()
         host, port = self.listen
         had_source = self._source is not None
         if self._source is not None:
