@@ -11,7 +11,8 @@ by ``outcomes()``. An episode leaves memory only when the store said it is durab
 held (``take_failed``) for the loop to put back in the recorder, to be saved again or discarded.
 
 ``start`` (called before the loop asks for real-time scheduling) starts the thread, which keeps
-normal scheduling and starts the process; a writer never started starts at its first ``submit``.
+normal scheduling and starts the process, which lowers itself to nice 10 under SCHED_BATCH
+(``WRITER_NICE``) once it has imported the store; a writer never started starts at its first ``submit``.
 """
 
 from __future__ import annotations
@@ -39,6 +40,10 @@ if TYPE_CHECKING:
 SWITCH_INTERVAL_S = 0.0005
 """``sys.setswitchinterval`` in the engine process: the longest the loop waits for the GIL while the
 shipping thread runs Python between its pipe writes (the default 5 ms is five ticks at 1 kHz) [s]."""
+
+WRITER_NICE = 10
+"""The writer process runs at this nice value under SCHED_BATCH, so under normal scheduling too the loop
+wins the CPU from it (a save then takes longer; the loop does not)."""
 
 
 @dataclass(frozen=True, slots=True)

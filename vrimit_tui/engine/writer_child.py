@@ -15,7 +15,8 @@ import sys
 from multiprocessing.connection import Connection
 
 from vrimit_tui.engine.protocol import encode_error
-from vrimit_tui.engine.writer import unpack
+from vrimit_tui.engine.realtime import lower_priority
+from vrimit_tui.engine.writer import WRITER_NICE, unpack
 from vrimit_tui.errors import StoreError, VrimitError
 
 
@@ -27,6 +28,9 @@ def main() -> None:
     answers = Connection(os.dup(1), readable=False)
     os.dup2(2, 1)  # anything printed goes where the engine's stderr goes, never into the answers
     from vrimit_tui.store.store import DemoStore
+
+    # Imported at normal priority (the engine is still starting); from now on it yields to the loop.
+    lower_priority(nice=WRITER_NICE)
 
     while True:
         try:
