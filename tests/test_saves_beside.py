@@ -32,6 +32,7 @@ from vrimit_tui.errors import ConfigError, PortInUseError, StoreError
 from vrimit_tui.hand.receiver import ReceiverConfig
 from vrimit_tui.hand.synthetic import DEFAULT_CENTER_M, CirclePath
 from vrimit_tui.session.session import TeleopSession
+from vrimit_tui.store.commit import read_holder
 from vrimit_tui.store.errors import EpisodeDamagedError, StoreLockedError
 from vrimit_tui.store.recorder import EpisodeRecorder, RecorderConfig
 from vrimit_tui.store.store import DemoStore
@@ -195,6 +196,8 @@ def test_a_save_onto_a_full_disk_fails_keeps_the_episode_and_saves_once_there_is
 
 def test_sigkill_during_a_save_leaves_the_store_whole_and_the_handed_over_episode_in_it(tmp_path: Path) -> None:
     store = tmp_path / "demos.zarr"
+    with DemoStore.open(store, writable=True, create=True):
+        pass  # the store exists, last held by this test
     proc = EngineProcess(CONFIG)
     proc.start()
     try:
@@ -202,21 +205,26 @@ def test_sigkill_during_a_save_leaves_the_store_whole_and_the_handed_over_episod
             wait_for(lambda: proc.snapshot().engaged, 30, "the engine to engage")
             record(proc, store, pairs=20)
             pairs = proc.request(p.RecordStop())
-            writers = _children(proc.pid)
+            (writer,) = _children(proc.pid)
             proc.request(p.Save(store=str(store), label="killed"))
-            time.sleep(0.05)  # into the save: the writer process is reading or writing the episode
+            # Kill the engine once its writer process holds the store's lock (it is saving), or at the
+            # latest when the save has ended: either way the episode was handed over before the kill.
+            wait_for(lambda: _holder_pid(store) == writer or proc.snapshot().saves_in_flight == 0, 60,
+                     "the writer process to take the store's lock")
             os.kill(proc.pid, signal.SIGKILL)
             wait_for(lambda: not proc.alive, 10, "the engine to die")
-            # The writer process had the whole episode (its shipment is a few hundred kB): it finishes.
-            wait_for(lambda: not any(_alive(pid) for pid in writers), 60, "the writer process to end")
+            wait_for(lambda: not _alive(writer), 60, "the writer process to finish the save and exit")
     finally:
         proc.stop(timeout_s=1.0)
     with DemoStore.open(store, writable=True) as s:  # no unfinished save blocks the next writer
         assert not s.verify().damaged
         infos = s.episodes()
-    assert len(infos) <= 1
-    if infos:
-        assert (infos[0].label, infos[0].n_pairs) == ("killed", pairs)
+    assert [(i.label, i.n_pairs) for i in infos] == [("killed", pairs)]  # nothing handed over is lost
+
+
+def _holder_pid(store: Path) -> int | None:
+    holder = read_holder(store)
+    return holder.pid if holder is not None else None
 
 
 def _children(pid: int | None) -> list[int]:

@@ -538,9 +538,10 @@ class Engine:
             out["loop"] = self.log.summary(round(1e9 / self.config.rate_hz))
         return out
 
-    def close(self) -> None:
-        """Finish the saves in flight, then release the socket and the simulator."""
-        self.writer.close()
+    def close(self, writer_wait_s: float = 30.0) -> None:
+        """Finish the saves in flight (waiting up to ``writer_wait_s``; the writer process finishes a
+        later one on its own), then release the socket and the simulator."""
+        self.writer.close(writer_wait_s)
         self.receiver.close()
         self.sim.close()
 

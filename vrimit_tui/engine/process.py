@@ -42,8 +42,9 @@ INTERRUPTED_LABEL = "interrupted"
 """Label of an episode the engine saved by itself because its client vanished or it was told to stop."""
 RESCUE_WAIT_S = 5.0
 """How long the rescue save waits for a store another tool holds locked [s]."""
-DRAIN_S = 20.0
-"""How long a stopping engine waits for the saves in flight before its own rescue saves [s]."""
+DRAIN_S = 5.0
+"""How long a stopping engine waits for the saves in flight before it saves the queued ones itself [s]
+(the one the writer process is saving, it finishes on its own)."""
 
 
 class EngineProcess:
@@ -219,7 +220,7 @@ def _child_main(config: EngineConfig, task_name: str | None, shm_name: str, conn
         engine.run(between_ticks=commands.poll)
     finally:
         commands.rescue()
-        engine.close()
+        engine.close(writer_wait_s=1.0)
 
 
 class _Commands:
@@ -304,12 +305,13 @@ class _Commands:
         so a dead client never loses a demo; waits a little for a store another tool holds. What
         happens goes to stderr (the engine's log)."""
         writer = self.engine.writer
+        pending: list[tuple[Any, str]] = []
         if not writer.drain(DRAIN_S):
-            _warn(f"saves still in flight after {DRAIN_S:.0f} s; the writer finishes them before exit")
+            pending.extend((taken, str(store)) for taken, store in writer.unshipped())
+            _warn(f"a save still in flight after {DRAIN_S:.0f} s: the writer process finishes it on its own")
         for outcome in writer.outcomes():
             if outcome.error is not None:
                 _warn(f"save {outcome.ticket} failed: {outcome.error.message}")
-        pending: list[tuple[Any, str]] = []
         recorder = self.engine.recorder
         if recorder.has_episode and self.store is not None:
             try:

@@ -140,13 +140,22 @@ class EpisodeWriter:
             job, _ = self._failed.popleft()
             yield job.episode, job.store
 
+    def unshipped(self) -> list[tuple[HandedOver, Path]]:
+        """Take the queued episodes the writer process has not been sent yet (an exiting engine that
+        cannot wait longer saves them itself; the one being saved is finished by the writer process)."""
+        with self._wake:
+            jobs, self._queue = list(self._queue), deque()
+            self._busy -= len(jobs)
+        return [(job.episode, job.store) for job in jobs]
+
     def drain(self, timeout_s: float) -> bool:
         """Wait until every submitted save ended; False if ``timeout_s`` passed first."""
         with self._wake:
             return self._wake.wait_for(lambda: self._busy == 0, timeout_s)
 
     def close(self, timeout_s: float = 30.0) -> None:
-        """Finish the queued saves (up to ``timeout_s``), then end the thread and the writer process."""
+        """Finish the queued saves (up to ``timeout_s``), then end the thread and the writer process. One
+        not finished by then is finished by the writer process on its own (it holds the whole episode)."""
         with self._wake:
             self._closing = True
             self._wake.notify_all()
