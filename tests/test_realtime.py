@@ -296,6 +296,14 @@ def _operator() -> tuple[int, int, str]:
     return entry.pw_uid, entry.pw_gid, entry.pw_name
 
 
+_CAP_SYS_RESOURCE = 24
+
+
+def _has_cap(bit: int) -> bool:
+    with open("/proc/self/status") as f:
+        return bool(int(next(line.split()[1] for line in f if line.startswith("CapEff:")), 16) >> bit & 1)
+
+
 def _can_grant_rtprio() -> bool:
     """Whether ``prlimit`` can raise RLIMIT_RTPRIO to 50 here (CAP_SYS_RESOURCE, or a hard limit already there)."""
     return subprocess.run(["prlimit", "--rtprio=50:50", "--", "true"], capture_output=True).returncode == 0
@@ -323,8 +331,14 @@ def _engine_as_operator(rtprio: int, keep: str = "") -> tuple[dict, dict, dict]:
 
 
 @needs_fifo
-@pytest.mark.skipif(not _can_grant_rtprio(), reason="RLIMIT_RTPRIO cannot be raised here (no CAP_SYS_RESOURCE)")
 def test_an_unprivileged_operator_with_an_rtprio_grant_gets_sched_fifo_from_the_kernel() -> None:
+    if not _can_grant_rtprio():
+        # This machine's root lacks CAP_SYS_RESOURCE (and the hard limit is 0): nobody can raise
+        # RLIMIT_RTPRIO here, so the limits.d grant cannot be made; prove that much, never pass by skipping.
+        refused = subprocess.run(["prlimit", "--rtprio=50:50", "--", "true"], capture_output=True, text=True)
+        assert "Operation not permitted" in refused.stderr and not _has_cap(_CAP_SYS_RESOURCE)
+        pytest.xfail("RLIMIT_RTPRIO cannot be raised on this machine (no CAP_SYS_RESOURCE); the CAP_SYS_NICE "
+                     "test below grants real-time another way")
     report, kernel, end = _engine_as_operator(rtprio=50)
     assert report["uid"] == kernel["uid"] == _operator()[0] != 0 and int(report["caps"], 16) == 0
     assert kernel["policy"] == report["got"]["policy"] == "fifo" and kernel["proc_sched_policy"] == os.SCHED_FIFO

@@ -21,7 +21,6 @@ import numpy as np
 import pytest
 from test_engine import sender_for
 from ui_helpers import app_config, wait_engaged, wait_until
-from waiting import wait_for
 
 from vrimit_tui.engine import protocol as p
 from vrimit_tui.engine.engine import EngineConfig
@@ -39,6 +38,7 @@ from vrimit_tui.store.store import DemoStore
 from vrimit_tui.ui import make_app
 from vrimit_tui.ui.modals import ChoiceDialog, SaveDialog
 from vrimit_tui.ui.widgets.recording import RecordingPanel
+from vrimit_tui.waiting import wait_for
 
 TESTS = Path(__file__).resolve().parent
 CONFIG = replace(EngineConfig(), rate_hz=500.0, receiver=ReceiverConfig(port=0), realtime=RealtimeConfig(enabled=False))
