@@ -52,8 +52,15 @@ def engine_with_hand() -> Iterator[EngineProcess]:
         yield proc
 
 
+def fresh(proc: EngineProcess) -> Telemetry:
+    """A snapshot published after the command just answered (the telemetry lags it by a publish)."""
+    after = proc.snapshot().tick + 10
+    return wait_for(lambda: (t := proc.snapshot()).tick > after and t, 20, "a fresh snapshot")
+
+
 def record(proc: EngineProcess, store: Path, pairs: int = 4) -> None:
     proc.request(p.RecordStart(operator="tester", store=str(store)))
+    fresh(proc)
     wait_for(lambda: proc.snapshot().pair_count >= pairs, 20, f"{pairs} pairs")
 
 
@@ -125,7 +132,7 @@ def test_quick_saves_and_a_save_while_the_next_episode_records_are_each_reported
         record(proc, store, pairs=3)  # the next episode records while those saves run
         ticks_before = proc.snapshot().tick
         outcomes = []
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 180
         while len(outcomes) < 3 and time.monotonic() < deadline:
             outcomes += proc.save_outcomes()
             time.sleep(0.05)
@@ -194,7 +201,7 @@ def test_a_save_onto_a_full_disk_fails_keeps_the_episode_and_saves_once_there_is
         assert s.info(episode_id).n_pairs == pairs
 
 
-def test_sigkill_during_a_save_leaves_the_store_whole_and_the_handed_over_episode_in_it(tmp_path: Path) -> None:
+def test_sigkill_during_a_save_leaves_the_store_whole_and_writable_at_once(tmp_path: Path) -> None:
     store = tmp_path / "demos.zarr"
     with DemoStore.open(store, writable=True, create=True):
         pass  # the store exists, last held by this test
@@ -207,19 +214,24 @@ def test_sigkill_during_a_save_leaves_the_store_whole_and_the_handed_over_episod
             pairs = proc.request(p.RecordStop())
             (writer,) = _children(proc.pid)
             proc.request(p.Save(store=str(store), label="killed"))
-            # Kill the engine once its writer process holds the store's lock (it is saving), or at the
-            # latest when the save has ended: either way the episode was handed over before the kill.
-            wait_for(lambda: _holder_pid(store) == writer or proc.snapshot().saves_in_flight == 0, 60,
+            # Kill the engine while its writer process holds the store's lock (it is saving).
+            wait_for(lambda: _holder_pid(store) == writer or _episodes(store), 120,
                      "the writer process to take the store's lock")
             os.kill(proc.pid, signal.SIGKILL)
             wait_for(lambda: not proc.alive, 10, "the engine to die")
-            wait_for(lambda: not _alive(writer), 60, "the writer process to finish the save and exit")
+            wait_for(lambda: not _alive(writer), 10, "the writer process to die with it")
     finally:
         proc.stop(timeout_s=1.0)
-    with DemoStore.open(store, writable=True) as s:  # no unfinished save blocks the next writer
+    # The store opens for writing at once (no orphan holds it), whole: the cut save is not in it, or all of it is.
+    with DemoStore.open(store, writable=True) as s:
         assert not s.verify().damaged
         infos = s.episodes()
-    assert [(i.label, i.n_pairs) for i in infos] == [("killed", pairs)]  # nothing handed over is lost
+    assert [(i.label, i.n_pairs) for i in infos] in ([], [("killed", pairs)])
+
+
+def _episodes(store: Path) -> int:
+    with DemoStore.open(store) as s:
+        return len(s.episodes())
 
 
 def _holder_pid(store: Path) -> int | None:

@@ -42,9 +42,9 @@ INTERRUPTED_LABEL = "interrupted"
 """Label of an episode the engine saved by itself because its client vanished or it was told to stop."""
 RESCUE_WAIT_S = 5.0
 """How long the rescue save waits for a store another tool holds locked [s]."""
-DRAIN_S = 5.0
+DRAIN_S = 10.0
 """How long a stopping engine waits for the saves in flight before it saves the queued ones itself [s]
-(the one the writer process is saving, it finishes on its own)."""
+(one the writer process is still in is cut when the engine exits: the store survives that)."""
 
 
 class EngineProcess:
@@ -308,7 +308,7 @@ class _Commands:
         pending: list[tuple[Any, str]] = []
         if not writer.drain(DRAIN_S):
             pending.extend((taken, str(store)) for taken, store in writer.unshipped())
-            _warn(f"a save still in flight after {DRAIN_S:.0f} s: the writer process finishes it on its own")
+            _warn(f"a save still in flight after {DRAIN_S:.0f} s is cut short; the queued ones are saved here")
         for outcome in writer.outcomes():
             if outcome.error is not None:
                 _warn(f"save {outcome.ticket} failed: {outcome.error.message}")

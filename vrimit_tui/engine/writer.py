@@ -210,7 +210,8 @@ class WriterChild:
         env = dict(os.environ)
         root = str(Path(__file__).resolve().parents[2])
         env["PYTHONPATH"] = os.pathsep.join(p for p in (root, env.get("PYTHONPATH", "")) if p)
-        self._proc = subprocess.Popen([sys.executable, "-m", "vrimit_tui.engine.writer_child"], stdin=subprocess.PIPE,
+        self._proc = subprocess.Popen([sys.executable, "-m", "vrimit_tui.engine.writer_child", str(os.getpid())],
+                                      stdin=subprocess.PIPE,
                                       stdout=subprocess.PIPE, env=env, close_fds=True)
         assert self._proc.stdin is not None and self._proc.stdout is not None
         self._to = Connection(os.dup(self._proc.stdin.fileno()), readable=False)
