@@ -42,9 +42,9 @@ INTERRUPTED_LABEL = "interrupted"
 """Label of an episode the engine saved by itself because its client vanished or it was told to stop."""
 RESCUE_WAIT_S = 5.0
 """How long the rescue save waits for a store another tool holds locked [s]."""
-DRAIN_S = 10.0
-"""How long a stopping engine waits for the saves in flight before it saves the queued ones itself [s]
-(one the writer process is still in is cut when the engine exits: the store survives that)."""
+DRAIN_S = 3.0
+"""How long a stopping engine waits for the saves in flight [s]; then it stops its writer process (the
+save it is in is cut, which the store survives) and saves that episode and the queued ones itself."""
 
 
 class EngineProcess:
@@ -165,7 +165,7 @@ class EngineProcess:
         """The engine process's id (its loop runs on the main thread, whose thread id this is too)."""
         return self._proc.pid if self._proc is not None else None
 
-    def stop(self, timeout_s: float = DRAIN_S + 2 * RESCUE_WAIT_S) -> None:
+    def stop(self, timeout_s: float = DRAIN_S + 3 * RESCUE_WAIT_S) -> None:
         """Ask the engine to stop (it finishes its saves first), wait for it, and free the shared memory."""
         if self._conn is not None:
             with contextlib.suppress(BrokenPipeError, OSError):
@@ -308,7 +308,8 @@ class _Commands:
         pending: list[tuple[Any, str]] = []
         if not writer.drain(DRAIN_S):
             pending.extend((taken, str(store)) for taken, store in writer.unshipped())
-            _warn(f"a save still in flight after {DRAIN_S:.0f} s is cut short; the queued ones are saved here")
+            writer.abort()
+            _warn(f"the writer was still saving after {DRAIN_S:.0f} s: the engine saves its episodes itself")
         for outcome in writer.outcomes():
             if outcome.error is not None:
                 _warn(f"save {outcome.ticket} failed: {outcome.error.message}")

@@ -148,6 +148,14 @@ class EpisodeWriter:
             self._busy -= len(jobs)
         return [(job.episode, job.store) for job in jobs]
 
+    def abort(self, timeout_s: float = 5.0) -> None:
+        """Kill the writer process in the middle of its save (the store survives a cut save) and wait
+        until its thread has held that episode as failed, so the caller can save it another way."""
+        child = self._child
+        if child is not None:
+            child.kill()
+        self.drain(timeout_s)
+
     def drain(self, timeout_s: float) -> bool:
         """Wait until every submitted save ended; False if ``timeout_s`` passed first."""
         with self._wake:
@@ -244,6 +252,11 @@ class WriterChild:
 
             raise decode_error(*payload)
         return str(payload)
+
+    def kill(self) -> None:
+        """Kill the writer process now (a save it is in is cut)."""
+        with contextlib.suppress(OSError):
+            self._proc.kill()
 
     def close(self) -> None:
         """End the writer process (it finishes the save it is in) and wait for it."""
