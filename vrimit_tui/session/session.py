@@ -264,7 +264,15 @@ class TeleopSession:
         ticket = int(self.engine.request(p.Save(store=str(self.store_path), success=success, label=label)))
         self.saves_pending.add(ticket)
         self._set_scene(self._advance_seed())
+        self._published(lambda t: not t.has_episode)
         return ticket
+
+    def _published(self, done: Any, timeout_s: float = 1.0) -> None:
+        """Wait (briefly) until the telemetry shows what the command just answered did, so the next
+        command decided on a snapshot (``toggle_recording``) never reads the state before it."""
+        deadline = time.monotonic() + timeout_s
+        while not done(self.snapshot()) and time.monotonic() < deadline:
+            time.sleep(0.005)
 
     def collect_saves(self) -> list[SaveOutcome]:
         """The saves that ended since the last call (each once); the saved ones join ``saved_ids``.
@@ -304,6 +312,7 @@ class TeleopSession:
             raise ConfigError("nothing recorded to discard")
         self.engine.request(p.Discard())
         self._set_scene(self.seed if self.seed is not None else self._advance_seed())
+        self._published(lambda t: not t.has_episode)
 
     def new_episode(self) -> int:
         """Skip to the next scene (refused while an episode is in memory); returns its seed."""
