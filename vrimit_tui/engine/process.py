@@ -28,18 +28,18 @@ from pathlib import Path
 from typing import Any
 
 from vrimit_tui.engine import protocol as p
+from vrimit_tui.engine import segments
 from vrimit_tui.engine.engine import Engine, EngineConfig
 from vrimit_tui.engine.realtime import Scheduling
 from vrimit_tui.engine.telemetry import Telemetry, TelemetryBuffer
 from vrimit_tui.engine.writer import SWITCH_INTERVAL_S, SaveOutcome
 from vrimit_tui.errors import ConfigError, RobotError, VrimitError
 from vrimit_tui.hand.protocol import DROP_REASONS
+from vrimit_tui.store.episode import INTERRUPTED_LABEL
 from vrimit_tui.tasks.registry import make_task
 
 POLL_EVERY_TICKS = 10
 """Commands are picked up every N ticks (10 ms at 1 kHz): a pipe poll is a syscall."""
-INTERRUPTED_LABEL = "interrupted"
-"""Label of an episode the engine saved by itself because its client vanished or it was told to stop."""
 RESCUE_WAIT_S = 5.0
 """How long the rescue save waits for a store another tool holds locked [s]."""
 DRAIN_S = 3.0
@@ -80,7 +80,8 @@ class EngineProcess:
 
     def _start(self, timeout_s: float) -> None:
         ctx = mp.get_context("spawn")
-        self._shm = SharedMemory(create=True, size=TelemetryBuffer.nbytes(DROP_REASONS))
+        segments.remove_orphans()  # left by an app or engine host killed before it could unlink its own
+        self._shm = segments.create_segment(TelemetryBuffer.nbytes(DROP_REASONS))
         self._telemetry = TelemetryBuffer(DROP_REASONS, self._shm.buf)
         parent, child = ctx.Pipe()
         self._conn = parent
