@@ -29,6 +29,7 @@ MARKS_BY_FILE: dict[str, tuple[str, ...]] = {
     "test_ray_cluster.py": ("slow",),
     "test_realtime.py": ("engine", "subprocess"),
     "test_safety_limits.py": ("engine",),
+    "test_saves_beside.py": ("engine", "app", "subprocess"),
     "test_store_durability.py": ("subprocess",),
     "test_store_kill.py": ("subprocess",),
     "test_store_reliability.py": ("subprocess",),

@@ -38,6 +38,7 @@ _SCALARS: tuple[tuple[str, int], ...] = (
     ("episode_seed", 1), ("has_episode", 1), ("recording_s", 1), ("success_now", 1),
     ("pinch_m", 1), ("fingers_tracked", 1), ("last_sample_ns", 1), ("wire", 1), ("sender", TEXT_BYTES // 8),
     ("arm_points_m", 3 * len(ARM_POINTS)), ("goal_pos_m", 3), ("object_pos_m", 3),
+    ("saves_in_flight", 1), ("saves_held", 1), ("save_outcomes", 1),
     ("object_quat_xyzw", 4), ("object_held", 1), ("object_lifted", 1),
     ("head_pos_m", 3), ("head_quat_xyzw", 4), ("head_sample_ns", 1),
 )
@@ -115,6 +116,12 @@ class Telemetry:
     """The task's goal (reach target, place position) [m]; NaN without a task."""
     object_pos_m: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, np.nan))
     """The task's object (the cube) [m]; NaN when the task has none."""
+    saves_in_flight: int = 0
+    """Episodes handed to the engine's writer whose save has not ended yet ("saving…")."""
+    saves_held: int = 0
+    """Episodes whose save failed, held by the writer until the recorder is free to take them back."""
+    save_outcomes: int = 0
+    """Ended saves the engine has not reported yet (a client fetches them with ``SaveOutcomes``)."""
     object_quat_xyzw: np.ndarray = dataclasses.field(default_factory=lambda: np.full(4, np.nan))
     """The task's object's orientation (xyzw); NaN when the task has none."""
     object_held: bool | None = None
@@ -346,6 +353,8 @@ class TelemetryBuffer:
             sender=_floats_to_text(a[self._slot["sender"]]),
             arm_points_m=vec("arm_points_m").reshape(len(ARM_POINTS), 3),
             goal_pos_m=vec("goal_pos_m"), object_pos_m=vec("object_pos_m"),
+            saves_in_flight=int(one("saves_in_flight")), saves_held=int(one("saves_held")),
+            save_outcomes=int(one("save_outcomes")),
             object_quat_xyzw=vec("object_quat_xyzw"), object_held=_flag(one("object_held")),
             object_lifted=_flag(one("object_lifted")),
             head_pos_m=vec("head_pos_m"), head_quat_xyzw=vec("head_quat_xyzw"),

@@ -8,13 +8,16 @@ takes the task's demos before anything is recorded. It never ticks or steps anyt
 
 from __future__ import annotations
 
+import contextlib
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Protocol
 
+from vrimit_tui.engine import protocol as p
 from vrimit_tui.engine.telemetry import Telemetry
-from vrimit_tui.errors import ConfigError, RobotError, StoreError
+from vrimit_tui.engine.writer import SaveOutcome
+from vrimit_tui.errors import ConfigError, PortInUseError, RobotError, StoreError
 from vrimit_tui.hand.protocol import TCP_DEFAULT_FORMAT, codec_named
 from vrimit_tui.learning.data import DemoCounts
 from vrimit_tui.session.config import TASK_OPERATOR, SessionConfig, SyntheticConfig
@@ -30,7 +33,9 @@ class EngineLike(Protocol):
 
     def snapshot(self) -> Telemetry: ...
 
-    def command(self, name: str, timeout_s: float = 5.0, **kwargs: Any) -> Any: ...
+    def request(self, cmd: p.Command, timeout_s: float = 5.0) -> Any: ...
+
+    def save_outcomes(self) -> list[SaveOutcome]: ...
 
     @property
     def alive(self) -> bool: ...
@@ -66,8 +71,11 @@ class ReplayEngine:
     def snapshot(self) -> Telemetry:
         return self._telemetry
 
-    def command(self, name: str, timeout_s: float = 5.0, **kwargs: Any) -> Any:
-        raise RobotError(f"this is a recorded snapshot: {name!r} cannot drive it")
+    def request(self, cmd: p.Command, timeout_s: float = 5.0) -> Any:
+        raise RobotError(f"this is a recorded snapshot: {type(cmd).__name__} cannot drive it")
+
+    def save_outcomes(self) -> list[SaveOutcome]:
+        return []
 
     @property
     def alive(self) -> bool:
@@ -94,7 +102,11 @@ class TeleopSession:
         self.seed: int | None = None
         """Scene seed of the current episode."""
         self.saved_ids: list[str] = []
-        """Episodes this session saved, oldest first."""
+        """Episodes this session saved (the store reported them durable), oldest first."""
+        self.saves_pending: set[int] = set()
+        """Tickets of the saves handed to the engine whose outcome has not been collected yet."""
+        self._unreported: list[SaveOutcome] = []
+        """Outcomes a task switch waited for, kept for the next ``collect_saves``."""
         self._claims: SeedClaims | None = None
 
     # -- lifecycle -----------------------------------------------------------------------------
@@ -253,12 +265,18 @@ class TeleopSession:
         """The synthetic sender's error text if it failed (None while it runs or when there is none)."""
         return self._source.check() if self._source is not None else None
 
-    def stop(self) -> None:
-        """Stop the hand source and the engine. An episode still in memory is saved by the engine
-        itself (labelled ``interrupted``): discard it first if it should go."""
+    def stop(self, saves_timeout_s: float = 30.0) -> list[SaveOutcome]:
+        """Stop the hand source and the engine, after the saves in flight ended (up to ``saves_timeout_s``);
+        returns their outcomes (``saved_ids`` has the saved ones). An episode still in memory is saved
+        by the engine itself (labelled ``interrupted``): discard it first if it should go."""
         if self._source is not None:
             self._source.stop()
             self._source = None
+        outcomes: list[SaveOutcome] = []
+        if self._engine is not None and self.saves_pending:
+            # An engine that died (RobotError) saved what it could; the rest is in its log.
+            with contextlib.suppress(RobotError):
+                outcomes = self.wait_saves(saves_timeout_s)
         if self._video is not None:
             self._video.stop()
             self._video = None
@@ -266,6 +284,7 @@ class TeleopSession:
             self._engine.stop()
             self._engine = None
         self._release_claims()
+        return outcomes
 
     # -- reading -------------------------------------------------------------------------------
     def snapshot(self) -> Telemetry:
@@ -291,46 +310,86 @@ class TeleopSession:
     def toggle_clutch(self) -> bool:
         """Engage when released, release when engaged; returns True when it asked to engage."""
         engage = not self.snapshot().engaged
-        self.engine.command("engage" if engage else "release")
+        self.engine.request(p.Engage() if engage else p.Release())
         return engage
 
     def engage(self) -> None:
-        self.engine.command("engage")
+        self.engine.request(p.Engage())
 
     def release(self) -> None:
-        self.engine.command("release")
+        self.engine.request(p.Release())
 
     def toggle_recording(self) -> bool:
         """Start recording (refused while an unsaved episode is in memory) or stop it; True if it started."""
         t = self.snapshot()
         if t.recording:
-            self.engine.command("record_stop")
+            self.engine.request(p.RecordStop())
             return False
         if t.has_episode:
             raise ConfigError("an unsaved episode is in memory: save it (s) or discard it (x) first")
         source = self.config.source or ("synthetic" if self.config.synthetic is not None else "operator")
-        self.engine.command("record_start", operator=self.config.operator, source=source, store=str(self.store_path))
+        self.engine.request(p.RecordStart(operator=self.config.operator, source=source, store=str(self.store_path)))
         return True
 
-    def save(self, label: str = "", success: bool | None = None) -> str:
-        """Save the episode in memory (stopping it if recording) with ``label``; then the next scene.
-
-        ``success`` None lets the task judge. Returns the episode id.
-        """
+    def save(self, label: str = "", success: bool | None = None) -> int:
+        """Hand the episode in memory (stopping it if recording) to the engine's writer with ``label``,
+        then set the next scene; the loop never waits for the store. Returns the save's ticket: its
+        outcome (the episode id, or the error) comes from ``collect_saves``. ``success`` None lets the
+        task judge."""
         if not self.snapshot().has_episode:
             raise ConfigError("nothing recorded to save: start a recording first (r)")
-        episode_id = self.engine.command("save", timeout_s=30.0, store=str(self.store_path), label=label,
-                                         success=success)
-        self.saved_ids.append(episode_id)
+        ticket = int(self.engine.request(p.Save(store=str(self.store_path), success=success, label=label)))
+        self.saves_pending.add(ticket)
         self._set_scene(self._advance_seed())
-        return str(episode_id)
+        self._published(lambda t: not t.has_episode)
+        return ticket
+
+    def _published(self, done: Any, timeout_s: float = 1.0) -> None:
+        """Wait (briefly) until the telemetry shows what the command just answered did, so the next
+        command decided on a snapshot (``toggle_recording``) never reads the state before it."""
+        deadline = time.monotonic() + timeout_s
+        while not done(self.snapshot()) and time.monotonic() < deadline:
+            time.sleep(0.005)
+
+    def collect_saves(self) -> list[SaveOutcome]:
+        """The saves that ended since the last call (each once); the saved ones join ``saved_ids``.
+        A failed one is back in the engine's memory as soon as nothing else is: save it again or discard it."""
+        fresh = self.engine.save_outcomes()
+        for outcome in fresh:
+            self.saves_pending.discard(outcome.ticket)
+            if outcome.episode_id is not None:
+                self.saved_ids.append(outcome.episode_id)
+        kept, self._unreported = self._unreported, []
+        return kept + fresh
+
+    def wait_saves(self, timeout_s: float = 30.0) -> list[SaveOutcome]:
+        """``collect_saves`` until no save of this session is in flight; RobotError after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        outcomes = self.collect_saves()
+        while self.saves_pending:
+            if time.monotonic() > deadline:
+                raise RobotError(f"{len(self.saves_pending)} save(s) did not end within {timeout_s:.0f} s")
+            time.sleep(0.02)
+            outcomes += self.collect_saves()
+        return outcomes
+
+    def save_and_wait(self, label: str = "", success: bool | None = None, timeout_s: float = 30.0) -> str:
+        """``save``, then wait for its outcome: the episode id, or the store's error raised as itself."""
+        ticket = self.save(label, success)
+        for outcome in self.wait_saves(timeout_s):
+            if outcome.ticket == ticket:
+                if outcome.error is not None:
+                    raise outcome.error
+                return str(outcome.episode_id)
+        raise RobotError(f"save {ticket} was not reported")
 
     def discard(self) -> None:
         """Throw the episode in memory away and set the same scene again, to retry it."""
         if not self.snapshot().has_episode:
             raise ConfigError("nothing recorded to discard")
-        self.engine.command("discard")
+        self.engine.request(p.Discard())
         self._set_scene(self.seed if self.seed is not None else self._advance_seed())
+        self._published(lambda t: not t.has_episode)
 
     def new_episode(self) -> int:
         """Skip to the next scene (refused while an episode is in memory); returns its seed."""
@@ -342,7 +401,7 @@ class TeleopSession:
 
     def home(self) -> None:
         """Release the clutch and bring the arm smoothly back to its ready pose."""
-        self.engine.command("home")
+        self.engine.request(p.Home())
 
     def switch_task(self, task: str, timeout_s: float = 60.0) -> None:
         """Restart the engine with ``task``'s scene on the same port; refused (before anything stops)
@@ -355,6 +414,8 @@ class TeleopSession:
         if self._engine is not None and self.snapshot().has_episode:
             raise ConfigError("an unsaved episode is in memory: save it (s) or discard it (x) before switching task")
         self.check_store(task)
+        if self.saves_pending:  # the old engine's saves end (and are reported) before it stops
+            self._unreported = self.wait_saves()
         host, port = self.listen
         had_source = self._source is not None
         if self._source is not None:
@@ -381,8 +442,8 @@ class TeleopSession:
             try:
                 self.start_engine(timeout_s)
                 return
-            except ConfigError as exc:
-                if "already in use" not in exc.message or time.monotonic() > deadline:
+            except PortInUseError:
+                if time.monotonic() > deadline:
                     raise
                 time.sleep(0.2)
 
@@ -412,7 +473,7 @@ class TeleopSession:
         return self.claims.next(self.config.first_seed or 0)
 
     def _set_scene(self, seed: int) -> None:
-        self.engine.command("reset_episode", seed=seed)
+        self.engine.request(p.ResetEpisode(seed=seed))
         self.seed = seed
         scene_ready = getattr(self._source, "scene_ready", None)
         if scene_ready is not None:  # the task operator starts each episode once its scene is set
