@@ -73,6 +73,13 @@ class TrainConfig:
     state_noise_rad: float = 0.0
     """Std of Gaussian noise on the paired inputs (the current joints) each epoch, with the absolute
     target kept, so the policy learns to steer back onto the demos [rad]; 0 = the paper's plain BC."""
+    hindsight: int = 0
+    """Hindsight episodes per demo (``relabel``): reach prefixes relabelled to a TCP point they reached,
+    pick-and-place demos to where the cube came to rest; 0 = the demos as recorded."""
+    yaw_copies: int = 0
+    """Copies of every episode turned about the base z axis (joint 1 and every point, ``relabel``); 0 = none."""
+    yaw_range_rad: float = 0.7
+    """The turn of a yaw copy is uniform in ± this [rad]."""
     threads: int = 1
     """Torch CPU threads; 1 is fastest on a busy 2-core machine (two threads stall when a core is taken)."""
 
@@ -98,6 +105,12 @@ class TrainConfig:
             raise ConfigError(f"executed chunk steps must be an integer in 0..{self.chunk}, got {self.chunk_exec}")
         if not (math.isfinite(self.state_noise_rad) and 0 <= self.state_noise_rad <= 1):
             raise ConfigError(f"state noise must be in [0, 1] rad, got {self.state_noise_rad}")
+        for name in ("hindsight", "yaw_copies"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or not 0 <= value <= 100:
+                raise ConfigError(f"{name.replace('_', ' ')} must be an integer in 0..100, got {value}")
+        if not (math.isfinite(self.yaw_range_rad) and 0 <= self.yaw_range_rad <= math.pi):
+            raise ConfigError(f"yaw range must be in [0, pi] rad, got {self.yaw_range_rad}")
         if not isinstance(self.threads, int) or not 1 <= self.threads <= 256:
             raise ConfigError(f"threads must be an integer in 1..256, got {self.threads}")
         object.__setattr__(self, "hidden", MLPConfig(tuple(self.hidden), self.members).hidden)
@@ -320,6 +333,8 @@ class ModelTrainer:
         if kind not in MODEL_KINDS:
             raise ConfigError(f"model kind must be one of {', '.join(MODEL_KINDS)}, got {kind!r}")
         configure_torch(config.threads)
+        if kind == "bc" and (config.hindsight or config.yaw_copies):
+            inputs, outputs, episode_index = _relabelled(inputs, outputs, episode_index, in_names, out_names, config, chain)
         if kind == "bc" and config.chunk > 1:
             if episode_index is None:
                 raise ConfigError("action chunks (--chunk > 1) need the episode of every pair; augmented pairs "
@@ -393,6 +408,23 @@ class ModelTrainer:
             raise CheckpointError(
                 f"the training record is incomplete or damaged ({type(exc).__name__}: {exc})") from None
         return trainer
+
+
+def _relabelled(inputs: np.ndarray, outputs: np.ndarray, episode_index: np.ndarray | None,
+                in_names: tuple[str, ...], out_names: tuple[str, ...], config: TrainConfig,
+                chain: Chain | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The BC pairs with the hindsight and yaw episodes of ``relabel.expand`` (the same for the same seed)."""
+    from vrimit_tui.learning.data import bounds_for
+    from vrimit_tui.learning.relabel import expand
+
+    if episode_index is None:
+        raise ConfigError("hindsight and yaw copies need the episode of every pair; augmented pairs carry one "
+                          "action each, so they cannot be relabelled")
+    lo, hi = bounds_for(("q1",))
+    done = expand(inputs, outputs, episode_index, tuple(in_names), tuple(out_names), chain or robot_chain(),
+                  hindsight=config.hindsight, yaw_copies=config.yaw_copies, yaw_range_rad=config.yaw_range_rad,
+                  q1_limits=(float(lo[0]), float(hi[0])), seed=config.seed)
+    return done.states, done.actions, done.episode_index
 
 
 def chunk_targets(actions: np.ndarray, episode_index: np.ndarray, k: int) -> np.ndarray:

@@ -44,6 +44,13 @@ def add_training_arguments(parser: argparse.ArgumentParser, epochs_default: int,
                         help="actions of a chunk executed before predicting again, 0 = all (strong 3)")
     parser.add_argument("--gripper", choices=("mean", "sample"), default=None,
                         help="command the regressed gripper opening (mean) or draw open/closed (sample)")
+    parser.add_argument("--hindsight", type=int_in(0, 100, "hindsight"), default=None, metavar="K",
+                        help="hindsight episodes per demo: reach prefixes relabelled to a TCP point they reached, "
+                             "pick-and-place to where the cube came to rest (0)")
+    parser.add_argument("--yaw-copies", type=int_in(0, 100, "yaw copies"), default=None, metavar="K",
+                        help="copies of every episode turned about the base z axis, joint 1 and points alike (0)")
+    parser.add_argument("--yaw-range", type=float_in(0.0, 3.14159, "yaw range"), default=None, metavar="RAD",
+                        help="the turn of a yaw copy is uniform in ± this (0.7 rad)")
     parser.add_argument("--seed", type=int_in(0, None, "seed"), default=0, help="training seed (0)")
     parser.add_argument("--threads", type=int_in(1, 64, "threads"), default=1, help="torch threads (1)")
 
@@ -57,7 +64,8 @@ def add_skip_damaged_argument(parser: argparse.ArgumentParser) -> None:
 
 _OVERRIDES = {"batch_size": "batch_size", "lr": "lr", "hidden": "hidden", "members": "members",
               "parametrisation": "parametrisation", "features": "features", "state_noise": "state_noise_rad",
-              "chunk": "chunk", "chunk_exec": "chunk_exec", "gripper": "gripper"}
+              "chunk": "chunk", "chunk_exec": "chunk_exec", "gripper": "gripper", "hindsight": "hindsight",
+              "yaw_copies": "yaw_copies", "yaw_range": "yaw_range_rad"}
 
 
 def training_config(args: argparse.Namespace):
