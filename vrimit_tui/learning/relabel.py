@@ -20,13 +20,16 @@ its own, so action chunks are cut within them.
 
 from __future__ import annotations
 
+import re
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
-import torch
 
 from vrimit_tui.errors import ConfigError
-from vrimit_tui.learning.kinematics import Chain
+
+Fk = Callable[[np.ndarray], np.ndarray]
+"""Forward kinematics: TCP positions ``(N, 3)`` [m] of joint angles ``(N, n_joints)`` (q1 first)."""
 
 HINDSIGHT_MIN_TRAVEL_M = 0.08
 """A hindsight goal lies at least this far from the TCP's start (the reach task starts no closer) [m]."""
@@ -55,11 +58,13 @@ class Layout:
     """Every point of the state (goal, cube, …), as its x, y, z columns."""
 
     @classmethod
-    def of(cls, state_names: tuple[str, ...], action_names: tuple[str, ...], n_joints: int) -> Layout:
+    def of(cls, state_names: tuple[str, ...], action_names: tuple[str, ...]) -> Layout:
+        """Find the fields by name; ConfigError when the joints are not in the state and the action."""
+        n_joints = sum(bool(re.fullmatch(r"q\d+", name)) for name in state_names)
         s = {name: k for k, name in enumerate(state_names)}
         a = {name: k for k, name in enumerate(action_names)}
         missing = [f"q{k + 1}" for k in range(n_joints) if f"q{k + 1}" not in s or f"q{k + 1}_next" not in a]
-        if missing:
+        if missing or not n_joints:
             raise ConfigError(f"relabelling needs the joints q1..q{n_joints} in the state and q1_next.. in the "
                               f"action; {', '.join(missing)} missing")
 
@@ -80,16 +85,11 @@ def _episodes(episode_index: np.ndarray) -> list[np.ndarray]:
     return [np.flatnonzero(ep == e) for e in np.unique(ep)]
 
 
-def _tcp(chain: Chain, q: np.ndarray) -> np.ndarray:
-    return chain.tcp_position(torch.from_numpy(np.asarray(q, dtype=np.float64))).numpy()
-
-
-def hindsight_reach(states: np.ndarray, actions: np.ndarray, rows: np.ndarray, layout: Layout, chain: Chain,
-                    k: int, rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
+def hindsight_reach(states: np.ndarray, actions: np.ndarray, rows: np.ndarray, layout: Layout, fk: Fk, k: int, rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
     """Up to ``k`` episodes from one reach demo (its ``rows``): the prefix up to a TCP point it reached, with
     that point as the target, then ``HINDSIGHT_HOLD_PAIRS`` pairs holding still there."""
     s, a = states[rows], actions[rows]
-    tcp = _tcp(chain, s[:, list(layout.joints)])
+    tcp = fk(s[:, list(layout.joints)])
     far = np.flatnonzero(np.linalg.norm(tcp - tcp[0], axis=1) >= HINDSIGHT_MIN_TRAVEL_M)
     far = far[far >= 1]
     if far.size == 0:
@@ -131,12 +131,12 @@ def yaw_rotate(states: np.ndarray, actions: np.ndarray, layout: Layout, theta: f
     return s, a
 
 
-def check_yaw_symmetry(chain: Chain, tolerance_m: float = 1e-6) -> None:
+def check_yaw_symmetry(fk: Fk, n_joints: int, tolerance_m: float = 1e-6) -> None:
     """ConfigError unless turning q1 by θ turns the TCP by θ about the base z axis (a base-yaw first joint)."""
-    q = np.linspace(-0.6, 0.9, len(chain.joint_names))[None, :]
+    q = np.linspace(-0.6, 0.9, n_joints)[None, :]
     turned = q.copy()
     turned[:, 0] += 0.7
-    p, p_turned = _tcp(chain, q)[0], _tcp(chain, turned)[0]
+    p, p_turned = fk(q)[0], fk(turned)[0]
     c, s = np.cos(0.7), np.sin(0.7)
     expected = np.array([c * p[0] - s * p[1], s * p[0] + c * p[1], p[2]])
     if np.linalg.norm(p_turned - expected) > tolerance_m:
@@ -155,14 +155,14 @@ class Expansion:
 
 
 def expand(states: np.ndarray, actions: np.ndarray, episode_index: np.ndarray, state_names: tuple[str, ...],
-           action_names: tuple[str, ...], chain: Chain, *, hindsight: int = 0, yaw_copies: int = 0,
+           action_names: tuple[str, ...], fk: Fk, *, hindsight: int = 0, yaw_copies: int = 0,
            yaw_range_rad: float = 0.7, q1_limits: tuple[float, float] = (-np.inf, np.inf),
            seed: int = 0) -> Expansion:
     """The demos plus ``hindsight`` relabelled and ``yaw_copies`` turned episodes per demo (see the module).
 
     Yaw copies are made of the demos and of their hindsight episodes alike. Deterministic in ``seed``.
     """
-    layout = Layout.of(tuple(state_names), tuple(action_names), len(chain.joint_names))
+    layout = Layout.of(tuple(state_names), tuple(action_names))
     states, actions = np.asarray(states, dtype=np.float64), np.asarray(actions, dtype=np.float64)
     rng = np.random.default_rng(seed)
     episodes = [(states[r], actions[r]) for r in _episodes(episode_index)]
@@ -175,11 +175,11 @@ def expand(states: np.ndarray, actions: np.ndarray, episode_index: np.ndarray, s
             if layout.cube is not None:
                 new += hindsight_place(states, actions, rows, layout)
             else:
-                new += hindsight_reach(states, actions, rows, layout, chain, hindsight, rng)
+                new += hindsight_reach(states, actions, rows, layout, fk, hindsight, rng)
         added["hindsight"] = len(new)
         episodes += new
     if yaw_copies > 0:
-        check_yaw_symmetry(chain)
+        check_yaw_symmetry(fk, len(layout.joints))
         lo, hi = q1_limits
         new = []
         for s, a in episodes:

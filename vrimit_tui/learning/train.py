@@ -421,7 +421,12 @@ def _relabelled(inputs: np.ndarray, outputs: np.ndarray, episode_index: np.ndarr
         raise ConfigError("hindsight and yaw copies need the episode of every pair; augmented pairs carry one "
                           "action each, so they cannot be relabelled")
     lo, hi = bounds_for(("q1",))
-    done = expand(inputs, outputs, episode_index, tuple(in_names), tuple(out_names), chain or robot_chain(),
+    chain = chain or robot_chain()
+
+    def fk(q: np.ndarray) -> np.ndarray:
+        return chain.tcp_position(torch.from_numpy(np.asarray(q, dtype=np.float64))).numpy()
+
+    done = expand(inputs, outputs, episode_index, tuple(in_names), tuple(out_names), fk,
                   hindsight=config.hindsight, yaw_copies=config.yaw_copies, yaw_range_rad=config.yaw_range_rad,
                   q1_limits=(float(lo[0]), float(hi[0])), seed=config.seed)
     return done.states, done.actions, done.episode_index
