@@ -6,8 +6,7 @@ import numpy as np
 import pytest
 
 from vrimit_tui.errors import ConfigError
-from vrimit_tui.learning.relabel import HINDSIGHT_HOLD_PAIRS, HINDSIGHT_MIN_TRAVEL_M, expand, yaw_rotate
-from vrimit_tui.learning.relabel import Layout
+from vrimit_tui.learning.relabel import HINDSIGHT_HOLD_PAIRS, HINDSIGHT_MIN_TRAVEL_M, Layout, expand, yaw_rotate
 from vrimit_tui.learning.toy import ToyReach
 from vrimit_tui.learning.train import ModelTrainer, TrainConfig, fit_bc
 

@@ -85,7 +85,8 @@ def _episodes(episode_index: np.ndarray) -> list[np.ndarray]:
     return [np.flatnonzero(ep == e) for e in np.unique(ep)]
 
 
-def hindsight_reach(states: np.ndarray, actions: np.ndarray, rows: np.ndarray, layout: Layout, fk: Fk, k: int, rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
+def hindsight_reach(states: np.ndarray, actions: np.ndarray, rows: np.ndarray, layout: Layout, fk: Fk, k: int,
+                    rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
     """Up to ``k`` episodes from one reach demo (its ``rows``): the prefix up to a TCP point it reached, with
     that point as the target, then ``HINDSIGHT_HOLD_PAIRS`` pairs holding still there."""
     s, a = states[rows], actions[rows]
@@ -140,7 +141,8 @@ def check_yaw_symmetry(fk: Fk, n_joints: int, tolerance_m: float = 1e-6) -> None
     c, s = np.cos(0.7), np.sin(0.7)
     expected = np.array([c * p[0] - s * p[1], s * p[0] + c * p[1], p[2]])
     if np.linalg.norm(p_turned - expected) > tolerance_m:
-        raise ConfigError("yaw copies need a first joint that turns the arm about the base z axis; this robot's does not")
+        raise ConfigError("yaw copies need a first joint that turns the arm about the base z axis; "
+                          "this robot's does not")
 
 
 @dataclass(frozen=True)

@@ -334,7 +334,8 @@ class ModelTrainer:
             raise ConfigError(f"model kind must be one of {', '.join(MODEL_KINDS)}, got {kind!r}")
         configure_torch(config.threads)
         if kind == "bc" and (config.hindsight or config.yaw_copies):
-            inputs, outputs, episode_index = _relabelled(inputs, outputs, episode_index, in_names, out_names, config, chain)
+            inputs, outputs, episode_index = _relabelled(inputs, outputs, episode_index, in_names, out_names, config,
+                                                         chain)
         if kind == "bc" and config.chunk > 1:
             if episode_index is None:
                 raise ConfigError("action chunks (--chunk > 1) need the episode of every pair; augmented pairs "
