@@ -273,3 +273,33 @@ def test_fig4_takes_the_strong_options_that_single_step_bc_allows(store: Path, t
     trained = result["config"]["train"]
     assert (trained["chunk"], trained["chunk_exec"], trained["features"], trained["gripper"]) == (1, 1, "tcp", "sample")
     assert result["cells"][0]["bc_aug"]["pairs"] == 3 * result["cells"][0]["bc"]["pairs"]
+
+
+def test_fig4_extra_arms_run_at_pure_bcs_gradient_steps_on_the_chosen_eval_seeds(store: Path, tmp_path: Path) -> None:
+    from vrimit_tui.evaluation.seeds import eval_seeds, holdout_seeds
+    from vrimit_tui.learning.fig4 import Fig4Config, run_fig4
+    from vrimit_tui.learning.results import scan
+    from vrimit_tui.learning.train import TrainConfig
+
+    config = Fig4Config(task="reach", out=tmp_path / "fig4", store=store, demos=(2,), seeds=(0,), epochs=4,
+                        eval_every=2, episodes=1, per_state=2, stage1_epochs=2, test_episodes=2, equal_steps=False,
+                        extra_arms=("bc_hindsight", "bc_state_noise"), eval_seed=7, train=TrainConfig())
+    result = run_fig4(config)
+    cell = result["cells"][0]
+    bc, hindsight, noise = cell["bc"], cell["bc_hindsight"], cell["bc_state_noise"]
+    assert hindsight["pairs"] > bc["pairs"] == noise["pairs"] and hindsight["epoch_ratio"] < 1
+    # Fewer epochs of more pairs: evaluated at (about) pure BC's gradient steps, on the seeds --eval-seed chose.
+    for ours, theirs in zip(hindsight["curve"], bc["curve"], strict=True):
+        assert abs(ours["steps"] - theirs["steps"]) <= hindsight["steps_per_epoch"]
+    assert [p["steps"] for p in noise["curve"]] == [p["steps"] for p in bc["curve"]]
+    for arm in (bc, hindsight, noise):
+        assert arm["held_out"]["seeds"] == [holdout_seeds(7, 2)[0], holdout_seeds(7, 2)[-1]]
+    evals = [json.loads(line) for line in (tmp_path / "fig4" / "n2-seed0" / "bc_hindsight" / "metrics.jsonl")
+             .read_text().splitlines()]
+    assert {tuple(e["seeds"]) for e in evals if e["event"] == "eval"} == {(eval_seeds(7, 1)[0], eval_seeds(7, 1)[0])}
+    row = result["verdict"]["2"]
+    assert row["held_out_mean_success_bc_hindsight"] == hindsight["held_out"]["success_rate"]
+    assert row["bc_hindsight_beats_bc_beyond_intervals"] in (True, False)
+    (shown,), problems = scan([tmp_path])
+    labels = {(c.label, c.x_name) for c in shown.curves}
+    assert problems == [] and ("BC + hindsight, 2 demos", "gradient steps") in labels

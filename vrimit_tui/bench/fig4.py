@@ -42,6 +42,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--stage1-epochs", type=int_in(1, 10_000_000, "stage-1 epochs"), default=10_000,
                         help="epochs of BC and IBC in stage 1 (10000, the paper's)")
     parser.add_argument("--no-equal-steps", action="store_true", help="skip pure BC at equal gradient steps")
+    parser.add_argument("--arms", type=_arms, default=(), metavar="ARM[,ARM…]",
+                        help="arms beside the paper's three, each pure BC at pure BC's gradient steps: "
+                             "bc_hindsight, bc_yaw, bc_hindsight_yaw, bc_state_noise (none)")
+    parser.add_argument("--eval-seed", type=int_in(0, None, "eval seed"), default=0,
+                        help="evaluation seeds start at 1000000 + this, held-out test seeds at 2000000 + this (0)")
     parser.add_argument("--threshold", type=float_in(0.01, 1.0, "threshold"), default=0.9,
                         help="success rate to report the epochs to (0.9)")
     parser.add_argument("--workers", type=int_in(1, 64, "workers"), default=None,
@@ -53,6 +58,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_training_arguments(parser, epochs_default=2500)
 
 
+def _arms(text: str) -> tuple[str, ...]:
+    from vrimit_tui.learning.fig4 import EXTRA_ARMS
+
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    bad = [n for n in names if n not in EXTRA_ARMS]
+    if bad:
+        raise argparse.ArgumentTypeError(f"unknown arm {bad[0]!r}; choose from {', '.join(EXTRA_ARMS)}")
+    return names
+
+
 def run(args: argparse.Namespace) -> dict:
     from vrimit_tui.evaluation.parallel import default_workers
     from vrimit_tui.learning.fig4 import Fig4Config, run_fig4
@@ -62,7 +77,7 @@ def run(args: argparse.Namespace) -> dict:
         task=args.task, out=args.out or runs_root() / f"fig4-{args.task}", store=args.store, demos=args.demos,
         seeds=args.seeds, epochs=args.epochs, eval_every=args.eval_every, episodes=args.episodes,
         per_state=args.per_state, std_scale=args.std_scale, stage1_epochs=args.stage1_epochs,
-        equal_steps=not args.no_equal_steps, threshold=args.threshold,
+        equal_steps=not args.no_equal_steps, extra_arms=args.arms, eval_seed=args.eval_seed, threshold=args.threshold,
         workers=args.workers or default_workers(),
         test_episodes=args.episodes if args.test_episodes is None else args.test_episodes, train=training_config(args),
     )

@@ -42,13 +42,22 @@ from vrimit_tui.learning.data import load_demos
 from vrimit_tui.learning.errors import DataError
 from vrimit_tui.learning.results import FIG4_JSON, FIG4_LABELS, FIG4_PNG, read_metrics
 from vrimit_tui.learning.run import CHECKPOINT_NAME, RunConfig, TrainRun
-from vrimit_tui.learning.train import TrainConfig
+from vrimit_tui.learning.train import TrainConfig, relabelled
 from vrimit_tui.store.fsio import atomic_write_bytes
 
 if TYPE_CHECKING:
     from vrimit_tui.evaluation.backends import Backend
 
 CONDITIONS: tuple[str, ...] = ("bc", "bc_aug", "bc_equal_steps")
+EXTRA_ARMS: dict[str, dict[str, Any]] = {
+    "bc_hindsight": {"hindsight": 4},
+    "bc_yaw": {"yaw_copies": 4},
+    "bc_hindsight_yaw": {"hindsight": 4, "yaw_copies": 2},
+    "bc_state_noise": {"state_noise_rad": 0.02},
+}
+"""Arms beyond the paper's (``--arms``): pure BC with these training settings on top of the bench's, trained
+and evaluated at pure BC's gradient steps (an arm with more pairs per epoch runs proportionally fewer epochs)."""
+ARMS: tuple[str, ...] = CONDITIONS + tuple(EXTRA_ARMS)
 PAPER_CLAIMS = {
     "reach": "both pure BC and BC + augmentation reach a task-completing policy; augmentation gets there faster",
     "pick_place": "pure BC shows no improvement in 2500 epochs; BC + augmentation completes the task by 1750",
@@ -74,6 +83,10 @@ class Fig4Config:
     stage1_epochs: int = 10_000
     """Epochs of BC and IBC in stage 1 (the paper: up to 10^4)."""
     equal_steps: bool = True
+    extra_arms: tuple[str, ...] = ()
+    """Arms of ``EXTRA_ARMS`` to run beside the paper's three."""
+    eval_seed: int = 0
+    """Evaluation seeds start at 1000000 + this, held-out test seeds at 2000000 + this (as ``train --eval-seed``)."""
     threshold: float = 0.9
     """Success rate whose first crossing is reported as "epochs to reach"."""
     workers: int = 1
@@ -96,6 +109,11 @@ class Fig4Config:
             raise ConfigError(f"fig4 test episodes must be an integer >= 0, got {self.test_episodes}")
         if not 0 < self.threshold <= 1:
             raise ConfigError(f"threshold must be in (0, 1], got {self.threshold}")
+        unknown = [a for a in self.extra_arms if a not in EXTRA_ARMS]
+        if unknown:
+            raise ConfigError(f"unknown fig4 arm {unknown[0]!r}; the extra arms are {', '.join(EXTRA_ARMS)}")
+        if not isinstance(self.eval_seed, int) or self.eval_seed < 0:
+            raise ConfigError(f"fig4 eval seed must be an integer >= 0, got {self.eval_seed}")
         if self.train.chunk > 1:
             raise ConfigError("fig4 compares single-step BC, as the paper's: augmented pairs carry one action, "
                               "so action chunks cannot be trained on them (with --preset strong, add --chunk 1)")
@@ -177,7 +195,7 @@ class Cell:
 
 def plan_cells(config: Fig4Config) -> list[Cell]:
     """Every cell of the bench, in the order of its results: demos, then seed, then arm."""
-    arms = CONDITIONS if config.equal_steps else CONDITIONS[:2]
+    arms = (CONDITIONS if config.equal_steps else CONDITIONS[:2]) + tuple(config.extra_arms)
     return [Cell(n, seed, arm) for n in config.demos for seed in config.seeds for arm in arms]
 
 
@@ -192,8 +210,8 @@ def run_cell(config: Fig4Config, cell: Cell, store: Path, out: Path, backend: Ba
     t0 = time.perf_counter()
     base = replace(config.train, seed=seed)
     run = RunConfig(store=store, task=config.task, out=out, demos=n, eval_every=config.eval_every,
-                    eval_episodes=config.episodes, workers=config.workers, checkpoint_every=config.eval_every,
-                    train=replace(base, epochs=config.epochs))
+                    eval_episodes=config.episodes, eval_seed=config.eval_seed, workers=config.workers,
+                    checkpoint_every=config.eval_every, train=replace(base, epochs=config.epochs))
     result: dict[str, Any] = {}
     if cell.arm == "bc":
         bc, arm = _train(out / "bc", run, config.test_episodes, backend)
@@ -224,10 +242,28 @@ def run_cell(config: Fig4Config, cell: Cell, store: Path, out: Path, backend: Ba
                             train=replace(run.train, epochs=every * (config.epochs // config.eval_every)))
         _, arm = _train(out / "bc_equal_steps", equal_run, config.test_episodes, backend)
         result["bc_equal_steps"] = _arm(arm, spe_bc) | {"pairs": pairs, "epoch_ratio": round(ratio, 4)}
+    elif cell.arm in EXTRA_ARMS:
+        demos = load_demos(store, config.task, demos=n)
+        spe_bc = _steps_per_epoch(demos.n_pairs, base.batch_size)
+        train = replace(base, **EXTRA_ARMS[cell.arm])
+        spe = _steps_per_epoch(_relabelled_pairs(demos, train), base.batch_size)
+        every = max(1, round(config.eval_every * spe_bc / spe))
+        arm_run = replace(run, eval_every=every, checkpoint_every=every,
+                          train=replace(train, epochs=every * (config.epochs // config.eval_every)))
+        session, arm = _train(out / cell.arm, arm_run, config.test_episodes, backend)
+        result[cell.arm] = _arm(arm, session.trainer.fitter.steps_per_epoch) | {"epoch_ratio": round(spe_bc / spe, 4)}
     else:
-        raise ConfigError(f"fig4 arms are {', '.join(CONDITIONS)}, not {cell.arm!r}")
+        raise ConfigError(f"fig4 arms are {', '.join(ARMS)}, not {cell.arm!r}")
     result[cell.arm]["wall_s"] = round(time.perf_counter() - t0, 1)
     return result
+
+
+def _relabelled_pairs(demos, train: TrainConfig) -> int:
+    """Training pairs of BC on ``demos`` with ``train``'s hindsight and yaw episodes (the trainer's own expansion)."""
+    if not (train.hindsight or train.yaw_copies):
+        return demos.n_pairs
+    return len(relabelled(demos.states, demos.actions, demos.episode_index, demos.state_names, demos.action_names,
+                          train, None)[0])
 
 
 def _cell_job(spec: tuple[Fig4Config, Cell], inputs: dict[str, Path], out: Path, backend: Backend) -> dict[str, Any]:
@@ -242,13 +278,13 @@ def summarize_cells(cells: list[dict[str, Any]], threshold: float) -> dict[str, 
     for n in sorted({c["demos"] for c in cells}):
         group = [c for c in cells if c["demos"] == n]
         per_condition = {}
-        for cond in CONDITIONS:
+        for cond in ARMS:
             runs = [c[cond] for c in group if cond in c]
             if not runs:
                 continue
             length = min(len(r["curve"]) for r in runs)
             mean = [round(float(np.mean([r["curve"][i]["success_rate"] for r in runs])), 4) for i in range(length)]
-            key = "steps" if cond == "bc_equal_steps" else "epoch"
+            key = "epoch" if cond in ("bc", "bc_aug") else "steps"
             tested = [r["held_out"] for r in runs if "held_out" in r]
             per_condition[cond] = {
                 "epochs": [runs[0]["curve"][i]["epoch"] for i in range(length)],
@@ -260,6 +296,7 @@ def summarize_cells(cells: list[dict[str, Any]], threshold: float) -> dict[str, 
                                           if tested and len(tested) == len(runs) else None),
                 "held_out_success": [t["success_rate"] for t in tested],
                 "held_out_epochs": [t["epoch"] for t in tested],
+                "held_out_episodes": tested[0]["episodes"] if tested else 0,
                 f"epochs_to_{threshold:g}": [first_crossing(r["curve"], threshold) for r in runs],
                 f"steps_to_{threshold:g}": [first_crossing(r["curve"], threshold, "steps") for r in runs],
                 "reached": sum(first_crossing(r["curve"], threshold, key) is not None for r in runs),
@@ -317,8 +354,31 @@ def verdict(summary: dict[str, Any], threshold: float) -> dict[str, Any]:
                     "aug_faster_in_steps": _faster(s_aug, s_eq),
                     "final_mean_success_bc_equal_steps": eq["final_mean_success"],
                     "held_out_mean_success_bc_equal_steps": eq.get("held_out_mean_success")}
+        for name in EXTRA_ARMS:
+            if bc and name in conds:
+                row |= _against_bc(name, bc, conds[name])
         answers[n] = row
     return answers
+
+
+def _pooled(summary_arm: dict[str, Any], episodes: int) -> tuple[float, float] | None:
+    """Wilson 95 % interval of the held-out successes pooled over the seeds, or None without a test."""
+    from vrimit_tui.evaluation.stats import wilson_interval
+
+    rates = summary_arm.get("held_out_success") or []
+    if not rates or not episodes:
+        return None
+    low, high = wilson_interval(round(sum(r * episodes for r in rates)), episodes * len(rates))
+    return round(low, 4), round(high, 4)
+
+
+def _against_bc(name: str, bc: dict[str, Any], arm: dict[str, Any]) -> dict[str, Any]:
+    """An extra arm against pure BC at the same gradient steps, on the held-out test: means, pooled intervals,
+    and whether the arm is better by more than the intervals (its lower bound above pure BC's upper one)."""
+    ours, theirs = _pooled(arm, arm.get("held_out_episodes", 0)), _pooled(bc, bc.get("held_out_episodes", 0))
+    return {f"held_out_mean_success_{name}": arm.get("held_out_mean_success"),
+            f"held_out_wilson_95_{name}": ours, "held_out_wilson_95_bc": theirs,
+            f"{name}_beats_bc_beyond_intervals": None if ours is None or theirs is None else ours[0] > theirs[1]}
 
 
 NOTES = {
@@ -342,9 +402,12 @@ def plot(result: dict[str, Any], path: Path) -> Path:
     summary = result["summary"]
     ns = list(summary)
     fig, axes = plt.subplots(2, len(ns), figsize=(5 * len(ns), 7), squeeze=False)
-    colours = {"bc": "tab:blue", "bc_aug": "tab:orange", "bc_equal_steps": "tab:green"}
+    colours = {"bc": "tab:blue", "bc_aug": "tab:orange", "bc_equal_steps": "tab:green", "bc_hindsight": "tab:red",
+               "bc_yaw": "tab:purple", "bc_hindsight_yaw": "tab:brown", "bc_state_noise": "tab:olive"}
+    extra = tuple(EXTRA_ARMS)
     for col, n in enumerate(ns):
-        for row, (axis, conds) in enumerate((("epochs", ("bc", "bc_aug")), ("steps", ("bc_equal_steps", "bc_aug")))):
+        rows = (("epochs", ("bc", "bc_aug")), ("steps", ("bc_equal_steps", "bc_aug", *extra)))
+        for row, (axis, conds) in enumerate(rows):
             ax = axes[row][col]
             for cond in conds:
                 if cond not in summary[n]:
@@ -355,8 +418,9 @@ def plot(result: dict[str, Any], path: Path) -> Path:
                         ax.plot(xs, [p["success_rate"] for p in cell[cond]["curve"]], color=colours[cond],
                                 alpha=0.25, linewidth=1)
                 s = summary[n][cond]
-                ax.plot(s[axis], s["mean_success"], color=colours[cond], marker="o", markersize=3,
-                        label=FIG4_LABELS[cond])
+                held = s.get("held_out_mean_success")
+                label = FIG4_LABELS[cond] + ("" if held is None else f" (held-out {held:.2f})")
+                ax.plot(s[axis], s["mean_success"], color=colours[cond], marker="o", markersize=3, label=label)
             ax.axhline(result["config"]["threshold"], color="grey", linestyle=":", linewidth=1)
             ax.set_ylim(-0.02, 1.02)
             ax.set_xlabel("epoch" if axis == "epochs" else "gradient steps")
@@ -372,7 +436,8 @@ def plot(result: dict[str, Any], path: Path) -> Path:
 
 
 ARM_TITLES = {"bc": "pure BC", "bc_aug": "stage 1 + 2 (augmentation), then BC on demos + augmented pairs",
-              "bc_equal_steps": "pure BC at equal gradient steps"}
+              "bc_equal_steps": "pure BC at equal gradient steps",
+              **{name: f"pure BC with {settings} at pure BC's gradient steps" for name, settings in EXTRA_ARMS.items()}}
 CELL_RECORD = "{arm}.cell.json"
 """A finished cell's result beside its run folder (``n10-seed0/bc.cell.json``): what a restarted bench skips."""
 _NOT_SETTINGS = ("out", "store", "demos", "seeds", "workers", "threshold", "equal_steps")

@@ -22,7 +22,11 @@ FIG4_PNG = "fig4.png"
 RUN_JSON = "run.json"
 METRICS_JSONL = "metrics.jsonl"
 """The files of a result folder; the writers (``learning.run``, ``learning.fig4``) take the names from here."""
-FIG4_LABELS = {"bc": "pure BC", "bc_aug": "BC + augmentation", "bc_equal_steps": "pure BC, equal steps"}
+FIG4_LABELS = {"bc": "pure BC", "bc_aug": "BC + augmentation", "bc_equal_steps": "pure BC, equal steps",
+               "bc_hindsight": "BC + hindsight", "bc_yaw": "BC + yaw copies",
+               "bc_hindsight_yaw": "BC + hindsight + yaw", "bc_state_noise": "BC + state noise"}
+FIG4_STEP_ARMS = ("bc_equal_steps", "bc_hindsight", "bc_yaw", "bc_hindsight_yaw", "bc_state_noise")
+"""Arms whose curves are drawn against gradient steps only: they run at pure BC's steps, not its epochs."""
 BEST_NOTE = ("best is selection-biased: the highest of several evaluations on the same seeds, the ones that "
              "picked it; quote the held-out test (or the final point)")
 """What a curve's ``best`` is worth: ``vrimit results`` and the results screen show it wherever ``best`` is shown."""
@@ -200,7 +204,7 @@ def fig4_seed_curves(folder: Path) -> tuple[Curve, ...]:
                 label = f"{FIG4_LABELS[cond]}, {int(cell['demos'])} demos, seed {int(cell['seed'])}"
                 series = ([p["success_rate"] for p in points], [p["wilson_95"][0] for p in points],
                           [p["wilson_95"][1] for p in points])
-                if cond != "bc_equal_steps":
+                if cond not in FIG4_STEP_ARMS:
                     curves.append(_curve(label, "epoch", [p["epoch"] for p in points], *series))
                 if cond != "bc":
                     curves.append(_curve(label, "gradient steps", [p["steps"] for p in points], *series))
@@ -219,7 +223,7 @@ def load_fig4(folder: Path) -> Result:
             for cond, s in conditions.items():
                 label = f"{FIG4_LABELS.get(cond, cond)}, {n} demos"
                 held_out = None if s.get("held_out_mean_success") is None else float(s["held_out_mean_success"])
-                if cond == "bc_equal_steps":
+                if cond in FIG4_STEP_ARMS:
                     curves.append(_curve(label, "gradient steps", s["steps"], s["mean_success"], held_out=held_out))
                 else:
                     curves.append(_curve(label, "epoch", s["epochs"], s["mean_success"], held_out=held_out))

@@ -334,7 +334,7 @@ class ModelTrainer:
             raise ConfigError(f"model kind must be one of {', '.join(MODEL_KINDS)}, got {kind!r}")
         configure_torch(config.threads)
         if kind == "bc" and (config.hindsight or config.yaw_copies):
-            inputs, outputs, episode_index = _relabelled(inputs, outputs, episode_index, in_names, out_names, config,
+            inputs, outputs, episode_index = relabelled(inputs, outputs, episode_index, in_names, out_names, config,
                                                          chain)
         if kind == "bc" and config.chunk > 1:
             if episode_index is None:
@@ -411,7 +411,7 @@ class ModelTrainer:
         return trainer
 
 
-def _relabelled(inputs: np.ndarray, outputs: np.ndarray, episode_index: np.ndarray | None,
+def relabelled(inputs: np.ndarray, outputs: np.ndarray, episode_index: np.ndarray | None,
                 in_names: tuple[str, ...], out_names: tuple[str, ...], config: TrainConfig,
                 chain: Chain | None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The BC pairs with the hindsight and yaw episodes of ``relabel.expand`` (the same for the same seed)."""
