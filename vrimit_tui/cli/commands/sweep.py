@@ -17,7 +17,7 @@ NAME = "sweep"
 HELP = "train one run per point of a grid (presets, demos, seeds, training options) and tabulate their success"
 
 VARIABLE = ("batch-size", "lr", "hidden", "members", "parametrisation", "features", "state-noise", "chunk",
-            "chunk-exec", "gripper")
+            "chunk-exec", "gripper", "hindsight", "yaw-copies", "yaw-range")
 """Training options ``--vary`` takes, spelt as ``vrimit train`` spells them."""
 
 
