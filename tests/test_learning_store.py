@@ -303,3 +303,10 @@ def test_fig4_extra_arms_run_at_pure_bcs_gradient_steps_on_the_chosen_eval_seeds
     (shown,), problems = scan([tmp_path])
     labels = {(c.label, c.x_name) for c in shown.curves}
     assert problems == [] and ("BC + hindsight, 2 demos", "gradient steps") in labels
+
+
+def test_fig4_names_its_extra_arms_when_given_an_unknown_one(capsys) -> None:
+    with pytest.raises(SystemExit) as exited:
+        main(["bench", "fig4", "--task", "reach", "--arms", "bc_hindsight,bc_magic"])
+    assert exited.value.code == 2
+    assert "unknown arm 'bc_magic'" in capsys.readouterr().err
