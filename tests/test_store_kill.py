@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 import zarr
 from store_helpers.episodes import make_episode, same_data
+from store_helpers.replay_buffer import open_replay_buffer
 
 from vrimit_tui.errors import StoreError
 from vrimit_tui.store.episode import Episode
@@ -80,10 +81,13 @@ def test_kill_at_every_step_of_a_save_and_of_a_compact(tmp_path: Path) -> None:
         for seed in (1, 2, 3):
             store.append_episode(make_episode(seed))
         store.discard("ep-00002")
-    points = {p: p for p in ("after-rows", "after-pending", "after-commit", "compact-before-swap",
+    points = {p: p for p in ("after-rows", "after-pending", "after-commit", "after-switch", "mid-publish",
+                             "compact-before-swap",
                              "compact-after-swap", "compact-fallback-between", "compact-fallback-ok")}
     points["after-pending-2"] = "after-pending"
     points["first-save-after-rows"] = "after-rows"
+    points["first-save-mid-publish"] = "mid-publish"
+    points["first-save-after-switch"] = "after-switch"
     empty = tmp_path / "empty.zarr"
     DemoStore.create(empty).close()
     runs = {}
@@ -101,20 +105,29 @@ def test_kill_at_every_step_of_a_save_and_of_a_compact(tmp_path: Path) -> None:
     def reopen(point: str, **kwargs: object) -> DemoStore:
         return DemoStore.open(runs[point][0], writable=True, **kwargs)
 
-    # Killed after the rows were written, before they were marked complete: the save is dropped.
+    # Diffusion Policy's ReplayBuffer opens the store as the kill left it, before any vrimit writer repaired
+    # it, at every point; only where the file system has no symlinks, a kill inside the renames that publish
+    # the new shapes one by one leaves them out of step (docs/store.md).
+    dp_lengths = {"after-rows": 36, "after-pending": 36, "after-pending-2": 36, "after-commit": 36,
+                  "after-switch": 48, "first-save-after-rows": None, "first-save-after-switch": 12}
+    for point, length in dp_lengths.items():
+        assert set(open_replay_buffer(runs[point][0]).values()) <= {length}, point
+    for point in ("mid-publish", "first-save-mid-publish"):
+        with pytest.raises((AssertionError, IndexError)):
+            open_replay_buffer(runs[point][0])
+
+    # Killed after the rows were written beyond the arrays' shapes, before they were marked complete: no reader
+    # ever saw them, and the next save writes over them.
     with DemoStore.open(runs["after-rows"][0]) as reader:
         assert [i.seed for i in reader.episodes(status=None)] == [1, 2, 3], "readers see committed episodes only"
     with reopen("after-rows") as store:
-        (notice,) = [n for n in store.notices if "removed an incomplete save (12 pairs)" in n]
+        assert store.notices == []
         assert check_intact(store) == ["ep-00001", "ep-00002", "ep-00003"]
         assert store.append_episode(make_episode(9)) == "ep-00004"
-    # ... but what it cut is copied first, into a dated folder beside the store that the notice names.
-    kept = kept_rows(runs["after-rows"][0], notice, make_episode(4))
-    assert kept["rows"]["data/state"] == [36, 48] and kept["unfinished_save"] is None
+        assert check_intact(store)[-1] == "ep-00004"
     with reopen("first-save-after-rows") as store:
-        (notice,) = [n for n in store.notices if "interrupted first save" in n]
         assert check_intact(store) == [] and store.append_episode(make_episode(9)) == "ep-00001"
-    assert kept_rows(runs["first-save-after-rows"][0], notice, make_episode(1))["rows"]["traj/q_rad"] == [0, 260]
+        assert check_intact(store) == ["ep-00001"]
 
     # Killed with the rows complete but not committed: offered for recovery, or discarded.
     with DemoStore.open(runs["after-pending"][0]) as reader:
@@ -133,10 +146,21 @@ def test_kill_at_every_step_of_a_save_and_of_a_compact(tmp_path: Path) -> None:
     assert kept_rows(runs["after-pending-2"][0], notice, make_episode(4))["unfinished_save"]["record"]["id"] == \
         "ep-00004"
 
-    # Killed after the commit, before the episode_ends mirrors: the episode is saved, mirrors rebuilt.
-    with reopen("after-commit") as store:
-        assert any("rebuilt the episode_ends" in n for n in store.notices)
-        assert check_intact(store) == ["ep-00001", "ep-00002", "ep-00003", "ep-00004"]
+    # Killed after the commit, before its shapes were published: the episode is saved; the next writer, having
+    # checked its rows against the commit's checksums, publishes the shapes and the episode_ends.
+    for point in ("after-commit", "mid-publish"):
+        with reopen(point) as store:
+            assert any("before publishing its arrays' new lengths" in n for n in store.notices), point
+            assert check_intact(store) == ["ep-00001", "ep-00002", "ep-00003", "ep-00004"]
+        assert set(open_replay_buffer(runs[point][0]).values()) == {48}
+    with reopen("first-save-mid-publish") as store:
+        assert check_intact(store) == ["ep-00001"]
+    assert set(open_replay_buffer(runs["first-save-mid-publish"][0]).values()) == {12}
+    # Killed right after the one rename that published the shapes: saved, nothing to repair.
+    with reopen("after-switch") as store:
+        assert store.notices == [] and check_intact(store)[-1] == "ep-00004"
+    with reopen("first-save-after-switch") as store:
+        assert store.notices == [] and check_intact(store) == ["ep-00001"]
 
     # Compaction killed before the swap: the old store is untouched, the half copy removed.
     with reopen("compact-before-swap") as store:
@@ -160,6 +184,8 @@ def _save_kills(path: Path, rng: random.Random, rounds: int) -> int:
     for _ in range(rounds):
         proc = spawn("save-loop", path)
         expect_line(proc, "ready")
+        expect_line(proc, "saving")
+        reported.add(expect_line(proc, "saved").split()[1])  # one save per round, however slow the machine is
         time.sleep(rng.uniform(0.05, 0.35))
         proc.send_signal(signal.SIGKILL)
         out, _err = proc.communicate(timeout=30)
@@ -224,3 +250,49 @@ def test_the_lock_names_the_writer_process_and_dies_with_it(tmp_path: Path) -> N
     with DemoStore.open(path, writable=True, unfinished="recover") as store:
         assert store.writer().pid == os.getpid()
         check_intact(store)
+
+
+DP_KILLS = 20
+
+
+def test_diffusion_policy_opens_the_store_after_every_kill_inside_a_save(tmp_path: Path) -> None:
+    """SIGKILL a saving writer at seeded moments inside its saves; after each kill, before any vrimit writer
+    has touched the store, open it as Diffusion Policy's ReplayBuffer does (its length assertion included)."""
+    path = tmp_path / "dp.zarr"
+    rng = random.Random(20261224)
+    proc = spawn("save-loop", path)
+    expect_line(proc, "ready")
+    durations = []
+    for _ in range(4):  # how long a save takes on this machine, right now
+        expect_line(proc, "saving")
+        started = time.monotonic()
+        expect_line(proc, "saved")
+        durations.append(time.monotonic() - started)
+    proc.kill()
+    proc.communicate(timeout=30)
+    save_s = sorted(durations)[len(durations) // 2]
+    reported: set[str] = set()
+    opened, inside, refusals = 0, 0, []
+    for k in range(DP_KILLS):
+        proc = spawn("save-loop", path)
+        expect_line(proc, "ready")
+        expect_line(proc, "saving")
+        time.sleep(rng.uniform(0.0, save_s))
+        proc.send_signal(signal.SIGKILL)
+        out, _err = proc.communicate(timeout=30)
+        lines = out.splitlines()
+        inside += not lines or lines[-1].startswith("saving")  # no "saved" after the last "saving": killed mid-save
+        reported |= {line.split()[1] for line in lines if line.startswith("saved")}
+        try:
+            open_replay_buffer(path)
+            opened += 1
+        except (AssertionError, IndexError) as exc:
+            refusals.append(f"kill {k}: {exc}")
+        with DemoStore.open(path, writable=True, unfinished="recover") as store:
+            ids = check_intact(store)
+        assert reported <= set(ids), f"lost saved episodes {reported - set(ids)}"
+        open_replay_buffer(path)
+    print(f"Diffusion Policy opened the store after {opened}/{DP_KILLS} SIGKILLs ({inside} inside a save; "
+          f"median save {save_s * 1000:.1f} ms)")
+    assert inside >= DP_KILLS // 2, f"only {inside} of {DP_KILLS} kills landed inside a save"
+    assert opened == DP_KILLS, refusals
