@@ -278,10 +278,10 @@ def test_fig4_takes_the_strong_options_that_single_step_bc_allows(store: Path, t
 
 
 def test_fig4_extra_arms_run_at_pure_bcs_gradient_steps_on_the_chosen_eval_seeds(store: Path, tmp_path: Path) -> None:
-    from vrimit_tui.evaluation.seeds import eval_seeds, holdout_seeds
     from vrimit_tui.learning.fig4 import Fig4Config, run_fig4
     from vrimit_tui.learning.results import scan
     from vrimit_tui.learning.train import TrainConfig
+    from vrimit_tui.tasks.seeds import eval_seeds, holdout_seeds
 
     config = Fig4Config(task="reach", out=tmp_path / "fig4", store=store, demos=(2,), seeds=(0,), epochs=4,
                         eval_every=2, episodes=1, per_state=2, stage1_epochs=2, test_episodes=2, equal_steps=False,
