@@ -43,6 +43,7 @@ if TYPE_CHECKING:
     from vrimit_tui.tasks.base import Task
 
 _NAN3 = np.full(3, np.nan)
+_NAN4 = np.full(4, np.nan)
 FREE_STATE_NAMES: tuple[str, ...] = (*JOINT_STATE_NAMES, "tcp_x", "tcp_y", "tcp_z")
 """State recorded without a task: 6 joint angles and the TCP position (no target exists)."""
 
@@ -156,6 +157,8 @@ class Engine:
         self._pinch_m = float("nan")
         self._wire = 0
         self._sender: tuple[tuple[str, int] | None, str] = (None, "")
+        self._head_seen: tuple[object, int, np.ndarray, np.ndarray] = (None, -1, _NAN3, _NAN4)
+        """The head pose last mapped to the base frame, the anchors it was mapped with, and the result."""
         self.reset_arm()
 
     # -- operator commands ---------------------------------------------------------------------
@@ -429,10 +432,19 @@ class Engine:
         if task is not None:
             goal = task.goal_pos_m(self.sim)
             obj = task.object_pos_m(self.sim)
+            obj_quat = task.object_quat_xyzw(self.sim)
+            grip = task.grip(self.sim)
             success = float(task.success(self.sim))
         else:
-            goal, obj, success = _NAN3, None, math.nan
+            goal, obj, obj_quat, grip, success = _NAN3, None, None, None, math.nan
+        head = self.receiver.head
+        if head is not self._head_seen[0] or self.retargeter.anchor_count != self._head_seen[1]:
+            # Only on a new head pose or new anchors: HTS sends the head at its frame rate, publishes are 250 Hz.
+            base = None if head is None else self.retargeter.to_base(head.pos_m, head.quat_xyzw)
+            self._head_seen = (head, self.retargeter.anchor_count, *((_NAN3, _NAN4) if base is None else base))
+        _, _, head_pos, head_quat = self._head_seen
         self.telemetry.publish(
+            head_pos_m=head_pos, head_quat_xyzw=head_quat, head_sample_ns=0 if head is None else head.t_recv_ns,
             tick=self.tick_count, rate_hz=self.config.rate_hz, running=1.0,
             engaged=float(self.retargeter.engaged), tracked=float(self._hand.tracked),
             recording=float(self.recorder.is_recording), pair_count=self.recorder.pair_count,
@@ -450,6 +462,9 @@ class Engine:
             last_sample_ns=self._stamps.to_wall(hand.t_last_sample_ns) if hand.t_last_sample_ns else 0,
             wire=self._wire, sender=self._sender[1], arm_points_m=self.sim.arm_points_m().reshape(-1),
             goal_pos_m=goal, object_pos_m=_NAN3 if obj is None else obj,
+            object_quat_xyzw=_NAN4 if obj_quat is None else obj_quat,
+            object_held=math.nan if grip is None else float(grip[0]),
+            object_lifted=math.nan if grip is None else float(grip[1]),
         )
         self._publishes += 1
         if self._publishes % 25 == 0:  # drop counters change rarely: ~10 Hz is plenty
