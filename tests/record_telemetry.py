@@ -47,6 +47,45 @@ def record(task: str, path: str, recording: bool, out: str) -> None:
     (FIXTURES / out).write_text(json.dumps(snapshot, default=lambda o: np.asarray(o).tolist()))
 
 
+def record_grasp(phase: str, out: str, seed: int = 3) -> None:
+    """The scripted operator's pick-and-place (``vrimit collect``'s) through a real engine, snapshot at the
+    first publish whose guidance reads ``phase``."""
+    from vrimit_tui.engine.engine import Engine
+    from vrimit_tui.hand.sender import HandSender, SenderConfig
+    from vrimit_tui.operators.collect import engine_config_for
+    from vrimit_tui.operators.scripted import OperatorConfig, OperatorStream, ScriptedOperator
+    from vrimit_tui.tasks import make_task
+    from vrimit_tui.tasks.guidance import guidance_from_snapshot
+
+    task = make_task("pick_place")
+    op = OperatorConfig()
+    scripted, stream = ScriptedOperator(task, op), OperatorStream(op.rest_pos_m, op.hand)
+    with Engine(engine_config_for(task), task=task) as engine:
+        sender = HandSender(SenderConfig(target=engine.receiver.address, fmt=op.fmt, rate_hz=op.rate_hz,
+                                         hand=op.hand, noise=op.noise, seed=0), path=stream)
+        with sender:
+            engine.reset_episode(seed)
+            engine.run(duration_s=10, between_ticks=lambda: engine.engaged)
+            stream.play(scripted.hand_path(scripted.tcp_plan(seed)))
+            found: list = []
+
+            def reached() -> bool:
+                if engine.tick_count % 25 == 0:
+                    t = engine.telemetry.snapshot()
+                    if guidance_from_snapshot(t, "pick_place").phase == phase:
+                        found.append(t)
+                return bool(found) or stream.finished
+
+            engine.run(duration_s=20, between_ticks=reached)
+    if not found:
+        raise SystemExit(f"the pick-and-place never reached {phase!r}")
+    snapshot = trimmed(found[0].to_json())
+    snapshot["sender"] = "127.0.0.1:50123"
+    (FIXTURES / out).write_text(json.dumps(snapshot, default=lambda o: np.asarray(o).tolist()))
+
+
 if __name__ == "__main__":
     record("reach", "circle", True, "telemetry-reach-recording.json")
     record("pick_place", "pick", False, "telemetry-pick-idle.json")
+    record_grasp("between the fingers", "telemetry-pick-between.json")
+    record_grasp("lifted", "telemetry-pick-lifted.json")

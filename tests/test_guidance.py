@@ -14,7 +14,15 @@ from vrimit_tui.robot.ik import IKSolver
 from vrimit_tui.robot.model import HOME_Q_RAD, HOME_TCP_POS_M, TOP_DOWN_QUAT_XYZW
 from vrimit_tui.robot.sim import Sim
 from vrimit_tui.tasks.base import Task, sim_config_for
-from vrimit_tui.tasks.guidance import PICK_PHASES, Scene, guidance, guidance_from_sim, guidance_from_snapshot
+from vrimit_tui.tasks.guidance import (
+    LINE_COUNT,
+    LINE_WIDTH,
+    PICK_PHASES,
+    Scene,
+    guidance,
+    guidance_from_sim,
+    guidance_from_snapshot,
+)
 from vrimit_tui.tasks.pick_place import PickPlaceTask
 from vrimit_tui.tasks.reach import ReachTask
 from vrimit_tui.transforms import quat_mul
@@ -58,7 +66,8 @@ def test_reach_guidance_is_the_target_minus_the_tcp(ik: IKSolver) -> None:
         _drive(sim, task, ik, task.target_pos_m, 1.0, 1.5)
         g = guidance_from_sim(task, sim)
         assert g.phase == "at target" and g.success and g.distance_cm < 2.0
-        assert "SUCCESS" in g.lines()[0] and all(len(line) <= 38 for line in g.lines())
+        assert "SUCCESS" in g.lines()[0] and len(g.lines()) <= LINE_COUNT
+        assert all(len(line) <= LINE_WIDTH for line in g.lines())
     finally:
         sim.close()
 
@@ -94,7 +103,7 @@ def test_pick_guidance_follows_a_pick_and_place_through_every_phase(ik: IKSolver
                           "placed", "placed"]
         assert set(phases) <= set(PICK_PHASES)
         assert g.success and g.lifted_once and np.linalg.norm(g.cube_to_goal_cm) < 3.0
-        assert all(len(line) <= 38 for line in g.lines())
+        assert all(len(line) <= LINE_WIDTH for line in g.lines()) and len(g.lines()) <= LINE_COUNT
     finally:
         sim.close()
 

@@ -31,13 +31,21 @@ async def on_teleop(pilot) -> None:
 
 @pytest.mark.parametrize("size", [(80, 24), (120, 40)], ids=["80x24", "120x40"])
 @pytest.mark.parametrize(("fixture", "task"), [("telemetry-reach-recording.json", "reach"),
-                                                ("telemetry-pick-idle.json", "pick_place")], ids=["reach", "pick"])
+                                                ("telemetry-pick-idle.json", "pick_place"),
+                                                ("telemetry-pick-between.json", "pick_place"),
+                                                ("telemetry-pick-lifted.json", "pick_place")],
+                         ids=["reach", "pick", "pick-between", "pick-lifted"])
 def test_teleop_screen(snap_compare, fixture: str, task: str, size: tuple[int, int]) -> None:
     assert not STORE.exists()
     assert snap_compare(replay_app(fixture, task), terminal_size=size, run_before=on_teleop)
 
 
-@pytest.mark.parametrize("panel_presses", [["l"], ["l", "l"]], ids=["latency", "connection"])
+def test_zoom_on_the_gripper_between_the_fingers(snap_compare) -> None:
+    assert snap_compare(replay_app("telemetry-pick-between.json", "pick_place"), terminal_size=(80, 24),
+                        run_before=on_teleop, press=["z"])
+
+
+@pytest.mark.parametrize("panel_presses", [["l", "l"], ["l", "l", "l"]], ids=["latency", "connection"])
 def test_small_terminal_cycles_the_side_panel(snap_compare, panel_presses: list[str]) -> None:
     assert snap_compare(replay_app("telemetry-reach-recording.json", "reach"), terminal_size=(80, 24),
                         run_before=on_teleop, press=panel_presses)

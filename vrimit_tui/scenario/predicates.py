@@ -59,6 +59,9 @@ NAMES: dict[str, tuple[type, str]] = {
     "last_job": (str, "state of the newest job: running, done, cancelled, failed, died"),
     "last_job_kind": (str, "kind of the newest job: train, augment or eval"),
     "last_job_outcome": (str, "the newest job's one-line outcome (an evaluation's success rate, …)"),
+    "guide_phase": (str, "the phase the teleop screen's guidance panel shows (approach, between the fingers, "
+                         "grasped, lifted, released, placed; at target for reach)"),
+    "guide_phases": (str, "every phase the guidance panel showed in this scene, in order, joined by ', '"),
     "screen": (str, "name of the screen on top (teleop, save_dialog, choice_dialog, …)"),
     "notifications": (str, "every notification shown so far, joined by ' | '"),
     "app_running": (bool, "the app has not exited"),

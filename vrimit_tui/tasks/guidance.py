@@ -106,30 +106,41 @@ class Guidance:
         return None
 
     def lines(self) -> list[str]:
-        """The guidance as at most 5 lines of at most 38 characters (the teleop panel's text)."""
+        """The guidance as at most ``LINE_COUNT`` lines of at most ``LINE_WIDTH`` characters: the phase
+        (or the success banner), then the vectors to close [cm] and what is still to do."""
         if self.task == "reach" and self.tip_to_target_cm is not None:
-            d = math.hypot(*self.tip_to_target_cm)
             return [
-                f"phase  {self.phase}" + ("  ✓ SUCCESS" if self.success else ""),
-                "tip→target " + _xyz(self.tip_to_target_cm),
-                f"distance {d:5.1f} cm (reach ≤ {self.reach_radius_cm:.1f})",
+                self._headline(),
+                "to target" + _xyz(self.tip_to_target_cm),
+                f"distance {math.hypot(*self.tip_to_target_cm):5.1f} cm (≤ {self.reach_radius_cm:.1f})",
+                _grip_text(self.gripper_open),
             ]
         if self.task == "pick_place" and self.fingers_to_cube_cm is not None:
-            open_pct = "" if not math.isfinite(self.gripper_open) else f"  open {100 * self.gripper_open:3.0f}%"
-            yaw = "   n/a" if self.yaw_error_deg is None else f"{self.yaw_error_deg:+5.1f}°"
+            yaw = "  n/a" if self.yaw_error_deg is None else f"{self.yaw_error_deg:+5.1f}°"
             return [
-                f"phase  {self.phase}" + ("  ✓ SUCCESS" if self.success else ""),
-                "finger→cube" + _xyz(self.fingers_to_cube_cm),
-                f"yaw {yaw}{open_pct}",
-                "cube→goal  " + _xyz(self.cube_to_goal_cm or (math.nan,) * 3),
-                f"lifted {_mark(self.lifted_once)}  placed {_mark(self.success)}"
-                f"  (≤ {self.place_radius_cm:.1f} cm)",
+                self._headline(),
+                "to cube  " + _xyz(self.fingers_to_cube_cm),
+                f"turn {yaw}   {_grip_text(self.gripper_open)}",
+                "cube→goal" + _xyz(self.cube_to_goal_cm or (math.nan,) * 3),
+                f"lifted {_mark(self.lifted_once)}  placed {_mark(self.success)} (≤ {self.place_radius_cm:.0f} cm)",
             ]
         return ["no task: nothing to guide" if self.task == "free" else "waiting for the engine"]
 
+    def _headline(self) -> str:
+        return f"✓ SUCCESS · {self.phase}" if self.success else f"▶ {self.phase}"
+
+
+LINE_COUNT = 5
+LINE_WIDTH = 30
+"""The size of ``Guidance.lines()``: what the teleop screen's 34-column side panel holds."""
+
 
 def _xyz(v: tuple[float, float, float]) -> str:
-    return "".join(f" {axis}{c:+5.1f}" for axis, c in zip("xyz", v, strict=True)) + " cm"
+    return "".join(f" {axis}{c:+5.1f}" for axis, c in zip("xyz", v, strict=True))
+
+
+def _grip_text(gripper_open: float) -> str:
+    return f"grip {100 * gripper_open:3.0f}% open" if math.isfinite(gripper_open) else "grip –"
 
 
 def _mark(flag: bool | None) -> str:

@@ -7,6 +7,8 @@ highest layer that set one of its dots, so a target stays visible where the arm 
 
 from __future__ import annotations
 
+import math
+
 from rich.style import Style
 from rich.text import Text
 
@@ -59,6 +61,17 @@ class BrailleCanvas:
             for cy, sy in ((y0, 1 if y1 >= y0 else -1), (y1, -1 if y1 >= y0 else 1)):
                 self.line(cx, cy, cx + sx * arm, cy, layer)
                 self.line(cx, cy, cx, cy + sy * arm, layer)
+
+    def polygon(self, points: list[tuple[float, float]], layer: int = 0, dash: int = 0) -> None:
+        """The closed outline through ``points`` (dot coordinates)."""
+        for (x0, y0), (x1, y1) in zip(points, [*points[1:], points[0]], strict=True):
+            self.line(x0, y0, x1, y1, layer, dash)
+
+    def circle(self, x: float, y: float, r: float, layer: int = 0) -> None:
+        """The outline of a circle of radius ``r`` dots (its centre dot when smaller than one dot)."""
+        n = max(8, round(6 * r))
+        self.polygon([(x + r * math.cos(2 * math.pi * k / n), y + r * math.sin(2 * math.pi * k / n))
+                      for k in range(n)], layer)
 
     def disc(self, x: float, y: float, r: float, layer: int = 0) -> None:
         """A filled disc of radius ``r`` dots (at least its centre dot)."""

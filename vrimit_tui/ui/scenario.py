@@ -74,11 +74,19 @@ class _Facts:
                                  "garbage_sent": sum(getattr(f, "sent", 0) for f in self.faults)}
         if t is not None:
             facts |= _telemetry_facts(t)
+        facts |= self._guide_facts()
         if any(n in _STORE_NAMES or (n.startswith("last_") and not n.startswith("last_job")) for n in names):
             facts |= _store_facts(self.store, with_lost="last_lost_pairs" in names)
         if any(n.startswith(("jobs", "last_job")) for n in names):
             facts |= _job_facts()
         return facts
+
+    def _guide_facts(self) -> dict[str, Any]:
+        for screen in self.app.screen_stack:
+            if isinstance(screen, TeleopScreen) and (panel := screen.guidance_panel) is not None:
+                g = panel.guidance
+                return {"guide_phase": g.phase if g is not None else "", "guide_phases": ", ".join(panel.phases_seen)}
+        return {}
 
     def _screen(self) -> str:
         name = type(self.app.screen).__name__

@@ -1,7 +1,8 @@
-"""The teleop screen (home): arm view, joints, recording, hand and clutch, latency, connection.
+"""The teleop screen (home): arm view, joints, recording, guidance, hand and clutch, latency, connection.
 
 At 80×24 the arm view, the joints and the recording state share the screen with one more panel
-that ``l`` cycles (hand → latency → connection); from about 110×34 every panel is on screen.
+that ``l`` cycles (guidance → hand → latency → connection); from about 110×34 every panel is on
+screen. ``z`` zooms the arm view onto the gripper.
 The screen only draws snapshots and turns keys into the app's session commands.
 """
 
@@ -20,6 +21,7 @@ from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.session.session import StoreSummary
 from vrimit_tui.ui.widgets.arm_view import ArmView, Box
 from vrimit_tui.ui.widgets.connection import ConnectionPanel
+from vrimit_tui.ui.widgets.guidance import GuidancePanel
 from vrimit_tui.ui.widgets.hand import HandPanel
 from vrimit_tui.ui.widgets.joints import JointsPanel
 from vrimit_tui.ui.widgets.latency import LatencyPanel
@@ -27,7 +29,7 @@ from vrimit_tui.ui.widgets.recording import RecordingPanel
 
 WIDE_MIN = (110, 34)
 """Terminal size (columns, rows) from which every panel is shown at once."""
-_CYCLE = ("hand", "latency", "connection")
+_CYCLE = ("guidance", "hand", "latency", "connection")
 
 
 class TeleopScreen(Screen[None]):
@@ -42,6 +44,7 @@ class TeleopScreen(Screen[None]):
         Binding("h", "app.home", "Home"),
         Binding("t", "app.task", "Task"),
         Binding("l", "cycle_panel", "Panels"),
+        Binding("z", "zoom", "Zoom"),
     ]
 
     def __init__(self, task: str, workspace: Box, listen: tuple[str, int], transport: str = "udp",
@@ -59,7 +62,8 @@ class TeleopScreen(Screen[None]):
         q = self.query_one
         self._recording = q(RecordingPanel)
         self._always = (q(ArmView), q(JointsPanel), self._recording)
-        self._wide_panels = (q("#hand", HandPanel), q("#latency-wide", LatencyPanel),
+        self._guides = (q("#guidance", GuidancePanel), q("#guidance-wide", GuidancePanel))
+        self._wide_panels = (self._guides[1], q("#hand", HandPanel), q("#latency-wide", LatencyPanel),
                              q("#connection-wide", ConnectionPanel))
         self._switcher = q("#side", ContentSwitcher)
         self._side = {name: q(f"#{name}") for name in _CYCLE}
@@ -73,7 +77,9 @@ class TeleopScreen(Screen[None]):
             yield JointsPanel(id="joints")
         with Horizontal(id="middle"):
             yield RecordingPanel(self.task_name, id="recording")
-            with ContentSwitcher(initial="hand", id="side"):
+            yield GuidancePanel(self.task_name, id="guidance-wide")
+            with ContentSwitcher(initial="guidance", id="side"):
+                yield GuidancePanel(self.task_name, id="guidance")
                 yield HandPanel(self.listen, self.transport, id="hand")
                 yield LatencyPanel(self.scheduling, id="latency")
                 yield ConnectionPanel(self.listen, self.transport, id="connection")
@@ -92,16 +98,28 @@ class TeleopScreen(Screen[None]):
     def wide(self) -> bool:
         return self.has_class("wide")
 
+    @property
+    def guidance_panel(self) -> GuidancePanel | None:
+        """The guidance panel on screen now (None while the side panel shows another)."""
+        if not self._mounted:
+            return None
+        if self.wide:
+            return self._guides[1]
+        return self._guides[0] if self._switcher.current == "guidance" else None
+
     def action_cycle_panel(self) -> None:
         if self.wide:
             self.notify("every panel is on screen at this size")
             return
         switcher = self._switcher
-        current = switcher.current or "hand"
+        current = switcher.current or _CYCLE[0]
         switcher.current = shown = _CYCLE[(_CYCLE.index(current) + 1) % len(_CYCLE)]
         t = getattr(self.app, "telemetry", None)
         if t is not None:  # draw it now, not at the next poll
             self._side[shown].show(t, force=True)
+
+    def action_zoom(self) -> None:
+        self.query_one(ArmView).toggle_zoom()
 
     def show(self, t: Telemetry) -> None:
         """Hand a snapshot to every panel on screen (hidden ones wait until they are shown)."""
@@ -113,7 +131,7 @@ class TeleopScreen(Screen[None]):
             for panel in self._wide_panels:
                 panel.show(t)
         else:
-            self._side[self._switcher.current or "hand"].show(t)
+            self._side[self._switcher.current or _CYCLE[0]].show(t)
 
     def show_store(self, summary: StoreSummary, t: Telemetry | None) -> None:
         """Take the store's summary (kept for the recording panel until the screen is mounted)."""
@@ -129,6 +147,8 @@ class TeleopScreen(Screen[None]):
         self.task_name = task
         self._recording.task_name = task
         self._recording.last_saved = ""
+        for guide in self._guides:
+            guide.task_name = task
 
     def set_last_saved(self, text: str) -> None:
         self._recording.last_saved = text
