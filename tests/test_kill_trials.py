@@ -193,7 +193,7 @@ def tmux(socket_name: str, *args: str) -> subprocess.CompletedProcess[str]:
 def app_trial(trial: Trial, store: Path, logs: Path) -> Trial:
     name = f"vrimit-kill-{os.getpid()}-{trial.index}"
     command = (f"cd {REPO} && exec env VRIMIT_RUNS={logs} TERM=xterm-256color {sys.executable} -m vrimit_tui "
-               f"--synthetic --listen 127.0.0.1:0 --no-realtime --rate 250 --store {store}")
+               f"--synthetic --listen 127.0.0.1:0 --no-realtime --rate 250 --no-viewer --store {store}")
     tmux(name, "new-session", "-d", "-s", "op", "-x", "80", "-y", "24", command)
     try:
         app_pid = int(tmux(name, "display", "-p", "-t", "op", "#{pane_pid}").stdout)

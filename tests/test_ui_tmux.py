@@ -63,7 +63,7 @@ def joint_lines(text: str) -> list[str]:
 def launch(tmp_path: Path, name: str) -> tuple[Pane, Path]:
     rc = tmp_path / "rc"
     command = (f"cd {REPO} && VRIMIT_RUNS={tmp_path} TERM=xterm-256color {sys.executable} -m vrimit_tui "
-               f"--synthetic --listen 127.0.0.1:{free_udp_port()}; echo $? > {rc}")
+               f"--synthetic --listen 127.0.0.1:{free_udp_port()} --no-viewer; echo $? > {rc}")
     return Pane(command, f"{name}-{os.getpid()}"), rc
 
 

@@ -100,7 +100,8 @@ def _app_in_pty(cols: int, rows: int, seconds: float, rate_hz: float, refresh_hz
         fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", rows, cols, 0, 0))
         env = {k: v for k, v in os.environ.items() if k not in ("COLORTERM", "NO_COLOR")}
         env.update(TERM="xterm-256color", VRIMIT_RUNS=tmp)
-        cmd = [sys.executable, "-m", "vrimit_tui", "--synthetic", "--listen", "127.0.0.1:0", "--rate", f"{rate_hz:g}",
+        cmd = [sys.executable, "-m", "vrimit_tui", "--synthetic", "--listen", "127.0.0.1:0", "--no-viewer",
+               "--rate", f"{rate_hz:g}",
                "--refresh-hz", f"{refresh_hz:g}", "--stats-file", str(stats),
                "--store", str(store or Path(tmp) / "s.zarr")]
         proc = subprocess.Popen(cmd, stdin=slave, stdout=slave, stderr=slave, env=env, start_new_session=True,

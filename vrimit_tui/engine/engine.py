@@ -44,6 +44,7 @@ if TYPE_CHECKING:
 
 _NAN3 = np.full(3, np.nan)
 _NAN4 = np.full(4, np.nan)
+_NAN9 = np.full(9, np.nan)
 FREE_STATE_NAMES: tuple[str, ...] = (*JOINT_STATE_NAMES, "tcp_x", "tcp_y", "tcp_z")
 """State recorded without a task: 6 joint angles and the TCP position (no target exists)."""
 
@@ -426,6 +427,15 @@ class Engine:
             src = stats.last_source
             self._sender = (src, "" if src is None else (f"[{src[0]}]:{src[1]}" if ":" in src[0] else
                                                           f"{src[0]}:{src[1]}"))
+        hand_points, hand_quat = _NAN9, _NAN4
+        if hand.tracked:
+            mapped = self.retargeter.to_base(np.array([hand.wrist_m, hand.thumb_tip_m, hand.index_tip_m]))
+            if mapped is not None:
+                if not hand.fingers_tracked:
+                    mapped[1:] = np.nan
+                hand_points = mapped.reshape(-1)
+            if hand.wrist_quat_xyzw is not None:
+                hand_quat = self.retargeter.wrist_quat_in_base(hand.wrist_quat_xyzw)
         task = self.task
         if task is not None:
             goal = task.goal_pos_m(self.sim)
@@ -456,6 +466,7 @@ class Engine:
             object_quat_xyzw=_NAN4 if obj_quat is None else obj_quat,
             object_held=math.nan if grip is None else float(grip[0]),
             object_lifted=math.nan if grip is None else float(grip[1]),
+            hand_points_m=hand_points, hand_quat_xyzw=hand_quat,
         )
         self._publishes += 1
         if self._publishes % 25 == 0:  # drop counters change rarely: ~10 Hz is plenty

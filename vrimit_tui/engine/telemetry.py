@@ -37,10 +37,12 @@ _SCALARS: tuple[tuple[str, int], ...] = (
     ("pinch_m", 1), ("fingers_tracked", 1), ("last_sample_ns", 1), ("wire", 1), ("sender", TEXT_BYTES // 8),
     ("arm_points_m", 3 * len(ARM_POINTS)), ("goal_pos_m", 3), ("object_pos_m", 3),
     ("object_quat_xyzw", 4), ("object_held", 1), ("object_lifted", 1),
+    ("hand_points_m", 9), ("hand_quat_xyzw", 4),
 )
 
 _UNSET_NAN: tuple[str, ...] = ("episode_seed", "success_now", "pinch_m", "goal_pos_m", "object_pos_m",
-                               "object_quat_xyzw", "object_held", "object_lifted")
+                               "object_quat_xyzw", "object_held", "object_lifted", "hand_points_m",
+                               "hand_quat_xyzw")
 """Fields that read as "none" (NaN) until the engine first writes them."""
 
 
@@ -116,6 +118,11 @@ class Telemetry:
     """Both gripper sides touch the object now (None when the task has none)."""
     object_lifted: bool | None = None
     """The object was lifted while held this episode, the task's lift record (None without an object)."""
+    hand_points_m: np.ndarray = dataclasses.field(default_factory=lambda: np.full((3, 3), np.nan))
+    """The smoothed wrist, thumb tip and index tip as the retargeter maps them into the base frame
+    (the wrist lands on the target while engaged) [m]; NaN before the first engage or untracked."""
+    hand_quat_xyzw: np.ndarray = dataclasses.field(default_factory=lambda: np.full(4, np.nan))
+    """The smoothed wrist's orientation in the base frame; NaN where the format carries none."""
 
     def stage_percentiles(self, q: float) -> dict[str, float]:
         """Percentile ``q`` of each stage's compute time [µs] (NaN when no tick ran yet)."""
@@ -333,4 +340,5 @@ class TelemetryBuffer:
             goal_pos_m=vec("goal_pos_m"), object_pos_m=vec("object_pos_m"),
             object_quat_xyzw=vec("object_quat_xyzw"), object_held=_flag(one("object_held")),
             object_lifted=_flag(one("object_lifted")),
+            hand_points_m=vec("hand_points_m").reshape(3, 3), hand_quat_xyzw=vec("hand_quat_xyzw"),
         )

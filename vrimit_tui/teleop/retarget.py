@@ -76,6 +76,7 @@ class Retargeter:
     def reset(self) -> None:
         """Forget anchors and latch: released clutch, open gripper, no target."""
         self._engaged = False
+        self._anchored = False
         self._hand_anchor_m = np.zeros(3)
         self._hand_anchor_quat: np.ndarray | None = None
         self._tcp_anchor_m = np.zeros(3)
@@ -101,6 +102,18 @@ class Retargeter:
         self._tcp_anchor_m = np.clip(np.asarray(tcp_pos_m, dtype=np.float64), self._lo, self._hi)
         self._tcp_anchor_quat = quat_normalize(tcp_quat_xyzw)
         self._engaged = True
+        self._anchored = True
+
+    def to_base(self, points_m: np.ndarray) -> np.ndarray | None:
+        """Hand points (N, 3) in the headset frame mapped as the wrist maps onto the target (the last
+        engage's anchors and the scale, unclamped), base frame [m]; None before the first engage."""
+        if not self._anchored:
+            return None
+        return self._tcp_anchor_m + self.config.scale * (np.asarray(points_m) - self._hand_anchor_m) @ self._R.T
+
+    def wrist_quat_in_base(self, wrist_quat_xyzw: np.ndarray) -> np.ndarray:
+        """A headset-frame wrist orientation in the base frame (the retargeting's frame change)."""
+        return quat_normalize(quat_mul(self._q_R, quat_normalize(wrist_quat_xyzw)))
 
     def release(self) -> None:
         """Release the clutch: the target freezes where it was (see ``hold_at``)."""

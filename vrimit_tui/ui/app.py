@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import replace
 from multiprocessing import resource_tracker
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 from textual.app import App, ComposeResult, SystemCommand
 from textual.binding import Binding, BindingType
@@ -39,6 +39,9 @@ from vrimit_tui.ui.screens.results import ResultsScreen
 from vrimit_tui.ui.screens.teleop import TeleopScreen
 from vrimit_tui.ui.widgets.arm_view import Box
 
+if TYPE_CHECKING:
+    from vrimit_tui.viewer.live import LiveViewer
+
 APP_NICE = 10
 """The app's drawing thread runs at this nice value once the engine is up, so it yields to the loop
 where the engine could not get real-time scheduling. Only this thread: engines and senders the
@@ -54,7 +57,8 @@ _ACTIONS: tuple[tuple[str, str, str], ...] = (
     ("n", "next_scene", "next scene (a new seed; the arm goes home)"),
     ("h", "home", "release the clutch and move the arm home"),
     ("t", "task", "switch task (reach, pick-and-place)"),
-    ("l", "cycle_panel", "side panel: hand / latency / connection (small screens)"),
+    ("l", "cycle_panel", "side panel: guide / hand / latency / connection (small screens)"),
+    ("z", "zoom", "zoom the arm view onto the gripper (0.5 cm per dot) and back"),
     *((k.key, k.action.removeprefix("app."), k.help) for k in NAV_KEYS),
     ("?", "help", "this help"),
     ("q", "quit", "quit (asks first when a demo is in memory); ctrl+q too"),
@@ -88,6 +92,8 @@ class VrimitApp(App[None]):
         self._stopping = False
         self._engine_lost = False
         self._stats_failed = False
+        self.viewer: LiveViewer | None = None
+        """The 3D viewer, once started (``config.viewer``)."""
 
     # -- start-up and shutdown -----------------------------------------------------------------
     def compose(self) -> ComposeResult:
@@ -122,6 +128,27 @@ class VrimitApp(App[None]):
         self.poll_store()
         if self.config.stats_file is not None:
             self.set_interval(1.0, self._write_stats)
+        self._start_viewer()
+
+    def _start_viewer(self) -> None:
+        """Serve the 3D view from a thread of its own; the header shows its URL once it is up."""
+        if self.config.viewer is None or self.viewer is not None:
+            return
+        from vrimit_tui.viewer.live import LiveViewer
+
+        self.viewer = LiveViewer(self.config.viewer, self.session.snapshot, lambda: self.session.task,
+                                 _workspace(self.session).as_tuple())
+        self.viewer.start()
+        self.set_interval(0.5, self._viewer_ready, repeat=60)
+
+    def _viewer_ready(self) -> None:
+        v = self.viewer
+        if v is None or not v.ready.is_set() or getattr(self, "_viewer_said", False):
+            return
+        self._viewer_said = True
+        if v.notice:
+            self.notify(v.notice, severity="warning", timeout=8)
+        self._set_subtitle()
 
     def _write_stats(self) -> None:
         path = self.config.stats_file
@@ -135,7 +162,8 @@ class VrimitApp(App[None]):
 
     def _set_subtitle(self) -> None:
         host, port = self.session.listen
-        self.sub_title = f"{self.session.task} · {self.session.transport.upper()} {host}:{port}"
+        view = f" · 3D {self.viewer.url}" if self.viewer is not None and self.viewer.url else ""
+        self.sub_title = f"{self.session.task} · {self.session.transport.upper()} {host}:{port}{view}"
 
     def call_session(self, what: str, fn: Callable[..., Any], *args: Any,
                      done: Callable[[Any], None] | None = None) -> None:
@@ -167,6 +195,8 @@ class VrimitApp(App[None]):
         """However the app ends, the engine and the sender end with it (an episode in memory is saved
         by the engine itself, labelled interrupted)."""
         self._stopping = True
+        if self.viewer is not None:
+            self.viewer.stop()
         self._worker.submit(self.session.stop).result(timeout=30)
         self._worker.shutdown(wait=True)
 
@@ -320,7 +350,7 @@ class VrimitApp(App[None]):
         """The command palette lists every operator action beside Textual's own."""
         yield from super().get_system_commands(screen)
         for key, action, text in _ACTIONS:
-            target = screen if action == "cycle_panel" else self
+            target = screen if action in ("cycle_panel", "zoom") else self
             yield SystemCommand(f"{text.split(' (')[0].capitalize()} [{key}]", text,
                                 getattr(target, f"action_{action}", self.bell))
 

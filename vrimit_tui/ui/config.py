@@ -8,6 +8,7 @@ from pathlib import Path
 
 from vrimit_tui.errors import ConfigError
 from vrimit_tui.session.config import SessionConfig
+from vrimit_tui.viewer.config import ViewerConfig
 
 
 @dataclass(frozen=True, slots=True)
@@ -21,6 +22,8 @@ class AppConfig:
     stats_file: Path | None = None
     """Keep this file updated every second with the engine's cumulative counters (JSON), for
     monitoring and for ``vrimit bench tui``; None writes nothing."""
+    viewer: ViewerConfig | None = None
+    """The 3D viewer in the browser (``vrimit`` starts it on 127.0.0.1:8080); None = no viewer."""
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.refresh_hz) and 1.0 <= self.refresh_hz <= 30.0):

@@ -36,6 +36,27 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="screen updates per second (10; lower it over a slow link)")
     parser.add_argument("--stats-file", type=Path, metavar="FILE",
                         help="keep FILE updated every second with the engine's counters (JSON), for monitoring")
+    add_viewer_options(parser)
+
+
+def add_viewer_options(parser: argparse.ArgumentParser) -> None:
+    """``--viewer HOST:PORT``, ``--no-viewer``, ``--viewer-allow``: the 3D view in the browser."""
+    parser.add_argument("--viewer", default="127.0.0.1:8080", metavar="HOST:PORT",
+                        help="serve the 3D view of the arm here (127.0.0.1:8080; from a laptop: ssh -L 8080:localhost:8080)")
+    parser.add_argument("--no-viewer", action="store_true", help="no 3D view")
+    parser.add_argument("--viewer-allow", default="", metavar="NET[,NET…]",
+                        help="client networks that may open a viewer listening beyond loopback (required there)")
+
+
+def viewer_config_from(args: argparse.Namespace):
+    """The ViewerConfig the arguments ask for (None with --no-viewer); ConfigError for a bad one."""
+    from vrimit_tui.viewer.config import ViewerConfig, parse_viewer_address
+
+    if args.no_viewer:
+        return None
+    host, port = parse_viewer_address(args.viewer)
+    allow = tuple(a.strip() for a in args.viewer_allow.split(",") if a.strip())
+    return ViewerConfig(host=host, port=port, allow=allow)
 
 
 def build_app_config(args: argparse.Namespace):
@@ -50,7 +71,8 @@ def build_app_config(args: argparse.Namespace):
     operator = args.operator if args.operator is not None else _login()
     session = SessionConfig(engine=engine_config_from(args), task=args.task, store=args.store, operator=operator,
                             synthetic=synthetic, first_seed=args.seed)
-    return AppConfig(session=session, refresh_hz=args.refresh_hz, stats_file=args.stats_file)
+    return AppConfig(session=session, refresh_hz=args.refresh_hz, stats_file=args.stats_file,
+                     viewer=viewer_config_from(args))
 
 
 def _login() -> str:

@@ -52,6 +52,9 @@ class Box:
     lo: tuple[float, float, float]
     hi: tuple[float, float, float]
 
+    def as_tuple(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        return self.lo, self.hi
+
 
 class ArmView(Panel):
     """Draws a snapshot's arm; ``show(t)`` repaints only when the picture changed at dot resolution."""
