@@ -42,7 +42,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def add_viewer_options(parser: argparse.ArgumentParser) -> None:
     """``--viewer HOST:PORT``, ``--no-viewer``, ``--viewer-allow``: the 3D view in the browser."""
     parser.add_argument("--viewer", default="127.0.0.1:8080", metavar="HOST:PORT",
-                        help="serve the 3D view of the arm here (127.0.0.1:8080; from a laptop: ssh -L 8080:localhost:8080)")
+                        help="serve the 3D view of the arm here (127.0.0.1:8080; "
+                             "from a laptop: ssh -L 8080:localhost:8080)")
     parser.add_argument("--no-viewer", action="store_true", help="no 3D view")
     parser.add_argument("--viewer-allow", default="", metavar="NET[,NET…]",
                         help="client networks that may open a viewer listening beyond loopback (required there)")
