@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import socket
+import sys
 import threading
 import time
 from collections.abc import Callable
@@ -17,6 +18,11 @@ from collections.abc import Callable
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.viewer.config import ViewerConfig
 from vrimit_tui.viewer.forward import AllowListForwarder
+
+
+def quiet_viser() -> contextlib.AbstractContextManager[object]:
+    """viser prints its banner and "Server stopped" on stdout, which is a command's JSON: send them to stderr."""
+    return contextlib.redirect_stdout(sys.stderr)
 
 
 def port_in_use(host: str, port: int) -> bool:
@@ -48,6 +54,10 @@ class LiveViewer:
         """Set once the page is served or has failed to be (``url`` or ``notice``)."""
         self.frames = 0
         """Redraws so far."""
+        self.last_telemetry: Telemetry | None = None
+        """The snapshot drawn last."""
+        self.lock = threading.Lock()
+        """Held while a frame is drawn: hold it to read the scene and ``last_telemetry`` together."""
         self.scene = None
         self.server = None
         self._stop = threading.Event()
@@ -72,11 +82,13 @@ class LiveViewer:
         c = self.config
         urdf = load_urdf()
         if c.loopback:
-            self.server = viser.ViserServer(host=c.host, port=c.port, verbose=False)
+            with quiet_viser():
+                self.server = viser.ViserServer(host=c.host, port=c.port, verbose=False)
             port = self.server.get_port()
             self.url = ViewerConfig(host=c.host, port=port, rate_hz=c.rate_hz).url
         else:  # viser itself on loopback, the allow-list forwarder on the address asked for
-            self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+            with quiet_viser():
+                self.server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
             self._forwarder = AllowListForwarder((c.host, c.port), ("127.0.0.1", self.server.get_port()),
                                                  c.networks())
             self._forwarder.start()
@@ -105,8 +117,9 @@ class LiveViewer:
                 t = None
             if t is not None and t.t_ns != last_ns:
                 last_ns = t.t_ns
-                with contextlib.suppress(Exception):  # one bad frame must not end the viewer
+                with self.lock, contextlib.suppress(Exception):  # one bad frame must not end the viewer
                     self.scene.update(ViewFrame.from_telemetry(t, self._task()))
+                    self.last_telemetry = t
                     self.frames += 1
             self._stop.wait(max(0.0, period - (time.monotonic() - start)))
 
@@ -118,6 +131,6 @@ class LiveViewer:
         if self._forwarder is not None:
             self._forwarder.stop()
         if self.server is not None:
-            with contextlib.suppress(Exception):
+            with contextlib.suppress(Exception), quiet_viser():
                 self.server.stop()
             self.server = None

@@ -162,13 +162,16 @@ class ArmScene:
         self.poser = UrdfPoser(urdf)
         scene = server.scene
         scene.set_up_direction("+z")
+        # Beside and behind the operator's right shoulder, looking at the middle of the workspace.
+        server.initial_camera.position = (0.95, -0.75, 0.6)
+        server.initial_camera.look_at = (0.32, 0.0, 0.1)
         scene.add_grid("/grid", width=1.4, height=1.4, cell_size=0.1, position=(0.3, 0.0, TABLE_TOP_Z_M + 0.0005))
-        scene.add_box("/table", color=(150, 120, 95), dimensions=(1.2, 1.4, 0.05),
+        scene.add_box("/table", color=(120, 95, 70), dimensions=(1.2, 1.4, 0.05),
                       position=(0.3, 0.0, TABLE_TOP_Z_M - 0.025))
         lo, hi = np.asarray(workspace[0]), np.asarray(workspace[1])
         scene.add_box("/workspace", color=(120, 120, 120), dimensions=tuple(hi - lo), wireframe=True,
                       position=tuple((lo + hi) / 2))
-        self.robot = ViserUrdf(server, urdf, root_node_name="/robot")
+        self.robot = ViserUrdf(server, urdf, root_node_name="/robot", mesh_color_override=(0.42, 0.46, 0.55))
         self.ghost = ViserUrdf(server, urdf, root_node_name="/ghost", mesh_color_override=(0.55, 0.75, 1.0, 0.25))
         cube = PickPlaceConfig().cube_size_m
         self.cube = scene.add_box("/cube", color=(215, 50, 50), dimensions=(cube, cube, cube), visible=False)

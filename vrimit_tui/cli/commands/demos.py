@@ -100,6 +100,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    help="physics rate [Hz] (500)")
     p.add_argument("--json", action="store_true")
 
+    p = sub.add_parser("view", help="play a saved episode in the 3D viewer, with a time slider",
+                       description="Replay an episode's full-rate trajectory in its task's scene and serve it in the "
+                                   "3D viewer (a browser page with a time slider) until Ctrl-C.")
+    _store_arg(p)
+    p.add_argument("id")
+    p.add_argument("--viewer", default="127.0.0.1:8080", metavar="HOST:PORT",
+                   help="where to serve the page (127.0.0.1:8080; loopback only)")
+
     p = sub.add_parser("recover", help="recover (or discard) a save a crashed writer left unfinished",
                        description="Commit the complete save a killed writer left, or drop it with --discard.")
     _store_arg(p)
@@ -321,6 +329,39 @@ def _replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _view(args: argparse.Namespace) -> int:
+    from vrimit_tui.store.replay import replay_frames
+    from vrimit_tui.store.store import DemoStore
+    from vrimit_tui.teleop.retarget import RetargetConfig
+    from vrimit_tui.viewer.config import ViewerConfig, parse_viewer_address
+    from vrimit_tui.viewer.replay import ReplayViewer
+
+    host, port = parse_viewer_address(args.viewer)
+    config = ViewerConfig(host=host, port=port)  # beyond loopback it asks for an allow-list: refused here
+    with DemoStore.open(args.store) as store:
+        _notices(store)
+        episode = store.get_episode(args.id, with_raw=False)
+    print(f"{args.id}: replaying {episode.duration_s:.1f} s in its scene…", file=sys.stderr, flush=True)
+    with _stdout_to_stderr():
+        _result, frames = replay_frames(episode)
+    r = RetargetConfig()
+    title = f"{args.id} ({episode.task}, seed {episode.seed})"
+    viewer = ReplayViewer(frames, config, episode.task, episode.seed, title, (r.workspace_min_m, r.workspace_max_m))
+    try:
+        url = viewer.start()
+    except OSError as exc:
+        print(f"vrimit: error: {exc}", file=sys.stderr)
+        return 1
+    print(f"{args.id}: open {url} (Ctrl-C ends)", file=sys.stderr, flush=True)
+    try:
+        viewer.wait()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        viewer.stop()
+    return 0
+
+
 def _fmt(values: tuple[float, ...]) -> str:
     return "(" + ", ".join(f"{v:.3f}" for v in values) + ")"
 
@@ -398,8 +439,8 @@ def _adopt(args: argparse.Namespace) -> int:
 
 
 _ACTIONS = {"list": _list, "show": _show, "label": _label, "discard": _mark, "restore": _mark,
-            "compact": _compact, "export": _export, "replay": _replay, "recover": _recover, "verify": _verify,
-            "adopt": _adopt}
+            "compact": _compact, "export": _export, "replay": _replay, "view": _view, "recover": _recover,
+            "verify": _verify, "adopt": _adopt}
 
 
 def run(args: argparse.Namespace) -> int:

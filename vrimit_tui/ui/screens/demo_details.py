@@ -13,7 +13,7 @@ import concurrent.futures
 import multiprocessing
 import time
 from pathlib import Path
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 from rich.text import Text
@@ -27,11 +27,15 @@ from vrimit_tui.store.episode import Episode, EpisodeInfo
 from vrimit_tui.store.plot import joint_curves
 from vrimit_tui.store.replay import DEFAULT_FRAME_HZ, ReplayFrames, ReplayResult, replay_stored
 from vrimit_tui.store.store import DemoStore
+from vrimit_tui.teleop.retarget import RetargetConfig
 from vrimit_tui.ui.format import duration
 from vrimit_tui.ui.screens.base import Key, OperatorScreen, bindings
 from vrimit_tui.ui.widgets.arm_view import ArmView, Box
 from vrimit_tui.ui.widgets.plot import PlotPanel, Series
 from vrimit_tui.ui.widgets.textbox import TextBox
+
+if TYPE_CHECKING:
+    from vrimit_tui.viewer.replay import ReplayViewer
 
 JOINT_COLORS = ("cyan", "yellow", "magenta", "green", "red", "blue")
 
@@ -76,6 +80,7 @@ class DemoDetailsScreen(OperatorScreen):
     SCREEN_NAME = "demo-details"
     KEYS: ClassVar[tuple[Key, ...]] = (
         Key("p", "play", "Play/pause", "play / pause the replay at real speed (from the start once it ended)"),
+        Key("v", "view_3d", "3D", "play the replay in the 3D viewer (a browser page with a time slider)"),
         Key("b", "back", "Back", "back to the demos table (or Esc)"),
         Key("escape", "back", "Back", "back to the demos table", show=False),
     )
@@ -93,6 +98,7 @@ class DemoDetailsScreen(OperatorScreen):
         self.playing = False
         self._t0 = 0.0
         self._pool: concurrent.futures.ProcessPoolExecutor | None = None
+        self._replay_viewer: ReplayViewer | None = None
 
     def compose(self) -> ComposeResult:
         yield Header()
@@ -100,7 +106,7 @@ class DemoDetailsScreen(OperatorScreen):
             yield TextBox(f"{self.info.id}", id="episode-meta")
             yield PlotPanel("Joints (rad)", id="joint-plot")
         r = self.app.session.config.engine.retarget
-        yield ArmView(Box(tuple(r.workspace_min_m), tuple(r.workspace_max_m)), id="replay-arm")
+        yield ArmView(Box(tuple(r.workspace_min_m), tuple(r.workspace_max_m)), id="replay-arm", legend=False)
         yield Footer(compact=True)
 
     def on_mount(self) -> None:
@@ -114,6 +120,9 @@ class DemoDetailsScreen(OperatorScreen):
     def on_unmount(self) -> None:
         if self._pool is not None:
             self._pool.shutdown(wait=False, cancel_futures=True)
+        if self._replay_viewer is not None:
+            self._replay_viewer.stop()
+            self._replay_viewer = None
 
     def _read(self) -> Episode:
         with DemoStore.open(self.store) as store:
@@ -183,6 +192,37 @@ class DemoDetailsScreen(OperatorScreen):
 
     def _set_replay_title(self, text: str) -> None:
         self.query_one("#replay-arm", ArmView).border_subtitle = text
+
+    def action_view_3d(self) -> None:
+        frames = self.frames
+        if frames is None:
+            self.notify("the replay is still being computed" if self.replay_error is None else self.replay_error)
+            return
+        if self._replay_viewer is not None:
+            self.notify(f"the replay is in the 3D viewer: {self._replay_viewer.url or 'starting…'}")
+            return
+        from vrimit_tui.viewer.config import ViewerConfig
+        from vrimit_tui.viewer.replay import ReplayViewer
+
+        live = getattr(self.app.config, "viewer", None)
+        # Beside the live viewer: its port + 1 (forward that too over SSH), on loopback.
+        port = live.port + 1 if live is not None and live.port else 0
+        r = RetargetConfig()
+        viewer = ReplayViewer(frames, ViewerConfig(port=port), self.info.task, self.info.seed,
+                              f"{self.info.id} ({self.info.task}, seed {self.info.seed})",
+                              (r.workspace_min_m, r.workspace_max_m))
+        self._replay_viewer = viewer
+        self.notify("starting the 3D replay (the meshes load in a few seconds)…")
+        self.run_worker(self._serve_3d(viewer), group="replay-3d")
+
+    async def _serve_3d(self, viewer: ReplayViewer) -> None:
+        try:
+            url = await asyncio.to_thread(viewer.start)
+        except OSError as exc:
+            self._replay_viewer = None
+            self.notify(f"3D replay off: {exc}", severity="warning")
+            return
+        self.notify(f"3D replay: open {url}", timeout=10)
 
     def action_back(self) -> None:
         self.app.pop_screen()

@@ -59,9 +59,11 @@ class Box:
 class ArmView(Panel):
     """Draws a snapshot's arm; ``show(t)`` repaints only when the picture changed at dot resolution."""
 
-    def __init__(self, workspace: Box, *, id: str | None = None) -> None:
+    def __init__(self, workspace: Box, *, id: str | None = None, legend: bool = True) -> None:
         super().__init__("Arm", id=id)
         self.workspace = workspace
+        self.legend = legend
+        """Draw the legend in the bottom border (a screen that writes its own there passes False)."""
         self.zoom = False
         """Both views centred on the TCP at ``ZOOM_M_PER_DOT`` (else the whole workspace)."""
         self._t: Telemetry | None = None
@@ -100,9 +102,10 @@ class ArmView(Panel):
 
     def show(self, t: Telemetry, force: bool = False) -> None:
         self._t = t
-        legend = self._legend(t)
-        if legend != self.border_subtitle:
-            self.border_subtitle = legend
+        if self.legend:
+            legend = self._legend(t)
+            if legend != self.border_subtitle:
+                self.border_subtitle = legend
         super().show(t, force)
 
     def compose_text(self, t: Telemetry) -> Text:
