@@ -120,3 +120,32 @@ async def test_the_app_starts_the_viewer_and_its_header_shows_the_url() -> None:
         assert app.viewer.url and f"3D {app.viewer.url}" in app.sub_title
         assert b"<html" in urllib.request.urlopen(app.viewer.url, timeout=10).read()
     assert app.viewer.server is None  # the app's end stops the viewer
+
+
+def test_an_episode_replays_in_3d_with_a_time_slider() -> None:
+    from vrimit_tui.store.replay import replay_stored
+    from vrimit_tui.store.store import DemoStore
+    from vrimit_tui.viewer.replay import ReplayViewer
+
+    store = Path(__file__).resolve().parents[1] / "scenarios" / "fixtures" / "reach-4.zarr"
+    with DemoStore.open(store) as demos:
+        info = demos.episodes()[0]
+    _result, frames = replay_stored(store, info.id)
+    viewer = ReplayViewer(frames, ViewerConfig(port=0), info.task, info.seed, info.id, WORKSPACE)
+    try:
+        url = viewer.start()
+        assert b"<html" in urllib.request.urlopen(url, timeout=10).read()
+        viewer.playing.value = False
+        last = len(frames) - 1
+        viewer.slider.value = float(frames.t_s[last])  # as the page's slider does
+        deadline = time.monotonic() + 10
+        while viewer.index != last and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert viewer.index == last
+        links = viewer.scene.link_positions_m()
+        for point, link in LINKS.items():
+            assert np.linalg.norm(links[link] - frames.arm_points_m[last, ARM_POINTS.index(point)]) < 0.001
+        assert viewer.scene.target.visible and not viewer.scene.cube.visible
+        np.testing.assert_allclose(viewer.scene.target.position, frames.goal_pos_m[last], atol=1e-6)
+    finally:
+        viewer.stop()

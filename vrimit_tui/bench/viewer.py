@@ -1,9 +1,10 @@
 """``vrimit bench viewer``: what the 3D viewer costs the loop, and how old the pose is that its page shows.
 
-One engine process with the synthetic hand, measured in the same run over alternating windows: the
-engine alone, then with the viewer serving a connected headless browser (chromium, software WebGL),
-then alone again. The page's pose age is Date.now() − the stamp of the snapshot the page shows, taken
-each time the page sees a new one (same clock: this machine's wall clock).
+One engine process with the synthetic hand, measured in the same run over windows: the engine alone,
+with the viewer serving and no page open, with a connected headless browser (chromium, software WebGL,
+at nice ``--browser-nice``: a stand-in for the laptop or headset the page would be on), and alone
+again. The page's pose age is Date.now() − the stamp of the snapshot the page shows, taken each time
+the page sees a new one (same clock: this machine's wall clock).
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ WARMUP_S = 3.0
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seconds", type=float, default=20.0, help="length of each measured window (20)")
     parser.add_argument("--rate", type=float, default=500.0, help="engine rate [Hz] (500)")
+    parser.add_argument("--browser-nice", type=int, default=19, help="nice value of the headless browser (19)")
 
 
 def _window(engine: Any, seconds: float) -> dict[str, Any]:
@@ -64,23 +66,30 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
                 viewer.ready.wait(300)
                 if viewer.notice:
                     raise RuntimeError(viewer.notice)
+                print("bench viewer: with the viewer, no page", file=sys.stderr, flush=True)
+                frames0 = viewer.frames
+                no_page = _window(engine, args.seconds)
+                no_page["viewer_frames_per_s"] = round((viewer.frames - frames0) / args.seconds, 2)
                 print(f"bench viewer: with the viewer and a headless browser on {viewer.url}", file=sys.stderr,
                       flush=True)
-                with HeadlessPage(viewer.url) as page:
+                with HeadlessPage(viewer.url, nice=args.browser_nice) as page:
                     page.wait_connected()
-                    frames0 = viewer.frames
                     page.start_ages()
+                    frames0 = viewer.frames
                     with_viewer = _window(engine, args.seconds)
-                    ages = np.array(page.ages_ms())
                     frames = viewer.frames - frames0
+                    ages = np.array(page.ages_ms())
             finally:
                 viewer.stop()
             print("bench viewer: engine alone again", file=sys.stderr, flush=True)
             alone_after = _window(engine, args.seconds)
     alone = (alone_before["on_time_fraction"] + alone_after["on_time_fraction"]) / 2
     out |= {
-        "engine_alone_before": alone_before, "engine_with_viewer_and_browser": with_viewer,
+        "browser_nice": args.browser_nice,
+        "engine_alone_before": alone_before, "engine_with_viewer_no_page": no_page,
+        "engine_with_viewer_and_browser": with_viewer,
         "engine_alone_after": alone_after,
+        "on_time_drop_viewer_no_page": round(alone - no_page["on_time_fraction"], 5),
         "on_time_drop": round(alone - with_viewer["on_time_fraction"], 5),
         "viewer_frames_per_s": round(frames / args.seconds, 2),
         "page_pose_age_ms": {

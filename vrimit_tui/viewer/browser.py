@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import shutil
+import tempfile
 import time
 from pathlib import Path
 from types import TracebackType
@@ -50,11 +51,14 @@ def browser_available() -> str | None:
 class HeadlessPage:
     """``with HeadlessPage(url) as page:`` — the page connected (its websocket open)."""
 
-    def __init__(self, url: str, width: int = 480, height: int = 320) -> None:
+    def __init__(self, url: str, width: int = 480, height: int = 320, nice: int = 0) -> None:
         missing = browser_available()
         if missing:
             raise ConfigError(missing)
-        self.url, self.size = url, {"width": width, "height": height}
+        self.url, self.size, self.nice = url, {"width": width, "height": height}, nice
+        """``nice`` > 0 runs the browser at that nice value: a stand-in for the laptop or headset it would
+        be on, so that on a 2-core machine it does not take the engine's CPU."""
+        self._wrapper: tempfile.TemporaryDirectory | None = None
         self._pw: Any = None
         self._browser: Any = None
         self.page: Any = None
@@ -65,6 +69,12 @@ class HeadlessPage:
         self._pw = sync_playwright().start()
         try:
             path = CHROMIUM if Path(CHROMIUM).exists() else shutil.which("chromium")
+            if self.nice > 0:
+                self._wrapper = tempfile.TemporaryDirectory(prefix="vrimit-chromium-")
+                script = Path(self._wrapper.name) / "chromium"
+                script.write_text(f'#!/bin/sh\nexec nice -n {int(self.nice)} {path} "$@"\n')
+                script.chmod(0o755)
+                path = str(script)
             self._browser = self._pw.chromium.launch(executable_path=path, args=list(ARGS))
             self.page = self._browser.new_page(viewport=self.size)
             base, ws = self.url.rstrip("/"), self.url.replace("http", "ws", 1).rstrip("/")
@@ -103,6 +113,9 @@ class HeadlessPage:
                 with contextlib.suppress(Exception):  # already gone: closing is best effort
                     thing.close() if thing is self._browser else thing.stop()
         self._browser = self._pw = self.page = None
+        if self._wrapper is not None:
+            self._wrapper.cleanup()
+            self._wrapper = None
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
