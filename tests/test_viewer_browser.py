@@ -43,7 +43,8 @@ def session(tmp_path: Path):
 
 def test_the_page_follows_the_moving_arm_and_closing_it_changes_nothing_in_the_loop(session) -> None:
     r = RetargetConfig()
-    viewer = LiveViewer(ViewerConfig(port=0), session.snapshot, lambda: "pick_place",
+    # 2 redraws a second: a software-rendered page on two busy cores keeps up with that, not with 30.
+    viewer = LiveViewer(ViewerConfig(port=0, rate_hz=2.0), session.snapshot, lambda: "pick_place",
                         (r.workspace_min_m, r.workspace_max_m))
     viewer.start()
     try:

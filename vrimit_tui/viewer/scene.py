@@ -196,20 +196,25 @@ class ArmScene:
         self._ghost_every_ns = 100_000_000
         self._ghost_at_ns = 0
         self._moving = [j.type in ("revolute", "continuous") for j in self.poser.joints]
-        self._posed: dict[int, bool] = {}
+        self._sent: dict[int, dict[str, float]] = {}
         self.last_frame: ViewFrame | None = None
         self.last_transforms: list[np.ndarray] = []
         """The joint transforms last sent for the measured arm (what the page poses it with)."""
 
     def _pose(self, urdf_view: Any, cfg: dict[str, float]) -> list[np.ndarray]:
+        """Pose ``urdf_view``'s joint frames for ``cfg``, sending only the joints that moved since the last
+        call (each property set is a message every page must handle)."""
         key = id(urdf_view)
-        first = not self._posed.get(key, False)
+        sent = self._sent.setdefault(key, {})
         transforms = self.poser.transforms(cfg)
-        for T, handle, moving in zip(transforms, urdf_view._joint_frames, self._moving, strict=True):
-            if moving or first:
-                handle.wxyz = _wxyz(T[:3, :3])
-                handle.position = T[:3, 3]
-        self._posed[key] = True
+        for j, T, handle, moving in zip(self.poser.joints, transforms, urdf_view._joint_frames, self._moving,
+                                        strict=True):
+            value = cfg.get(j.mimic.joint if j.mimic is not None else j.name, 0.0) if moving else 0.0
+            if j.name in sent and abs(sent[j.name] - value) < 1e-5:
+                continue
+            sent[j.name] = value
+            handle.wxyz = _wxyz(T[:3, :3])
+            handle.position = T[:3, 3]
         return transforms
 
     def update(self, f: ViewFrame) -> None:
