@@ -15,7 +15,7 @@ import pytest
 
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.errors import ConfigError
-from vrimit_tui.robot.sim import ARM_POINTS
+from vrimit_tui.robot.model import ARM_POINTS
 from vrimit_tui.session.config import SessionConfig
 from vrimit_tui.session.session import ReplayEngine
 from vrimit_tui.ui import AppConfig, make_app

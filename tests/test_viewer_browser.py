@@ -14,7 +14,7 @@ import pytest
 
 from vrimit_tui.engine.engine import EngineConfig
 from vrimit_tui.hand.receiver import ReceiverConfig
-from vrimit_tui.robot.sim import ARM_POINTS
+from vrimit_tui.robot.model import ARM_POINTS
 from vrimit_tui.session import SessionConfig, SyntheticConfig, TeleopSession
 from vrimit_tui.teleop.retarget import RetargetConfig
 from vrimit_tui.viewer.browser import HeadlessPage, browser_available, wait_for

@@ -12,7 +12,7 @@ import threading
 
 import numpy as np
 
-from vrimit_tui.robot.sim import ARM_POINTS
+from vrimit_tui.robot.model import ARM_POINTS
 from vrimit_tui.store.replay import ReplayFrames
 from vrimit_tui.viewer.config import ViewerConfig
 from vrimit_tui.viewer.live import port_in_use, quiet_viser

@@ -18,7 +18,7 @@ import numpy as np
 from rich.text import Text
 
 from vrimit_tui.engine.telemetry import Telemetry
-from vrimit_tui.robot.sim import ARM_POINTS
+from vrimit_tui.robot.model import ARM_POINTS
 from vrimit_tui.tasks.pick_place import PickPlaceConfig
 from vrimit_tui.tasks.reach import ReachConfig
 from vrimit_tui.transforms import quat_to_matrix
