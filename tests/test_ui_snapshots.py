@@ -29,7 +29,7 @@ def test_teleop_screen(snap_compare, fixture: str, task: str, size: tuple[int, i
 
 
 def test_zoom_on_the_gripper_between_the_fingers(snap_compare) -> None:
-    assert snap_compare(replay_app("telemetry-pick-between.json", "pick_place"), terminal_size=(80, 24),
+    assert snap_compare(replay_app(STORE, "pick_place", "telemetry-pick-between.json"), terminal_size=(80, 24),
                         run_before=on_teleop, press=["z"])
 
 

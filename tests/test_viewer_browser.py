@@ -31,7 +31,7 @@ GRASP_SHOT = os.environ.get("VRIMIT_GRASP_SHOT")
 @pytest.fixture
 def session(tmp_path: Path):
     config = SessionConfig(engine=EngineConfig(receiver=ReceiverConfig(port=0)), task="pick_place",
-                           store=tmp_path / "s.zarr", synthetic=SyntheticConfig(path="pick"), first_seed=3)
+                           store=tmp_path / "s.zarr", synthetic=SyntheticConfig(path="circle"), first_seed=3)
     s = TeleopSession(config)
     s.start()
     try:
