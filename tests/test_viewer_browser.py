@@ -49,7 +49,7 @@ def test_the_page_follows_the_moving_arm_and_closing_it_changes_nothing_in_the_l
     viewer.start()
     try:
         assert viewer.ready.wait(300) and viewer.notice is None, viewer.notice
-        with HeadlessPage(viewer.url) as page:
+        with HeadlessPage(viewer.url, width=320, height=240) as page:
             page.wait_connected()
             assert wait_for(lambda: viewer.server.get_clients(), 60, "the page's websocket")
             first = page.screenshot()
