@@ -162,6 +162,11 @@ class ArmScene:
         self.poser = UrdfPoser(urdf)
         scene = server.scene
         scene.set_up_direction("+z")
+        # Plain lights, no environment map: with software WebGL (and offline) the default image-based
+        # lighting washed every surface out to white.
+        scene.configure_environment_map(None)
+        scene.add_light_ambient("/light/ambient", intensity=0.6)
+        scene.add_light_directional("/light/sun", intensity=2.0, wxyz=(0.92, 0.2, 0.3, 0.1))
         # Beside and behind the operator's right shoulder, looking at the middle of the workspace.
         server.initial_camera.position = (0.95, -0.75, 0.6)
         server.initial_camera.look_at = (0.32, 0.0, 0.1)
