@@ -13,6 +13,8 @@ MARKS_BY_FILE: dict[str, tuple[str, ...]] = {
     "test_engine_operator.py": ("engine", "subprocess"),
     "test_faults.py": ("engine", "subprocess"),
     "test_guidance.py": ("engine",),
+    "test_head_pose.py": ("engine",),
+    "test_headset_video.py": ("engine", "app", "subprocess"),
     "test_hts.py": ("engine",),
     "test_interrupt.py": ("subprocess", "slow"),
     "test_jobs.py": ("subprocess",),

@@ -158,6 +158,8 @@ class Engine:
         self._pinch_m = float("nan")
         self._wire = 0
         self._sender: tuple[tuple[str, int] | None, str] = (None, "")
+        self._head_seen: tuple[object, int, np.ndarray, np.ndarray] = (None, -1, _NAN3, _NAN4)
+        """The head pose last mapped to the base frame, the anchors it was mapped with, and the result."""
         self.reset_arm()
 
     # -- operator commands ---------------------------------------------------------------------
@@ -429,7 +431,7 @@ class Engine:
                                                           f"{src[0]}:{src[1]}"))
         hand_points, hand_quat = _NAN9, _NAN4
         if hand.tracked:
-            mapped = self.retargeter.to_base(np.array([hand.wrist_m, hand.thumb_tip_m, hand.index_tip_m]))
+            mapped = self.retargeter.points_to_base(np.array([hand.wrist_m, hand.thumb_tip_m, hand.index_tip_m]))
             if mapped is not None:
                 if not hand.fingers_tracked:
                     mapped[1:] = np.nan
@@ -445,7 +447,14 @@ class Engine:
             success = float(task.success(self.sim))
         else:
             goal, obj, obj_quat, grip, success = _NAN3, None, None, None, math.nan
+        head = self.receiver.head
+        if head is not self._head_seen[0] or self.retargeter.anchor_count != self._head_seen[1]:
+            # Only on a new head pose or new anchors: HTS sends the head at its frame rate, publishes are 250 Hz.
+            base = None if head is None else self.retargeter.to_base(head.pos_m, head.quat_xyzw)
+            self._head_seen = (head, self.retargeter.anchor_count, *((_NAN3, _NAN4) if base is None else base))
+        _, _, head_pos, head_quat = self._head_seen
         self.telemetry.publish(
+            head_pos_m=head_pos, head_quat_xyzw=head_quat, head_sample_ns=0 if head is None else head.t_recv_ns,
             tick=self.tick_count, rate_hz=self.config.rate_hz, running=1.0,
             engaged=float(self.retargeter.engaged), tracked=float(self._hand.tracked),
             recording=float(self.recorder.is_recording), pair_count=self.recorder.pair_count,

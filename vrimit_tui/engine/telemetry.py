@@ -40,11 +40,13 @@ _SCALARS: tuple[tuple[str, int], ...] = (
     ("arm_points_m", 3 * len(ARM_POINTS)), ("goal_pos_m", 3), ("object_pos_m", 3),
     ("object_quat_xyzw", 4), ("object_held", 1), ("object_lifted", 1),
     ("hand_points_m", 9), ("hand_quat_xyzw", 4),
+    ("head_pos_m", 3), ("head_quat_xyzw", 4), ("head_sample_ns", 1),
 )
 
-_UNSET_NAN: tuple[str, ...] = ("episode_seed", "success_now", "pinch_m", "goal_pos_m", "object_pos_m",
-                               "object_quat_xyzw", "object_held", "object_lifted", "hand_points_m",
-                               "hand_quat_xyzw")
+_UNSET_NAN: tuple[str, ...] = (
+    "episode_seed", "success_now", "pinch_m", "goal_pos_m", "object_pos_m", "object_quat_xyzw", "object_held",
+    "object_lifted", "hand_points_m", "hand_quat_xyzw", "head_pos_m", "head_quat_xyzw",
+)
 """Fields that read as "none" (NaN) until the engine first writes them."""
 
 
@@ -125,6 +127,13 @@ class Telemetry:
     (the wrist lands on the target while engaged) [m]; NaN before the first engage or untracked."""
     hand_quat_xyzw: np.ndarray = dataclasses.field(default_factory=lambda: np.full(4, np.nan))
     """The smoothed wrist's orientation in the base frame; NaN where the format carries none."""
+    head_pos_m: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, np.nan))
+    """The operator's head (Hand Tracking Streamer's head pose) in the base frame by the hands' calibration
+    (``Retargeter.to_base``) [m]; NaN before a head pose and an engage."""
+    head_quat_xyzw: np.ndarray = dataclasses.field(default_factory=lambda: np.full(4, np.nan))
+    """The head's orientation in the base frame (it looks along its −Z, +Y up); NaN like ``head_pos_m``."""
+    head_sample_ns: int = 0
+    """Receive time of the newest head pose (0 = none yet), ``time.time_ns`` clock."""
 
     def stage_percentiles(self, q: float) -> dict[str, float]:
         """Percentile ``q`` of each stage's compute time [µs] (NaN when no tick ran yet)."""
@@ -212,7 +221,9 @@ def window_on_time(first: dict[str, Any], last: dict[str, Any]) -> dict[str, flo
 class TelemetryBuffer:
     """The flat layout; writer methods are for the engine only, ``snapshot`` for any reader."""
 
-    def __init__(self, drop_reasons: tuple[str, ...], buffer: memoryview | None = None) -> None:
+    def __init__(self, drop_reasons: tuple[str, ...], buffer: memoryview | None = None, attach: bool = False) -> None:
+        """A new layout (over ``buffer`` if given, which it clears); ``attach`` reads a live engine's
+        ``buffer`` as it is (another process's reader: the headset renderer)."""
         self.drop_reasons = drop_reasons
         offsets: dict[str, slice] = {}
         pos = 0
@@ -226,10 +237,11 @@ class TelemetryBuffer:
         self.size = pos
         self._slot = offsets
         self.array = np.ndarray((pos,), dtype=np.float64, buffer=buffer) if buffer is not None else np.zeros(pos)
-        if buffer is not None:
+        if buffer is not None and not attach:
             self.array[:] = 0.0
-        for name in _UNSET_NAN:
-            self.array[offsets[name]] = np.nan
+        if not attach:
+            for name in _UNSET_NAN:
+                self.array[offsets[name]] = np.nan
         self._i = {name: s.start for name, s in offsets.items()}
         self._ring_start = {name: s.start for name, s in self._rings.items()}
         self._ring_n = 0
@@ -343,4 +355,6 @@ class TelemetryBuffer:
             object_quat_xyzw=vec("object_quat_xyzw"), object_held=_flag(one("object_held")),
             object_lifted=_flag(one("object_lifted")),
             hand_points_m=vec("hand_points_m").reshape(3, 3), hand_quat_xyzw=vec("hand_quat_xyzw"),
+            head_pos_m=vec("head_pos_m"), head_quat_xyzw=vec("head_quat_xyzw"),
+            head_sample_ns=int(one("head_sample_ns")),
         )
