@@ -15,6 +15,7 @@ MARKS_BY_FILE: dict[str, tuple[str, ...]] = {
     "test_engine_operator.py": ("engine", "subprocess"),
     "test_export_safety.py": ("subprocess", "slow"),
     "test_faults.py": ("engine", "subprocess"),
+    "test_guidance.py": ("engine",),
     "test_head_pose.py": ("engine",),
     "test_headset_video.py": ("engine", "app", "subprocess"),
     "test_hts.py": ("engine",),
@@ -37,6 +38,7 @@ MARKS_BY_FILE: dict[str, tuple[str, ...]] = {
     "test_tcp_attackers.py": ("slow",),
     "test_telemetry_segments.py": ("engine", "subprocess"),
     "test_ui_demos.py": ("app",),
+    "test_ui_guidance.py": ("app",),
     "test_ui_jobs.py": ("app", "subprocess", "slow"),
     "test_ui_panel.py": ("app",),
     "test_ui_plot.py": ("app",),
@@ -45,6 +47,8 @@ MARKS_BY_FILE: dict[str, tuple[str, ...]] = {
     "test_ui_snapshots.py": ("app",),
     "test_ui_teleop.py": ("app", "engine"),
     "test_ui_tmux.py": ("app", "engine", "subprocess"),
+    "test_viewer.py": ("app", "slow"),
+    "test_viewer_browser.py": ("engine", "subprocess", "slow"),
 }
 """What each file's tests run; a test in a file not named here is tiered by its fixtures and its own marks."""
 

@@ -40,12 +40,13 @@ _SCALARS: tuple[tuple[str, int], ...] = (
     ("arm_points_m", 3 * len(ARM_POINTS)), ("goal_pos_m", 3), ("object_pos_m", 3),
     ("saves_in_flight", 1), ("saves_held", 1), ("save_outcomes", 1),
     ("object_quat_xyzw", 4), ("object_held", 1), ("object_lifted", 1),
+    ("hand_points_m", 9), ("hand_quat_xyzw", 4),
     ("head_pos_m", 3), ("head_quat_xyzw", 4), ("head_sample_ns", 1),
 )
 
 _UNSET_NAN: tuple[str, ...] = (
     "episode_seed", "success_now", "pinch_m", "goal_pos_m", "object_pos_m", "object_quat_xyzw", "object_held",
-    "object_lifted", "head_pos_m", "head_quat_xyzw",
+    "object_lifted", "hand_points_m", "hand_quat_xyzw", "head_pos_m", "head_quat_xyzw",
 )
 """Fields that read as "none" (NaN) until the engine first writes them."""
 
@@ -128,6 +129,11 @@ class Telemetry:
     """Both gripper sides touch the object now (None when the task has none)."""
     object_lifted: bool | None = None
     """The object was lifted while held this episode, the task's lift record (None without an object)."""
+    hand_points_m: np.ndarray = dataclasses.field(default_factory=lambda: np.full((3, 3), np.nan))
+    """The smoothed wrist, thumb tip and index tip as the retargeter maps them into the base frame
+    (the wrist lands on the target while engaged) [m]; NaN before the first engage or untracked."""
+    hand_quat_xyzw: np.ndarray = dataclasses.field(default_factory=lambda: np.full(4, np.nan))
+    """The smoothed wrist's orientation in the base frame; NaN where the format carries none."""
     head_pos_m: np.ndarray = dataclasses.field(default_factory=lambda: np.full(3, np.nan))
     """The operator's head (Hand Tracking Streamer's head pose) in the base frame by the hands' calibration
     (``Retargeter.to_base``) [m]; NaN before a head pose and an engage."""
@@ -357,6 +363,7 @@ class TelemetryBuffer:
             save_outcomes=int(one("save_outcomes")),
             object_quat_xyzw=vec("object_quat_xyzw"), object_held=_flag(one("object_held")),
             object_lifted=_flag(one("object_lifted")),
+            hand_points_m=vec("hand_points_m").reshape(3, 3), hand_quat_xyzw=vec("hand_quat_xyzw"),
             head_pos_m=vec("head_pos_m"), head_quat_xyzw=vec("head_quat_xyzw"),
             head_sample_ns=int(one("head_sample_ns")),
         )

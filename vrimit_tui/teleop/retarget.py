@@ -118,6 +118,17 @@ class Retargeter:
         quat = quat_normalize(quat_mul(self._q_R, quat_normalize(np.asarray(quat_xr_xyzw, dtype=np.float64))))
         return pos, quat
 
+    def points_to_base(self, points_m: np.ndarray) -> np.ndarray | None:
+        """Hand points (N, 3) in the headset frame mapped as the wrist maps onto the target (the last
+        engage's anchors and the scale, unclamped), base frame [m]; None before the first engage."""
+        if not self._anchored:
+            return None
+        return self._tcp_anchor_m + self.config.scale * (np.asarray(points_m) - self._hand_anchor_m) @ self._R.T
+
+    def wrist_quat_in_base(self, wrist_quat_xyzw: np.ndarray) -> np.ndarray:
+        """A headset-frame wrist orientation in the base frame (the retargeting's frame change)."""
+        return quat_normalize(quat_mul(self._q_R, quat_normalize(wrist_quat_xyzw)))
+
     def release(self) -> None:
         """Release the clutch: the target freezes where it was (see ``hold_at``)."""
         self._engaged = False
