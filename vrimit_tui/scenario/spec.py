@@ -16,8 +16,9 @@ from typing import Any
 from vrimit_tui.errors import VrimitError
 from vrimit_tui.hand.protocol import FORMAT_NAMES, TCP_DEFAULT_FORMAT, TCP_FORMAT_NAMES
 from vrimit_tui.scenario.predicates import Predicate, parse_predicate
+from vrimit_tui.tasks.registry import TASK_NAMES
 
-TASKS = ("reach", "pick_place")
+TASKS = TASK_NAMES
 PATHS = ("operator", "line", "circle", "reach", "pick", "still")
 """``operator``: the task's scripted operator, played per episode by ``hand = "play"`` steps; the
 others: a ``vrimit send`` path that runs from the start."""

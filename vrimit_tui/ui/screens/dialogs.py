@@ -17,6 +17,7 @@ from textual.screen import ModalScreen
 from textual.widgets import Input, Label, Static
 
 from vrimit_tui.errors import ConfigError
+from vrimit_tui.tasks.registry import TASK_NAMES
 
 
 def steady_cursors(screen: ModalScreen) -> None:
@@ -98,7 +99,7 @@ class FilterDialog(ModalScreen[DemoFilter | None]):
         c = self.current
         with Vertical(classes="dialog"):
             yield Label("Show only the episodes that match (empty = any)", classes="dialog-title")
-            yield Input(c.task or "", placeholder="task (reach, pick_place)", id="task")
+            yield Input(c.task or "", placeholder=f"task ({', '.join(TASK_NAMES)})", id="task")
             yield Input("" if c.label is None else c.label, placeholder="label, exactly", id="label")
             yield Input(c.success, placeholder="success: " + " / ".join(SUCCESS_CHOICES), id="success")
             yield Input(c.status, placeholder="status: " + " / ".join(STATUS_CHOICES), id="status")
