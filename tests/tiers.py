@@ -10,6 +10,7 @@ MARKS_BY_FILE: dict[str, tuple[str, ...]] = {
     "test_bench_smoke.py": ("engine", "subprocess"),
     "test_collect.py": ("engine",),
     "test_engine.py": ("engine", "subprocess"),
+    "test_engine_guard.py": ("engine",),
     "test_engine_operator.py": ("engine", "subprocess"),
     "test_faults.py": ("engine", "subprocess"),
     "test_hts.py": ("engine",),
