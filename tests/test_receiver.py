@@ -465,6 +465,8 @@ def test_binary_datagram_fields_on_the_wire() -> None:
     assert struct.unpack_from("<3f", datagram, 20) == pytest.approx(tuple(frame(7).joints_m[0]), abs=1e-6)
 
 
+@pytest.mark.engine
+@pytest.mark.subprocess
 def test_the_engines_synthetic_hand_signs_with_the_engines_key(tmp_path) -> None:
     """`vrimit engine --key-file K --synthetic` streams signed datagrams the engine accepts; the key
     reaches the sender through a private file it removes afterwards, never through its arguments."""

@@ -75,6 +75,7 @@ def test_predicates_compare_names_and_refuse_what_cannot_hold() -> None:
             parse_predicate(bad)
 
 
+@pytest.mark.subprocess
 def test_the_cli_checks_every_file_before_running_any(tmp_path: Path) -> None:
     good = write(tmp_path, GOOD, "good.toml")
     bad = write(tmp_path, "name = 'x'\n[[steps]]\nwait = 'hand lost'\n", "bad.toml")

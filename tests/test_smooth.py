@@ -350,6 +350,7 @@ def test_bench_filter_rejects_bad_arguments() -> None:
     assert exc.value.code == 2
 
 
+@pytest.mark.subprocess
 def test_importing_the_stage_does_not_load_filterpy() -> None:
     """``vrimit --help`` imports every bench module; filterpy (~0.6 s) loads only when a smoother is built."""
     code = ("import sys, vrimit_tui.smooth, vrimit_tui.bench.filter\n"

@@ -97,6 +97,7 @@ def test_compact_export_and_errors(capsys: pytest.CaptureFixture[str], store_pat
     assert exc.value.code == 2
 
 
+@pytest.mark.subprocess
 def test_recover_an_unfinished_save(capsys: pytest.CaptureFixture[str], store_path: Path) -> None:
     proc = subprocess.run(
         [sys.executable, "-m", "store_helpers.writer", "crash-after-pending", str(store_path)], cwd=TESTS,

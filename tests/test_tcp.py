@@ -245,6 +245,8 @@ def test_a_thousand_connections_are_refused_beyond_the_limit_and_the_headset_kee
     assert stats.accepted - halves["landmarks_only"] == 125
 
 
+@pytest.mark.engine
+@pytest.mark.subprocess
 def test_the_engine_runs_headless_on_a_tcp_listener() -> None:
     out = subprocess.run(
         [sys.executable, "-m", "vrimit_tui", "engine", "--headless", "--json", "--listen", "tcp://127.0.0.1:0",
