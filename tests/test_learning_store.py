@@ -15,7 +15,7 @@ import pytest
 from processes import sigint_at_default
 
 from vrimit_tui.cli.main import main
-from vrimit_tui.learning.checkpoint import load_checkpoint
+from vrimit_tui.learning.checkpoint import CHECKPOINTS, load_checkpoint
 from vrimit_tui.learning.data import load_augmented, load_demos
 from vrimit_tui.learning.errors import DataError
 from vrimit_tui.learning.toy import ToyReach
@@ -115,7 +115,7 @@ def test_train_evaluates_logs_and_resumes(store: Path, tmp_path: Path, capsys) -
     assert ckpt.payload["sources"]["demos"]["episode_ids"] == ["ep-00001", "ep-00002", "ep-00003", "ep-00004"]
     assert ckpt.payload["state_names"] == list(TOY.state_names) and ckpt.task == "reach"
     assert (run_dir / "best.pt").exists()
-    policy = load_policy(str(run_dir / "checkpoint.pt"), make_task("reach"))
+    policy = load_policy(str(run_dir / "checkpoint.pt"), make_task("reach"), checkpoints=CHECKPOINTS)
     assert policy.act(load_demos(store, "reach").states[0]).shape == (7,)
 
     code, _, err = _run(argv, capsys)
@@ -133,7 +133,8 @@ def test_train_evaluates_logs_and_resumes(store: Path, tmp_path: Path, capsys) -
     assert [o["seed"] for o in logged["outcomes"]] == held_out
 
     def rollouts(checkpoint: str, seeds: list[int]) -> list[dict]:
-        return [o.to_json() for o in run_episodes("reach", str(run_dir / checkpoint), seeds)[0]]
+        outcomes, _ = run_episodes("reach", str(run_dir / checkpoint), seeds, checkpoints=CHECKPOINTS)
+        return [o.to_json() for o in outcomes]
 
     # what the test logged is what best.pt does on those scenes, and not what the last checkpoint does
     assert logged["outcomes"] == rollouts("best.pt", held_out)

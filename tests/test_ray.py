@@ -16,7 +16,7 @@ ray = pytest.importorskip("ray")
 from vrimit_tui.cli.main import main  # noqa: E402
 from vrimit_tui.evaluation.backends import LocalBackend  # noqa: E402
 from vrimit_tui.evaluation.ray_backend import RayBackend, _episodes_on_worker, _job_on_worker  # noqa: E402
-from vrimit_tui.learning.checkpoint import load_checkpoint  # noqa: E402
+from vrimit_tui.learning.checkpoint import CHECKPOINTS, load_checkpoint  # noqa: E402
 from vrimit_tui.tasks.seeds import eval_seeds  # noqa: E402
 
 
@@ -46,8 +46,8 @@ def test_eval_on_ray_gives_the_local_outcomes(ray_session: RayBackend, checkpoin
                                               capsys) -> None:
     seeds = eval_seeds(0, 5)
     for policy in (str(checkpoint), "random"):
-        local, local_steps = LocalBackend(1).run_episodes("reach", policy, seeds)
-        remote, remote_steps = ray_session.run_episodes("reach", policy, seeds)
+        local, local_steps = LocalBackend(1).run_episodes("reach", policy, seeds, checkpoints=CHECKPOINTS)
+        remote, remote_steps = ray_session.run_episodes("reach", policy, seeds, checkpoints=CHECKPOINTS)
         assert [o.to_json() for o in remote] == [o.to_json() for o in local] and remote_steps == local_steps
     # The command line: the checkpoint reaches the workers as bytes, not as a path on this disk.
     moved = tmp_path / "policy.pt"
@@ -148,8 +148,8 @@ def test_under_shared_folders_workers_use_the_files_in_place(ray_session: RayBac
     policy = tmp_path / "policy.pt"
     for source in (checkpoint, other.checkpoint_path):
         shutil.copyfile(source, policy)
-        on_ray, _ = shared.run_episodes("reach", str(policy), seeds)
-        here, _ = LocalBackend(1).run_episodes("reach", str(source), seeds)
+        on_ray, _ = shared.run_episodes("reach", str(policy), seeds, checkpoints=CHECKPOINTS)
+        here, _ = LocalBackend(1).run_episodes("reach", str(source), seeds, checkpoints=CHECKPOINTS)
         assert [o.to_json() for o in on_ray] == [o.to_json() for o in here]
 
     store = toy_store(tmp_path / "demos", demos=2)

@@ -40,9 +40,10 @@ def run(args: argparse.Namespace) -> dict:
     from vrimit_tui.evaluation.parallel import default_workers
     from vrimit_tui.evaluation.policies import check_policy_spec
     from vrimit_tui.evaluation.ray_backend import RayBackend
+    from vrimit_tui.learning.checkpoint import CHECKPOINTS
     from vrimit_tui.tasks.seeds import eval_seeds
 
-    check_policy_spec(args.policy)
+    check_policy_spec(args.policy, CHECKPOINTS)
     if len(args.episodes) != 2 or args.episodes[0] >= args.episodes[1]:
         raise ConfigError(f"--episodes takes two sizes, the smaller first, got {list(args.episodes)}")
     workers = args.workers or default_workers()
@@ -56,7 +57,7 @@ def run(args: argparse.Namespace) -> dict:
 
         def timed(backend, n: int) -> tuple[float, list]:
             t = time.perf_counter()
-            outcomes, _ = backend.run_episodes(args.task, args.policy, seeds[:n])
+            outcomes, _ = backend.run_episodes(args.task, args.policy, seeds[:n], checkpoints=CHECKPOINTS)
             return time.perf_counter() - t, [o.to_json() for o in outcomes]
 
         cold_s, reference[sizes[1]] = timed(ray, sizes[1])

@@ -75,9 +75,10 @@ def _world_step_cost(n_robots: int, steps: int = 1000) -> dict[str, float]:
 def run(args: argparse.Namespace) -> dict:
     from vrimit_tui.evaluation.parallel import default_workers, run_episodes, summarize
     from vrimit_tui.evaluation.policies import check_policy_spec
+    from vrimit_tui.learning.checkpoint import CHECKPOINTS
     from vrimit_tui.tasks.seeds import eval_seeds
 
-    check_policy_spec(args.policy)
+    check_policy_spec(args.policy, CHECKPOINTS)
     workers = args.workers or default_workers()
     tasks = args.task or list(TASK_NAMES)
     result: dict = {"policy": args.policy, "episodes": args.episodes, "workers": workers,
@@ -88,10 +89,10 @@ def run(args: argparse.Namespace) -> dict:
     for task in tasks:
         seeds = eval_seeds(0, args.episodes)
         t0 = time.perf_counter()
-        plain, plain_steps = run_episodes(task, args.policy, seeds, workers=1)
+        plain, plain_steps = run_episodes(task, args.policy, seeds, workers=1, checkpoints=CHECKPOINTS)
         plain_s = time.perf_counter() - t0
         t0 = time.perf_counter()
-        fast, fast_steps = run_episodes(task, args.policy, seeds, workers=workers)
+        fast, fast_steps = run_episodes(task, args.policy, seeds, workers=workers, checkpoints=CHECKPOINTS)
         fast_s = time.perf_counter() - t0
         summary = summarize(fast)
         summary.pop("outcomes")

@@ -17,10 +17,13 @@ import json
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Protocol
+from typing import TYPE_CHECKING, Any, Protocol
 
 from vrimit_tui.errors import ConfigError, VrimitError
 from vrimit_tui.evaluation.rollout import EpisodeOutcome, RolloutConfig
+
+if TYPE_CHECKING:
+    from vrimit_tui.evaluation.policies import CheckpointLoader
 
 BACKENDS: tuple[str, ...] = ("local", "ray")
 RAY_MISSING = "--backend ray needs Ray, which is not installed: pip install -e '.[ray]' (in the vrimit checkout)"
@@ -86,8 +89,10 @@ class Backend(Protocol):
         ...
 
     def run_episodes(self, task: str, policy_spec: str, seeds: Sequence[int], config: RolloutConfig | None = None,
-                     progress: Callable[[int, int], None] | None = None) -> tuple[list[EpisodeOutcome], int]:
-        """Outcomes of ``policy_spec`` on every seed, in seed order, and the physics steps run."""
+                     progress: Callable[[int, int], None] | None = None,
+                     checkpoints: CheckpointLoader | None = None) -> tuple[list[EpisodeOutcome], int]:
+        """Outcomes of ``policy_spec`` on every seed, in seed order, and the physics steps run; a checkpoint
+        file as ``policy_spec`` is read by ``checkpoints`` (the caller's loader: evaluation has none)."""
         ...
 
     def run_jobs(self, jobs: Sequence[Job], on_start: Callable[[Job], None] | None = None,
@@ -116,11 +121,12 @@ class LocalBackend:
         self.workers = workers
 
     def run_episodes(self, task: str, policy_spec: str, seeds: Sequence[int], config: RolloutConfig | None = None,
-                     progress: Callable[[int, int], None] | None = None) -> tuple[list[EpisodeOutcome], int]:
+                     progress: Callable[[int, int], None] | None = None,
+                     checkpoints: CheckpointLoader | None = None) -> tuple[list[EpisodeOutcome], int]:
         from vrimit_tui.evaluation.parallel import run_episodes
 
         return run_episodes(task, policy_spec, seeds, workers=min(self.workers, max(1, len(seeds))), config=config,
-                            progress=progress)
+                            progress=progress, checkpoints=checkpoints)
 
     def run_jobs(self, jobs: Sequence[Job], on_start: Callable[[Job], None] | None = None,
                  ) -> Iterator[tuple[Job, dict[str, Any]]]:

@@ -18,11 +18,14 @@ import sys
 import threading
 from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from vrimit_tui.errors import ConfigError, VrimitError
 from vrimit_tui.evaluation.rollout import EpisodeOutcome, RolloutConfig, RolloutWorld
 from vrimit_tui.evaluation.stats import wilson_interval
+
+if TYPE_CHECKING:
+    from vrimit_tui.evaluation.policies import CheckpointLoader
 
 _worker: tuple[RolloutWorld, Any] | None = None
 _worker_error: VrimitError | None = None
@@ -65,14 +68,15 @@ def _torch_threads(n: int | None) -> int | None:
     return previous
 
 
-def _init_worker(task: str, policy_spec: str, config: RolloutConfig) -> int | None:
+def _init_worker(task: str, policy_spec: str, config: RolloutConfig,
+                 checkpoints: CheckpointLoader | None = None) -> int | None:
     from vrimit_tui.evaluation.policies import load_policy
 
     global _worker, _worker_error
     try:
         world = RolloutWorld(task, config)
         try:
-            _worker = (world, load_policy(policy_spec, world.task))
+            _worker = (world, load_policy(policy_spec, world.task, checkpoints=checkpoints))
         except BaseException:
             world.close()
             raise
@@ -82,11 +86,12 @@ def _init_worker(task: str, policy_spec: str, config: RolloutConfig) -> int | No
     return _torch_threads(1)
 
 
-def _init_pool_worker(task: str, policy_spec: str, config: RolloutConfig) -> int | None:
+def _init_pool_worker(task: str, policy_spec: str, config: RolloutConfig,
+                      checkpoints: CheckpointLoader | None) -> int | None:
     # The parent alone decides what Ctrl-C does (it ends the workers); a worker that raised
     # KeyboardInterrupt mid-episode would only hand the parent a failed episode.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    return _init_worker(task, policy_spec, config)
+    return _init_worker(task, policy_spec, config, checkpoints)
 
 
 @contextlib.contextmanager
@@ -128,9 +133,10 @@ def _run_chunk(seeds: Sequence[int]) -> tuple[list[EpisodeOutcome], int]:
 
 def run_episodes(
     task: str, policy_spec: str, seeds: Sequence[int], workers: int = 1, config: RolloutConfig | None = None,
-    progress: Callable[[int, int], None] | None = None,
+    progress: Callable[[int, int], None] | None = None, checkpoints: CheckpointLoader | None = None,
 ) -> tuple[list[EpisodeOutcome], int]:
     """Roll ``policy_spec`` out on every seed; returns the outcomes in seed order and the physics steps run.
+    A checkpoint file as ``policy_spec`` is read by ``checkpoints``.
 
     ``workers`` = 1 runs the plain loop in this process; more start that many processes (spawned,
     so nothing of this process's state, threads or physics clients leaks into them), each given one
@@ -144,11 +150,11 @@ def run_episodes(
     if not seeds:
         return [], 0
     if workers == 1 or len(seeds) == 1:
-        return _run_here(task, policy_spec, seeds, config, progress)
+        return _run_here(task, policy_spec, seeds, config, progress, checkpoints)
     by_seed: dict[int, EpisodeOutcome] = {}
     steps = 0
     pool = ProcessPoolExecutor(max_workers=min(workers, len(seeds)), mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_init_pool_worker, initargs=(task, policy_spec, config))
+                               initializer=_init_pool_worker, initargs=(task, policy_spec, config, checkpoints))
     try:
         with _sigint_ignored():
             futures = [pool.submit(_run_chunk, [seed]) for seed in seeds]
@@ -169,13 +175,14 @@ def run_episodes(
 
 
 def _run_here(task: str, policy_spec: str, seeds: list[int], config: RolloutConfig,
-              progress: Callable[[int, int], None] | None) -> tuple[list[EpisodeOutcome], int]:
+              progress: Callable[[int, int], None] | None,
+              checkpoints: CheckpointLoader | None) -> tuple[list[EpisodeOutcome], int]:
     """``run_episodes`` in this process, one world for every seed."""
     outcomes: list[EpisodeOutcome] = []
     steps = 0
     threads = None
     try:
-        threads = _init_worker(task, policy_spec, config)
+        threads = _init_worker(task, policy_spec, config, checkpoints)
         for seed in seeds:
             chunk, n = _run_chunk([seed])
             outcomes += chunk

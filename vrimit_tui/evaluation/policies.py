@@ -3,13 +3,12 @@
 A policy maps the task's state to the paper's action: the next 6 joint targets [rad] and the
 gripper opening in [0, 1]. ``load_policy`` resolves ``vrimit eval --policy SPEC``: the built-in
 names ``expert`` (the scripted expert replayed through IK offline) and ``random``, or a checkpoint
-file, which is handed to the learning package's loader.
+file, which is handed to the ``CheckpointLoader`` the caller injects (``learning.checkpoint.CHECKPOINTS``):
+evaluation imports no trainer, and the import graph shows who brings one.
 """
 
 from __future__ import annotations
 
-import importlib
-import importlib.util
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -29,9 +28,6 @@ from vrimit_tui.robot.model import TOP_DOWN_QUAT_XYZW, arm_joint_limits
 from vrimit_tui.tasks.base import Task
 
 BUILTIN_POLICIES: tuple[str, ...] = ("expert", "random")
-CHECKPOINT_LOADER = "vrimit_tui.learning.checkpoint"
-"""Module whose ``load_policy(path, task) -> Policy`` loads a trained checkpoint and whose cheap
-``check_file(path)`` raises a VrimitError unless the file is a whole checkpoint."""
 
 
 @runtime_checkable
@@ -44,6 +40,20 @@ class Policy(Protocol):
 
     def act(self, state: np.ndarray) -> np.ndarray:
         """Action (7,) for ``state``: next joint targets q1..q6 [rad], gripper opening in [0, 1]."""
+        ...
+
+
+@runtime_checkable
+class CheckpointLoader(Protocol):
+    """How evaluation reads a trained checkpoint file; injected by whoever evaluates one (picklable, so it
+    reaches worker processes and Ray tasks)."""
+
+    def check_file(self, path: Path) -> None:
+        """A VrimitError unless ``path`` is a whole checkpoint (cheap: no model is loaded)."""
+        ...
+
+    def load_policy(self, path: Path, task: Task) -> Policy:
+        """The trained policy in ``path`` for ``task``."""
         ...
 
 
@@ -137,7 +147,7 @@ class RandomPolicy:
         return np.array([*np.clip(q, self._lo, self._hi), self._rng.uniform(0.0, 1.0)])
 
 
-def check_policy_spec(spec: str) -> None:
+def check_policy_spec(spec: str, checkpoints: CheckpointLoader | None = None) -> None:
     """ConfigError unless ``spec`` is a built-in policy or a checkpoint file, CheckpointError when that
     file is damaged or truncated.
 
@@ -150,24 +160,21 @@ def check_policy_spec(spec: str) -> None:
         raise ConfigError(f"--policy {path}: no such file (built-in policies: {', '.join(BUILTIN_POLICIES)})")
     if not path.is_file():
         raise ConfigError(f"--policy {path} is a directory, not a checkpoint file")
-    try:
-        found = importlib.util.find_spec(CHECKPOINT_LOADER) is not None
-    except ModuleNotFoundError:
-        found = False
-    if not found:
-        raise ConfigError(f"{path} may be a checkpoint, but this installation has no {CHECKPOINT_LOADER} "
-                          "to load it")
-    importlib.import_module(CHECKPOINT_LOADER).check_file(path)
+    if checkpoints is None:
+        raise ConfigError(f"{path} may be a checkpoint, but nothing here loads checkpoints "
+                          f"(built-in policies: {', '.join(BUILTIN_POLICIES)})")
+    checkpoints.check_file(path)
 
 
-def load_policy(spec: str, task: Task, seed: int = 0) -> Policy:
+def load_policy(spec: str, task: Task, seed: int = 0, checkpoints: CheckpointLoader | None = None) -> Policy:
     """The policy ``spec`` names for ``task``: ``expert``, ``random`` or a checkpoint path.
 
     Everything that turns a ``--policy`` argument into a policy goes through here.
     """
-    check_policy_spec(spec)
+    check_policy_spec(spec, checkpoints)
     if spec == "expert":
         return ExpertPolicy(task)
     if spec == "random":
         return RandomPolicy(seed=seed)
-    return importlib.import_module(CHECKPOINT_LOADER).load_policy(Path(spec), task)
+    assert checkpoints is not None  # check_policy_spec refused a file without a loader
+    return checkpoints.load_policy(Path(spec), task)

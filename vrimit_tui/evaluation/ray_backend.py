@@ -23,12 +23,15 @@ import sys
 import tempfile
 from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from vrimit_tui.errors import VrimitError
 from vrimit_tui.evaluation.backends import RAY_MISSING, BackendError, Job, JobFn
 from vrimit_tui.evaluation.rollout import EpisodeOutcome, RolloutConfig
 from vrimit_tui.evaluation.transfer import install, pack, pack_contents, relocate, relocate_tree, unpack
+
+if TYPE_CHECKING:
+    from vrimit_tui.evaluation.policies import CheckpointLoader
 
 MAX_RETRIES = 3
 """Times Ray runs a task again after its worker process or node died."""
@@ -121,7 +124,8 @@ class RayBackend:
 
     # -- episodes ------------------------------------------------------------------------------
     def run_episodes(self, task: str, policy_spec: str, seeds: Sequence[int], config: RolloutConfig | None = None,
-                     progress: Callable[[int, int], None] | None = None) -> tuple[list[EpisodeOutcome], int]:
+                     progress: Callable[[int, int], None] | None = None,
+                     checkpoints: CheckpointLoader | None = None) -> tuple[list[EpisodeOutcome], int]:
         from vrimit_tui.evaluation.parallel import EvaluationInterrupted
         from vrimit_tui.evaluation.policies import BUILTIN_POLICIES, check_policy_spec
 
@@ -130,7 +134,7 @@ class RayBackend:
         seeds = list(seeds)
         if not seeds:
             return [], 0
-        check_policy_spec(policy_spec)
+        check_policy_spec(policy_spec, checkpoints)
         blob, name, version = None, policy_spec, policy_spec
         if policy_spec not in BUILTIN_POLICIES:
             # Workers keep a policy while its content is the same: a run rewrites checkpoint.pt in place.
@@ -142,7 +146,7 @@ class RayBackend:
             else:
                 blob, name = ray.put(data), f"{version[:16]}.pt"
         remote = _tasks()["episodes"]
-        pending = [remote.remote(task, config, [seed], name, version, blob) for seed in seeds]
+        pending = [remote.remote(task, config, [seed], name, version, blob, checkpoints) for seed in seeds]
         by_seed: dict[int, EpisodeOutcome] = {}
         steps = 0
         try:
@@ -237,7 +241,8 @@ class RayBackend:
 
 
 def _episodes_on_worker(task: str, config: RolloutConfig, seeds: list[int], policy: str, version: str,
-                        blob: bytes | None) -> tuple[list[EpisodeOutcome], int]:
+                        blob: bytes | None, checkpoints: CheckpointLoader | None,
+                        ) -> tuple[list[EpisodeOutcome], int]:
     """A Ray task: roll out ``seeds`` in this worker's world, built (or rebuilt) for this policy:
     ``policy`` is a built-in name or a path (a file name in ``blob``'s folder), ``version`` its content's digest."""
     from vrimit_tui.evaluation import parallel
@@ -249,13 +254,13 @@ def _episodes_on_worker(task: str, config: RolloutConfig, seeds: list[int], poli
         parallel._close_worker()
         _worker_key = None
         if blob is None:
-            parallel._init_worker(task, policy, config)
+            parallel._init_worker(task, policy, config, checkpoints)
         else:
             # The policy is loaded while the world is built, so the file need not outlive that.
             with tempfile.TemporaryDirectory(prefix="vrimit-policy-") as tmp:
                 path = Path(tmp) / policy
                 path.write_bytes(blob)
-                parallel._init_worker(task, str(path), config)
+                parallel._init_worker(task, str(path), config, checkpoints)
         _worker_key = key
     return parallel._run_chunk(seeds)
 

@@ -14,6 +14,7 @@ from typing import ClassVar
 
 from vrimit_tui.errors import ConfigError
 from vrimit_tui.evaluation.policies import check_policy_spec
+from vrimit_tui.learning.checkpoint import CHECKPOINTS
 from vrimit_tui.learning.results import Result, scan
 from vrimit_tui.tasks.registry import TASK_NAMES
 
@@ -139,7 +140,7 @@ class EvalSpec:
     def __post_init__(self) -> None:
         if self.task not in TASK_NAMES:
             raise ConfigError(f"unknown task {self.task!r}; choose one of {', '.join(TASK_NAMES)}")
-        check_policy_spec(str(self.policy))
+        check_policy_spec(str(self.policy), CHECKPOINTS)
         _at_least(self.episodes, 1, "episodes")
         _at_least(self.seed, 0, "seed")
         _at_least(self.workers, 1, "workers")

@@ -130,8 +130,21 @@ def load_checkpoint(path: str | Path, kind: str | None = None) -> Checkpoint:
 
 
 def load_policy(path: str | Path, task: object | None = None):
-    """What ``vrimit_tui.evaluation.policies.load_policy`` calls for a checkpoint file
-    (its ``CHECKPOINT_LOADER`` contract): ``policy.load_checkpoint_policy``."""
+    """The trained policy of a checkpoint file: ``policy.load_checkpoint_policy``."""
     from vrimit_tui.learning.policy import load_checkpoint_policy
 
     return load_checkpoint_policy(path, task)
+
+
+class CheckpointPolicies:
+    """Evaluation's ``CheckpointLoader`` for vrimit checkpoints: what the commands, runs and benches that
+    evaluate a trained policy inject (``CHECKPOINTS``)."""
+
+    def check_file(self, path: Path) -> None:
+        check_file(path)
+
+    def load_policy(self, path: Path, task: object):
+        return load_policy(path, task)
+
+
+CHECKPOINTS = CheckpointPolicies()

@@ -24,7 +24,7 @@ import numpy as np
 
 from vrimit_tui import __version__
 from vrimit_tui.errors import ConfigError
-from vrimit_tui.learning.checkpoint import load_checkpoint, save_checkpoint
+from vrimit_tui.learning.checkpoint import CHECKPOINTS, load_checkpoint, save_checkpoint
 from vrimit_tui.learning.data import bounds_for, combine, load_augmented, load_demos
 from vrimit_tui.learning.errors import CheckpointError
 from vrimit_tui.learning.results import METRICS_JSONL, RUN_JSON
@@ -204,7 +204,8 @@ class TrainRun:
         backend = self.backend or LocalBackend(self.config.workers)
         try:
             with stop.stopping_at_once() if stop is not None else contextlib.nullcontext():
-                outcomes, _ = backend.run_episodes(self.config.task, str(path), seeds, progress=progress)
+                outcomes, _ = backend.run_episodes(self.config.task, str(path), seeds, progress=progress,
+                                                   checkpoints=CHECKPOINTS)
         except EvaluationInterrupted as exc:
             outcomes, partial = exc.outcomes, True
         summary = summarize(outcomes)

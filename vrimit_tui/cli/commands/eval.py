@@ -41,9 +41,10 @@ def run(args: argparse.Namespace) -> int:
     from vrimit_tui.evaluation.policies import check_policy_spec
     from vrimit_tui.evaluation.rollout import RolloutConfig
     from vrimit_tui.jobs.progress import ProgressLog
+    from vrimit_tui.learning.checkpoint import CHECKPOINTS
     from vrimit_tui.tasks.seeds import eval_seeds
 
-    check_policy_spec(args.policy)
+    check_policy_spec(args.policy, CHECKPOINTS)
     config = RolloutConfig(demo_rate_hz=args.demo_rate, control_rate_hz=args.rate, time_limit_s=args.time_limit)
     seeds = eval_seeds(args.seed, args.episodes)
     workers = min(args.workers or default_workers(), args.episodes)
@@ -61,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
         try:
             with log:
                 outcomes, steps = backend.run_episodes(args.task, args.policy, seeds, config=config,
-                                                       progress=progress)
+                                                       progress=progress, checkpoints=CHECKPOINTS)
         except EvaluationInterrupted as exc:
             outcomes, steps, interrupted = exc.outcomes, exc.physics_steps, True
         wall_s = time.perf_counter() - t0
