@@ -101,6 +101,7 @@ def test_invalid_actions_end_the_episode(reach_world: RolloutWorld) -> None:
     assert not outcome.success and outcome.actions == 0 and "invalid action" in outcome.error
 
 
+@pytest.mark.subprocess  # spawns worker processes
 def test_parallel_workers_give_the_serial_outcomes() -> None:
     seeds = eval_seeds(20, 4)
     config = RolloutConfig(time_limit_s=2.0)
@@ -138,6 +139,7 @@ def test_eval_command_refuses_what_is_not_a_checkpoint(tmp_path, capsys: pytest.
     assert "directory" in capsys.readouterr().err
 
 
+@pytest.mark.subprocess  # spawns worker processes
 def test_a_damaged_checkpoint_fails_cleanly_in_worker_processes(tmp_path, capsys: pytest.CaptureFixture[str]) -> None:
     import zipfile
 
