@@ -175,7 +175,9 @@ def test_ctrl_c_stops_training_with_a_valid_resumable_checkpoint(store: Path, tm
         deadline = time.monotonic() + 60
         while not (run_dir / "checkpoint.pt").exists() and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.05)
-        assert (run_dir / "checkpoint.pt").exists(), proc.communicate()[1]
+        if not (run_dir / "checkpoint.pt").exists():  # its stderr only once it has ended: it trains for ever
+            proc.kill()
+            pytest.fail(f"no checkpoint within 60 s: {proc.communicate()[1]}")
         os.kill(proc.pid, signal.SIGINT)
         out, _ = proc.communicate(timeout=60)
     finally:
