@@ -172,12 +172,12 @@ def test_ctrl_c_stops_training_with_a_valid_resumable_checkpoint(store: Path, tm
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=sigint_at_default)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 180  # torch's import and 25 epochs, on a busy machine
         while not (run_dir / "checkpoint.pt").exists() and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.05)
         if not (run_dir / "checkpoint.pt").exists():  # its stderr only once it has ended: it trains for ever
             proc.kill()
-            pytest.fail(f"no checkpoint within 60 s: {proc.communicate()[1]}")
+            pytest.fail(f"no checkpoint within 180 s: {proc.communicate()[1]}")
         os.kill(proc.pid, signal.SIGINT)
         out, _ = proc.communicate(timeout=60)
     finally:
