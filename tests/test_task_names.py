@@ -1,5 +1,6 @@
-"""Every task choice list reads the task registry (tasks/registry.py ``TASK_NAMES``), so a task is named in one
-place: the CLI's --task options, the scenario files' ``task`` and the benches."""
+"""Every task choice list agrees with the task registry (tasks/registry.py ``TASK_NAMES``): the scenario files'
+``task`` and the job form read it; the CLI's --task options spell the names out, because building the parser
+must not import the tasks (they load PyBullet: test_cli_agrees), and this test holds them to the registry."""
 
 from __future__ import annotations
 
@@ -21,7 +22,7 @@ def _task_choices(parser: argparse.ArgumentParser) -> dict[str, tuple[str, ...]]
     return found
 
 
-def test_every_task_choice_list_is_the_registry() -> None:
+def test_every_task_choice_list_agrees_with_the_registry() -> None:
     choices = _task_choices(build_parser())
     assert len(choices) >= 9, choices  # app, collect, eval, sweep, augment, train, bench eval/fig4/backends
     assert set(choices.values()) == {TASK_NAMES}, choices

@@ -7,12 +7,16 @@ the UDP path decodes, so both transports share decoding, checks, counters and ra
 (``Intake``). vrimit JSON samples, one per line, work too; the binary format does not (its bytes
 may hold a newline).
 
-Bounded and non-blocking: one ``select(0)`` per drain; at most ``max_connections`` connections
-(more are refused, counted ``connection_limit``, unless the oldest has been silent for
-``IDLE_EVICT_S``: a reconnecting headset replaces the half-open connection it left behind); a
-line longer than ``MAX_DATAGRAM_BYTES`` is discarded as it arrives (``oversized``), so no
-connection buffers more than ``READ_CAP_BYTES``; decoding stops at the receiver's per-drain
-budget and resumes on the next tick.
+Bounded and non-blocking: one ``select(0)`` per drain; at most ``max_connections`` connections. A
+slot is held by valid samples only: with every slot taken, a newcomer replaces (``evicted``) the
+connection that sent no valid sample for ``IDLE_EVICT_S`` (one that never sent one first, the oldest
+first), else it is refused (``connection_limit``); so neither a half-open connection a headset left
+behind nor clients trickling bytes keep a reconnecting headset out. A line longer than
+``MAX_DATAGRAM_BYTES`` is discarded as it arrives (``oversized``), so no connection buffers more
+than ``READ_CAP_BYTES``; a run of blank lines is skipped in one step, each beyond the first counted
+``blank_line``. Every line examined, blank runs and overlong tails included, counts against the
+per-drain limit (``max_datagrams_per_drain``, ``last_drain_work``), as does the time budget;
+the rest waits for the next tick.
 """
 
 from __future__ import annotations
@@ -37,10 +41,11 @@ PAIR_WAIT_S: Final = 0.005
 """A wrist line whose landmarks line has not come this long after it is taken as a wrist-only sample [s]
 (HTS writes both lines in one write, so they normally arrive together)."""
 IDLE_EVICT_S: Final = 1.0
-"""With every slot taken, a connection silent this long [s] gives its slot to a new one."""
+"""With every slot taken, a connection that sent no valid sample this long [s] gives its slot to a new one."""
 ACCEPT_BACKLOG: Final = 16
 _ACCEPTS_PER_DRAIN = 16
 _PAIR_LABEL = re.compile(rb"\s*(Right|Left) (wrist|landmarks)(?: \| f = (\d+) \| t = \d+)?:")
+_NOT_BLANK = re.compile(rb"[^ \t\r\n\x0b\x0c]")
 
 
 @dataclass(slots=True)
@@ -59,6 +64,14 @@ class _Connection:
     """The peer closed (or reset) the connection; it goes once its buffered lines are processed."""
     pending: dict[bytes, tuple[bytes, int, bytes | None]] = field(default_factory=dict)
     """Per side (b"Right"/b"Left"): the wrist line, its receive time and frame id, waiting for landmarks."""
+    accepted_ns: int = 0
+    """When the connection was accepted (``time.time_ns()``)."""
+    last_valid_ns: int = 0
+    """When a sample from it was last accepted (0: never). Only valid samples hold a slot."""
+    valid: int = 0
+    """Samples from it that were accepted."""
+    in_blank_run: bool = False
+    """The blank lines skipped last reached the end of the buffer: the run may go on in the next read."""
 
 
 class TcpReceiver(Intake):
@@ -87,6 +100,10 @@ class TcpReceiver(Intake):
         self._pair_wait_ns = round(PAIR_WAIT_S * 1e9)
         self._idle_evict_ns = round(IDLE_EVICT_S * 1e9)
         self._turn = 0
+        """Counts drains: which connection of each group goes first."""
+        self.last_drain_work = 0
+        """Lines (and runs of blank lines) the last ``drain()`` examined: never more than
+        ``max_datagrams_per_drain``, whatever the clients send."""
 
     @property
     def address(self) -> tuple[str, int]:
@@ -114,23 +131,42 @@ class TcpReceiver(Intake):
         latest: dict[str, HandFrame] = {}
         raw: list[tuple[int, bytes]] = []
         give_up_ns = time.perf_counter_ns() + self._budget_ns
+        readable: list[_Connection] = []
         for key, _events in self._selector.select(0):
             if key.data is None:
                 self._accept(give_up_ns)
             else:
-                self._read(key.data)
-        conns = list(self._conns.values())
-        if conns:  # a different connection goes first each tick, so a flood on one cannot starve the others
-            self._turn = (self._turn + 1) % len(conns)
-            conns = conns[self._turn:] + conns[:self._turn]
+                readable.append(key.data)
+        now_ns = time.time_ns()
+        self._turn += 1
+        for conn in self._served_order(readable, now_ns):
+            if time.perf_counter_ns() > give_up_ns and not self._earned(conn, now_ns):
+                continue  # over budget: its bytes wait in the kernel for the next tick (select is level-triggered)
+            self._read(conn)
+        conns = self._served_order(list(self._conns.values()), now_ns)
         remaining = self.config.max_datagrams_per_drain
         for conn in conns:
             if remaining > 0 and time.perf_counter_ns() <= give_up_ns:
                 remaining -= self._process(conn, latest, raw, remaining, give_up_ns)
+        self.last_drain_work = self.config.max_datagrams_per_drain - remaining
+        for conn in conns:
             self._expire_pending(conn, latest, raw)
             if conn.closed and not conn.buf:
                 self._close_connection(conn)
         return ReceiveBatch(latest, raw)
+
+    def _earned(self, conn: _Connection, now_ns: int) -> bool:
+        """Whether ``conn`` sent a valid sample within ``IDLE_EVICT_S``: such connections are served first."""
+        return conn.last_valid_ns != 0 and now_ns - conn.last_valid_ns < self._idle_evict_ns
+
+    def _served_order(self, conns: list[_Connection], now_ns: int) -> list[_Connection]:
+        """``conns`` in the order a drain serves them: those that earned their slot first, so clients that send
+        no valid sample cannot spend the budget before the headset's turn; within each group a different one
+        first each tick, so a flood on one cannot starve the others."""
+        if conns:
+            k = self._turn % len(conns)
+            conns = conns[k:] + conns[:k]
+        return sorted(conns, key=lambda c: not self._earned(c, now_ns))
 
     def _accept(self, give_up_ns: int) -> None:
         listener = self._open()
@@ -150,25 +186,30 @@ class TcpReceiver(Intake):
                 sock.close()
                 self.drop("source_not_allowed")
                 continue
-            if len(self._conns) >= self.config.max_connections and not self._evict_idle(now_ns):
+            if len(self._conns) >= self.config.max_connections and not self._evict_unearned(now_ns):
                 sock.close()
                 self.drop("connection_limit")
                 continue
             sock.setblocking(False)
-            conn = _Connection(sock, (addr[0], addr[1]), now_ns)
+            conn = _Connection(sock, (addr[0], addr[1]), now_ns, accepted_ns=now_ns)
             self._conns[sock.fileno()] = conn
             self._selector.register(sock, selectors.EVENT_READ, conn)
 
-    def _evict_idle(self, now_ns: int) -> bool:
-        """Close the connection silent longest if it has been so for ``IDLE_EVICT_S``; True if one was."""
-        oldest = min(self._conns.values(), key=lambda c: c.last_active_ns)
-        if now_ns - oldest.last_active_ns < self._idle_evict_ns:
+    def _evict_unearned(self, now_ns: int) -> bool:
+        """Close the connection that has earned its slot least, if no valid sample came from it for
+        ``IDLE_EVICT_S``: one that never sent one first, the oldest first; True if one was closed.
+
+        Bytes alone earn nothing: a client trickling junk or blank lines holds no slot against a headset."""
+        victim = min(self._conns.values(), key=lambda c: (c.last_valid_ns, c.accepted_ns))
+        if victim.last_valid_ns and now_ns - victim.last_valid_ns < self._idle_evict_ns:
             return False
-        self._close_connection(oldest)
+        self._close_connection(victim)
+        self.drop("evicted")
         return True
 
     def _read(self, conn: _Connection) -> None:
-        if len(conn.buf) >= READ_CAP_BYTES or conn.closed:
+        if len(conn.buf) >= READ_CAP_BYTES or conn.closed or conn.sock.fileno() < 0:
+            # (a negative descriptor: evicted by an accept earlier in this drain, after select reported it)
             return  # still processing what we hold; the kernel buffer and TCP flow control wait
         try:
             data = conn.sock.recv(READ_CAP_BYTES)
@@ -185,10 +226,13 @@ class TcpReceiver(Intake):
 
     def _process(self, conn: _Connection, latest: dict[str, HandFrame], raw: list[tuple[int, bytes]],
                  limit: int, give_up_ns: int) -> int:
-        """Take the complete lines ``conn`` holds, at most ``limit`` samples; returns how many were taken."""
+        """Examine at most ``limit`` of the lines ``conn`` holds (a run of blank lines, an overlong line's
+        tail and each sample line count one each), taking the samples; returns how many were examined."""
         buf = conn.buf
-        taken = 0
-        while taken < limit:
+        work = 0
+        while work < limit:
+            if not conn.skipping:
+                self._skip_blank(conn)
             end = buf.find(b"\n")
             if end < 0:
                 if len(buf) > MAX_DATAGRAM_BYTES:  # no newline within a sample's worth of bytes
@@ -196,25 +240,41 @@ class TcpReceiver(Intake):
                         self._received += 1
                         self.drop("oversized")
                         conn.skipping = True
+                        conn.in_blank_run = False
                     buf.clear()
                 break
+            work += 1
             line = bytes(buf[:end]).rstrip(b"\r")
             del buf[:end + 1]
+            conn.in_blank_run = False
             if conn.skipping:  # the tail of an overlong line
                 conn.skipping = False
-                continue
-            if not line.strip():
-                continue  # HTS's landmarks-only message starts with an empty line
-            if len(line) > MAX_DATAGRAM_BYTES:
+            elif len(line) > MAX_DATAGRAM_BYTES:
                 self._received += 1
                 self.drop("oversized")
-                continue
-            taken += self._line(conn, line, latest, raw)
+            elif line.strip():
+                self._line(conn, line, latest, raw)
             if time.perf_counter_ns() > give_up_ns:
                 break
         if conn.closed and buf.find(b"\n") < 0:
             buf.clear()  # an unterminated last line of a closed connection never completes
-        return taken
+        return work
+
+    def _skip_blank(self, conn: _Connection) -> None:
+        """Drop the complete blank lines at the front of ``conn.buf`` in one step, counting each beyond the
+        first of a run ``blank_line``: HTS's landmarks-only message starts with one empty line; more is junk."""
+        buf = conn.buf
+        first = _NOT_BLANK.search(buf)
+        cut = buf.rfind(b"\n", 0, len(buf) if first is None else first.start())
+        if cut < 0:
+            return
+        lines = buf.count(b"\n", 0, cut + 1)
+        extra = lines - (0 if conn.in_blank_run else 1)
+        if extra:
+            self._received += extra
+            self._dropped["blank_line"] += extra
+        del buf[:cut + 1]
+        conn.in_blank_run = first is None
 
     def _line(self, conn: _Connection, line: bytes, latest: dict[str, HandFrame],
               raw: list[tuple[int, bytes]]) -> int:
@@ -252,7 +312,11 @@ class TcpReceiver(Intake):
     def _take(self, conn: _Connection, data: bytes, t_ns: int, latest: dict[str, HandFrame],
               raw: list[tuple[int, bytes]]) -> None:
         self._received += 1
+        before = self._accepted
         self.take(data, t_ns, conn.peer, latest, raw)
+        if self._accepted > before:
+            conn.valid += 1
+            conn.last_valid_ns = time.time_ns()
 
     def flush(self) -> int:
         """Discard every pending byte unread and return how many lines that was: after a deliberate

@@ -16,10 +16,11 @@ from typing import Any, Protocol
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.errors import ConfigError, RobotError, StoreError
 from vrimit_tui.hand.protocol import TCP_DEFAULT_FORMAT, codec_named
-from vrimit_tui.session.config import SessionConfig
+from vrimit_tui.learning.data import DemoCounts
+from vrimit_tui.session.config import TASK_OPERATOR, SessionConfig, SyntheticConfig
 from vrimit_tui.store.fit import check_store_fits
+from vrimit_tui.store.seeds import SeedClaims
 from vrimit_tui.tasks.registry import make_task
-from vrimit_tui.tasks.seeds import EVAL_SEED_BASE
 
 
 class EngineLike(Protocol):
@@ -48,6 +49,8 @@ class StoreSummary:
     last_id: str | None = None
     error: str | None = None
     """Why the store could not be read (it is damaged, not a store, …)."""
+    counts: DemoCounts | None = None
+    """What training on the session's task would take of the kept demos (None: no store yet)."""
 
 
 class ReplayEngine:
@@ -85,10 +88,14 @@ class TeleopSession:
         self._owns_engine = engine is None
         self._switching = False
         self._source: Any = None
+        self._video: Any = None
+        self.video_notice: str | None = None
+        """Why the headset video is off although configured (its port taken …), one line; None otherwise."""
         self.seed: int | None = None
         """Scene seed of the current episode."""
         self.saved_ids: list[str] = []
         """Episodes this session saved, oldest first."""
+        self._claims: SeedClaims | None = None
 
     # -- lifecycle -----------------------------------------------------------------------------
     @property
@@ -150,6 +157,46 @@ class TeleopSession:
             engine.stop()
             self._engine = None
             raise
+        self._attach_video(engine.telemetry_name)
+
+    def _attach_video(self, telemetry_name: str | None) -> None:
+        """Start the headset video on first use, without waiting for it (a failure is a notice, never an
+        error) and point it at the engine's telemetry; a task switch points it at the new engine."""
+        config = self.config.headset_video
+        if config is None or self.video_notice is not None:
+            return
+        if self._video is None:
+            from vrimit_tui.headset.process import HeadsetVideo
+
+            video = HeadsetVideo(config)
+            try:
+                video.start()
+            except ConfigError as exc:
+                self.video_notice = exc.message
+                return
+            self._video = video
+        self._video.attach(telemetry_name, self.task)
+
+    def video_stats(self) -> dict[str, Any] | None:
+        """The headset video's client, state, fps and frame age (``notice`` when it is off); None unconfigured."""
+        config = self.config.headset_video
+        if config is None:
+            return None
+        video = self._video
+        if video is None:
+            return {"notice": (self.video_notice or "starting").removeprefix("headset video: "), "port": config.port}
+        stats = video.stats()
+        if video.error is not None:
+            return {"notice": video.error.removeprefix("headset video: "), "port": config.port}
+        if video.port is None:
+            return {"notice": "starting", "port": config.port}
+        return {"port": video.port, "host": config.host, **stats}
+
+    def toggle_headset_camera(self) -> str:
+        """Switch the headset view between the operator's head and the overview camera; the new mode."""
+        if self._video is None:
+            raise ConfigError(self.video_notice or "the headset video is off (started without --no-headset-video?)")
+        return self._video.toggle_camera()
 
     def start_source(self) -> None:
         """Start the synthetic hand, if configured, aimed at the engine. Call it from the thread that
@@ -163,9 +210,25 @@ class TeleopSession:
         transport = self.config.engine.receiver.transport
         # Over TCP a format travels as newline-terminated lines, if the codec table says it can.
         fmt = syn.fmt if transport == "udp" or codec_named(syn.fmt).tcp_framed else TCP_DEFAULT_FORMAT
+        if syn.path == TASK_OPERATOR:
+            self._source = self._task_operator((host, port), fmt, syn)
+            self._source.start()
+            if self.seed is not None:
+                self._source.scene_ready(self.seed)
+            return
         args = replace(syn, fmt=fmt).sender_args(self.config.engine.hand)
         self._source = SyntheticSource((host, port), args, transport=transport, key=self.config.engine.receiver.key)
         self._source.start()
+
+    def _task_operator(self, target: tuple[str, int], fmt: str, syn: SyntheticConfig) -> Any:
+        from vrimit_tui.operators.synthetic import TaskOperator, telemetry_reader
+
+        c = self.config.engine
+        key = c.receiver.key
+        return TaskOperator(self.task, target, telemetry_reader(self.snapshot), fmt="binary" if key else fmt,
+                            rate_hz=syn.rate_hz, noise_mm=syn.noise_mm, transport=c.receiver.transport,
+                            hand=c.hand, key=key, scale=c.retarget.scale,
+                            operator_yaw_deg=c.retarget.operator_yaw_deg)
 
     def start(self, timeout_s: float = 60.0) -> None:
         """``start_engine`` then ``start_source``, from the calling thread."""
@@ -177,6 +240,15 @@ class TeleopSession:
         """The synthetic hand's ``SyntheticSource`` while it runs (None without one)."""
         return self._source
 
+    def source_finished(self) -> str | None:
+        """What to tell the operator once a fixed synthetic path has been streamed to its end (None while it
+        streams, without one, and for the task operator, which holds still between episodes)."""
+        syn = self.config.synthetic
+        if syn is None or syn.path == TASK_OPERATOR or not getattr(self._source, "finished", False):
+            return None
+        return (f"the synthetic hand's {syn.path!r} path has finished: it sends nothing more, so the hand shows "
+                "LOST (vrimit --synthetic streams a synthetic operator that does each scene's task)")
+
     def source_error(self) -> str | None:
         """The synthetic sender's error text if it failed (None while it runs or when there is none)."""
         return self._source.check() if self._source is not None else None
@@ -187,9 +259,13 @@ class TeleopSession:
         if self._source is not None:
             self._source.stop()
             self._source = None
+        if self._video is not None:
+            self._video.stop()
+            self._video = None
         if self._engine is not None and self._owns_engine:
             self._engine.stop()
             self._engine = None
+        self._release_claims()
 
     # -- reading -------------------------------------------------------------------------------
     def snapshot(self) -> Telemetry:
@@ -208,7 +284,8 @@ class TeleopSession:
         except StoreError as exc:
             return StoreSummary(path, exists=True, error=exc.message)
         kept = sum(1 for i in infos if i.status == "kept")
-        return StoreSummary(path, True, kept, len(infos) - kept, infos[-1].id if infos else None)
+        return StoreSummary(path, True, kept, len(infos) - kept, infos[-1].id if infos else None,
+                            counts=DemoCounts.of(infos, self.task))
 
     # -- operator commands ---------------------------------------------------------------------
     def toggle_clutch(self) -> bool:
@@ -310,27 +387,33 @@ class TeleopSession:
                 time.sleep(0.2)
 
     # -- scenes --------------------------------------------------------------------------------
-    def _first_seed(self) -> int:
-        if self.config.first_seed is not None:
-            return self.config.first_seed
-        from vrimit_tui.store.store import DemoStore
+    @property
+    def claims(self) -> SeedClaims:
+        """This session's claims on the current store's seeds (shared with other apps and ``collect``)."""
+        if self._claims is None or self._claims.store_path != self.store_path:
+            self._release_claims()
+            self._claims = SeedClaims(self.store_path, self.task)
+        return self._claims
 
-        path = self.store_path
-        if not path.exists():
-            return 0
-        try:
-            with DemoStore.open(path) as store:
-                seeds = [i.seed for i in store.episodes() if i.seed is not None and i.seed < EVAL_SEED_BASE]
-        except StoreError:
-            return 0
-        return max(seeds) + 1 if seeds else 0
+    def _release_claims(self) -> None:
+        if self._claims is not None:
+            self._claims.release()
+            self._claims = None
+
+    def _first_seed(self) -> int:
+        """The configured first seed, else the lowest seed that neither the store nor another recorder has."""
+        if self.config.first_seed is not None:
+            return self.claims.claim(self.config.first_seed)
+        return self.claims.next()
 
     def _advance_seed(self) -> int:
-        seed = (self.seed + 1) if self.seed is not None else self._first_seed()
-        if seed >= EVAL_SEED_BASE:
-            raise ConfigError(f"demo seeds are used up to {EVAL_SEED_BASE - 1}; start a new store")
-        return seed
+        if self.seed is None:
+            return self._first_seed()
+        return self.claims.next(self.config.first_seed or 0)
 
     def _set_scene(self, seed: int) -> None:
         self.engine.command("reset_episode", seed=seed)
         self.seed = seed
+        scene_ready = getattr(self._source, "scene_ready", None)
+        if scene_ready is not None:  # the task operator starts each episode once its scene is set
+            scene_ready(seed)

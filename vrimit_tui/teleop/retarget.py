@@ -71,11 +71,15 @@ class Retargeter:
         self._lo = np.asarray(c.workspace_min_m, dtype=np.float64)
         self._hi = np.asarray(c.workspace_max_m, dtype=np.float64)
         self._fixed_quat = quat_normalize(np.asarray(c.fixed_quat_xyzw))
+        self.anchor_count = 0
+        """Changes whenever the anchors do (engage, reset): what ``to_base`` maps with is then new."""
         self.reset()
 
     def reset(self) -> None:
         """Forget anchors and latch: released clutch, open gripper, no target."""
         self._engaged = False
+        self._anchored = False
+        self.anchor_count += 1
         self._hand_anchor_m = np.zeros(3)
         self._hand_anchor_quat: np.ndarray | None = None
         self._tcp_anchor_m = np.zeros(3)
@@ -101,6 +105,18 @@ class Retargeter:
         self._tcp_anchor_m = np.clip(np.asarray(tcp_pos_m, dtype=np.float64), self._lo, self._hi)
         self._tcp_anchor_quat = quat_normalize(tcp_quat_xyzw)
         self._engaged = True
+        self._anchored = True
+        self.anchor_count += 1
+
+    def to_base(self, pos_xr_m: np.ndarray, quat_xr_xyzw: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """A headset-frame pose (the operator's head) in the base frame by the hands' calibration: the map
+        the clutch's anchors give the wrist, unclamped, so the head sees the gripper where it sees the hand.
+        None before the first engage (no anchors yet); the anchors of the last engage hold after a release."""
+        if not self._anchored:
+            return None
+        pos = self._tcp_anchor_m + self.config.scale * (self._R @ (np.asarray(pos_xr_m) - self._hand_anchor_m))
+        quat = quat_normalize(quat_mul(self._q_R, quat_normalize(np.asarray(quat_xr_xyzw, dtype=np.float64))))
+        return pos, quat
 
     def release(self) -> None:
         """Release the clutch: the target freezes where it was (see ``hold_at``)."""

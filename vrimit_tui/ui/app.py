@@ -22,9 +22,10 @@ from typing import Any, ClassVar
 
 from textual.app import App, ComposeResult, SystemCommand
 from textual.binding import Binding, BindingType
+from textual.events import Resize
 from textual.notifications import SeverityLevel
 from textual.screen import ModalScreen, Screen
-from textual.widgets import Footer, Header, Static
+from textual.widgets import Header, Static
 
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.errors import VrimitError
@@ -40,11 +41,14 @@ from vrimit_tui.ui.screens.jobs import JobsScreen
 from vrimit_tui.ui.screens.results import ResultsScreen
 from vrimit_tui.ui.screens.teleop import TeleopScreen
 from vrimit_tui.ui.widgets.arm_view import Box
+from vrimit_tui.ui.widgets.footer import FittingFooter
 
 APP_NICE = 10
 """The app's drawing thread runs at this nice value once the engine is up, so it yields to the loop
 where the engine could not get real-time scheduling. Only this thread: engines and senders the
 session thread starts later (a task switch) keep their normal priority."""
+MIN_COLUMNS, MIN_ROWS = 80, 24
+"""The terminal the screens are laid out for (an SSH session's default)."""
 STORE_POLL_S = 2.0
 """How often the store's episode counts are re-read [s] (other tools may write between saves)."""
 NOTICES_KEPT = 200
@@ -67,9 +71,8 @@ _ACTIONS: tuple[tuple[str, str, str], ...] = (
     ("h", "home", "release the clutch and move the arm home"),
     ("t", "task", "switch task (reach, pick-and-place)"),
     ("l", "cycle_panel", "side panel: hand / latency / connection (small screens)"),
+    ("v", "headset_camera", "headset view: head / overview camera"),
     *((k.key, k.action.removeprefix("app."), k.help) for k in NAV_KEYS),
-    ("?", "help", "this help"),
-    ("q", "quit", "quit (asks first when a demo is in memory); ctrl+q too"),
 )
 
 
@@ -100,6 +103,10 @@ class VrimitApp(App[None]):
         self._stopping = False
         self._engine_lost = False
         self._stats_failed = False
+        self._told_source_finished = False
+        self._told_interrupted = False
+        self._told_small = False
+        self._video_noticed = False
         self.notices: collections.deque[Notice] = collections.deque(maxlen=NOTICES_KEPT)
         """What the app told the operator in toasts, newest last (the scenario runner and the tests read it)."""
 
@@ -115,7 +122,7 @@ class VrimitApp(App[None]):
         yield Header()
         yield Static(f"Starting the engine for {self.session.task} (PyBullet, placo)…\n\n"
                      f"Demos go to {self.session.store_path}.", id="starting")
-        yield Footer(compact=True)
+        yield FittingFooter()
 
     def on_mount(self) -> None:
         self.sub_title = f"{self.session.task} · starting the engine…"
@@ -134,6 +141,7 @@ class VrimitApp(App[None]):
         screen = TeleopScreen(
             self.session.task, _workspace(self.session), self.session.listen, self.session.transport,
             scheduling=str(getattr(scheduling, "message", scheduling or "")),
+            video=self.session.video_stats if self.session.config.headset_video is not None else None,
         )
         self.push_screen(screen)
         self._set_subtitle()
@@ -142,6 +150,18 @@ class VrimitApp(App[None]):
         self.poll_store()
         if self.config.stats_file is not None:
             self.set_interval(1.0, self._write_stats)
+
+    def on_resize(self, event: Resize) -> None:
+        """Below 80×24 the screens do not fit: say so, once each time the terminal shrinks below it."""
+        width, height = event.size
+        if width >= MIN_COLUMNS and height >= MIN_ROWS:
+            self._told_small = False
+            return
+        if not self._told_small:
+            self._told_small = True
+            self.notify(f"the terminal is {width}×{height}, smaller than the {MIN_COLUMNS}×{MIN_ROWS} vrimit needs: "
+                        "the panels are cut off at the right and the bottom, and the footer shows fewer keys "
+                        "(? lists them all)", title="terminal too small", severity="warning", timeout=15)
 
     def _write_stats(self) -> None:
         path = self.config.stats_file
@@ -155,7 +175,9 @@ class VrimitApp(App[None]):
 
     def _set_subtitle(self) -> None:
         host, port = self.session.listen
-        self.sub_title = f"{self.session.task} · {self.session.transport.upper()} {host}:{port}"
+        phase = getattr(self.session.source, "phase", None)
+        operator = f" · synthetic operator: {phase}" if phase else ""
+        self.sub_title = f"{self.session.task} · {self.session.transport.upper()} {host}:{port}{operator}"
 
     def call_session(self, what: str, fn: Callable[..., Any], *args: Any,
                      done: Callable[[Any], None] | None = None) -> None:
@@ -206,16 +228,44 @@ class VrimitApp(App[None]):
             self.sub_title = "ENGINE STOPPED"
             self.notify("the engine process stopped; quit (q) and start vrimit again", severity="error",
                         timeout=30)
+        if not self._told_source_finished:
+            finished = self.session.source_finished()
+            if finished is not None:
+                self._told_source_finished = True
+                self.notify(finished, title="synthetic hand", severity="warning", timeout=20)
+        if getattr(self.session.source, "phase", None) is not None and not self._engine_lost:
+            self._set_subtitle()  # what the synthetic operator does now ("waiting for r", …)
+        if not self.screen_stack:
+            return
+        if not self._video_noticed and self.session.config.headset_video is not None:
+            self._notice_video()
         screen = self.screen
         show = getattr(screen, "show", None)
         if show is not None:
             show(t)
+
+    def _notice_video(self) -> None:
+        """Say once, in one line, why the headset view is off (its port taken, the media packages missing)."""
+        stats = self.session.video_stats() or {}
+        if stats.get("notice", "starting") != "starting":
+            self._video_noticed = True
+            self.notify(f"headset video: {stats['notice']}", severity="warning", timeout=8)
+        elif stats.get("state"):
+            self._video_noticed = True  # it serves: nothing to say
 
     def poll_store(self) -> None:
         self.call_session("reading the store", self.session.store_summary, done=self._got_store)
 
     def _got_store(self, summary: StoreSummary) -> None:
         self.store_summary = summary
+        if not self._told_interrupted and summary.counts is not None:
+            self._told_interrupted = True
+            n = summary.counts.interrupted
+            if n:
+                self.notify(f"{n} demo{'s' if n > 1 else ''} in {summary.path} {'were' if n > 1 else 'was'} saved by "
+                            "the engine when the app stopped (labelled interrupted): review them in the demos "
+                            "screen (d) and label the good ones; until then training leaves them out",
+                            title="interrupted demos", severity="warning", timeout=20)
         for screen in self.screen_stack:
             if isinstance(screen, TeleopScreen):
                 screen.show_store(summary, self.telemetry)
@@ -272,6 +322,10 @@ class VrimitApp(App[None]):
     def action_home(self) -> None:
         self.call_session("homing", self.session.home)
 
+    def action_headset_camera(self) -> None:
+        self.call_session("switching the headset view", self.session.toggle_headset_camera,
+                          done=lambda mode: self.notify(f"headset view: {mode} camera", timeout=3))
+
     def action_task(self) -> None:
         self.push_screen(TaskDialog(TASK_NAMES, self.session.task), self._switch_task)
 
@@ -326,7 +380,7 @@ class VrimitApp(App[None]):
             what = "being recorded" if t.recording else "in memory, not saved"
             self.push_screen(ChoiceDialog(
                 f"A demo is {what} ({t.pair_count} pairs, {duration(t.recording_s)}).",
-                {"s": ("save", "save it, then quit"), "d": ("discard", "discard it, then quit")},
+                {"s": ("save", "save it, then quit"), "x": ("discard", "discard it, then quit")},
             ), self._quit_answer)
             return
         self._stop_and_exit()

@@ -10,31 +10,43 @@ from pathlib import Path
 from vrimit_tui.cli.args import float_in, int_in
 from vrimit_tui.cli.engine_options import add_engine_options, engine_config_from
 from vrimit_tui.hand.protocol import FORMAT_NAMES
-from vrimit_tui.tasks.registry import TASK_NAMES
 
 NAME = "app"
 HELP = "the operator app (the default command): teleoperate the arm, watch it, record demos"
 
-PATHS = ("line", "circle", "reach", "pick", "still")
+TASKS = ("reach", "pick_place")
+TASK_OPERATOR = "task"
+SYNTHETIC_PATHS = (TASK_OPERATOR, "line", "circle", "reach", "pick", "still")
+"""``session.config.SYNTHETIC_PATHS``, spelled out so that ``vrimit --help`` loads no engine (a test checks)."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_engine_options(parser)
-    parser.add_argument("--task", choices=TASK_NAMES, default="reach", help="task whose scene the arm works in (reach)")
+    parser.add_argument("--task", choices=TASKS, default="reach", help="task whose scene the arm works in (reach)")
     parser.add_argument("--store", type=Path, metavar="DIR",
                         help="demo store (created on the first save; default $VRIMIT_RUNS or runs/, then "
                              "demos-TASK.zarr, one store per task)")
     parser.add_argument("--operator", default=None, help="who records (kept with every demo; default: your login)")
     parser.add_argument("--seed", type=int_in(0, 999_999, "seed"), default=None,
-                        help="scene seed of the first episode (default: one past the store's highest)")
-    parser.add_argument("--synthetic", nargs="?", const="circle", choices=PATHS, default=None, metavar="PATH",
-                        help=f"feed the built-in synthetic hand ({', '.join(PATHS)}; default circle)")
+                        help="scene seed of the first episode (default: the lowest seed neither in the store nor "
+                             "being recorded by another app or vrimit collect)")
+    parser.add_argument("--synthetic", nargs="?", const=TASK_OPERATOR, choices=SYNTHETIC_PATHS, default=None,
+                        metavar="PATH",
+                        help="feed the built-in synthetic hand: 'task' (the default) is a synthetic person who "
+                             "does each scene's task and then holds still; "
+                             f"{', '.join(SYNTHETIC_PATHS[1:])} are fixed wrist paths")
     parser.add_argument("--synthetic-format", choices=FORMAT_NAMES, default="binary",
                         help="wire format of the synthetic hand (binary)")
-    parser.add_argument("--synthetic-rate", type=float_in(30, 120, "synthetic rate"), default=90.0)
-    parser.add_argument("--noise-mm", type=float_in(0, 50, "noise"), default=2.0, help="synthetic tracking noise")
+    parser.add_argument("--synthetic-rate", type=float_in(30, 120, "synthetic rate"), default=90.0,
+                        help="hand samples per second of the synthetic hand [Hz] (90, as a Quest tracks)")
+    parser.add_argument("--noise-mm", type=float_in(0, 50, "noise"), default=1.0,
+                        help="tracking noise of the synthetic hand, std per axis [mm] (1)")
     parser.add_argument("--refresh-hz", type=float_in(1, 30, "refresh rate"), default=10.0,
                         help="screen updates per second (10; lower it over a slow link)")
+    parser.add_argument("--headset-video", default="127.0.0.1:8765", metavar="HOST:PORT",
+                        help="serve the rendered scene to Hand Tracking Streamer's video client here "
+                             "(127.0.0.1:8765; beyond loopback it needs --allow, like the hand stream)")
+    parser.add_argument("--no-headset-video", action="store_true", help="no headset view (no renderer process)")
     parser.add_argument("--stats-file", type=Path, metavar="FILE",
                         help="keep FILE updated every second with the engine's counters (JSON), for monitoring")
 
@@ -49,8 +61,14 @@ def build_app_config(args: argparse.Namespace):
         synthetic = SyntheticConfig(path=args.synthetic, fmt=args.synthetic_format, rate_hz=args.synthetic_rate,
                                     noise_mm=args.noise_mm)
     operator = args.operator if args.operator is not None else _login()
+    video = None
+    if not args.no_headset_video:
+        from vrimit_tui.headset.config import HeadsetVideoConfig, parse_host_port
+
+        host, port = parse_host_port(args.headset_video)
+        video = HeadsetVideoConfig(host=host, port=port, allow_sources=tuple(args.allow))
     session = SessionConfig(engine=engine_config_from(args), task=args.task, store=args.store, operator=operator,
-                            synthetic=synthetic, first_seed=args.seed)
+                            synthetic=synthetic, first_seed=args.seed, headset_video=video)
     return AppConfig(session=session, refresh_hz=args.refresh_hz, stats_file=args.stats_file)
 
 
