@@ -72,6 +72,7 @@ def test_a_missing_package_is_a_message_not_a_traceback(monkeypatch: pytest.Monk
     assert "needs the Python package 'vrimit_no_such_package'" in err and "Traceback" not in err
 
 
+@pytest.mark.subprocess
 def test_the_parser_loads_no_engine() -> None:
     code = ("import sys; from vrimit_tui.cli.main import build_parser; build_parser(); "
             "print([m for m in ('vrimit_tui.engine.engine', 'torch', 'pybullet') if m in sys.modules])")

@@ -125,6 +125,7 @@ def test_a_cube_let_go_after_a_lift_but_not_placed_reads_released() -> None:
     assert g.lines()[-1].startswith("lifted ✓  placed ·")
 
 
+@pytest.mark.engine
 def test_guidance_from_the_engines_telemetry_matches_the_sim(ik: IKSolver) -> None:
     """The fields the engine publishes give the guidance the simulator gives."""
     from vrimit_tui.engine.engine import Engine, EngineConfig

@@ -33,6 +33,7 @@ MARKS_BY_FILE: dict[str, tuple[str, ...]] = {
     "test_store_durability.py": ("subprocess",),
     "test_store_kill.py": ("subprocess",),
     "test_store_reliability.py": ("subprocess",),
+    "test_scene_seeds.py": ("engine", "subprocess"),
     "test_store_replay_scene.py": ("engine",),
     "test_tcp_attackers.py": ("slow",),
     "test_telemetry_segments.py": ("engine", "subprocess"),
