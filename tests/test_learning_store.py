@@ -15,7 +15,7 @@ import pytest
 from processes import sigint_at_default
 
 from vrimit_tui.cli.main import main
-from vrimit_tui.learning.checkpoint import load_checkpoint
+from vrimit_tui.learning.checkpoint import CHECKPOINTS, load_checkpoint
 from vrimit_tui.learning.data import load_augmented, load_demos
 from vrimit_tui.learning.errors import DataError
 from vrimit_tui.learning.toy import ToyReach
@@ -115,7 +115,7 @@ def test_train_evaluates_logs_and_resumes(store: Path, tmp_path: Path, capsys) -
     assert ckpt.payload["sources"]["demos"]["episode_ids"] == ["ep-00001", "ep-00002", "ep-00003", "ep-00004"]
     assert ckpt.payload["state_names"] == list(TOY.state_names) and ckpt.task == "reach"
     assert (run_dir / "best.pt").exists()
-    policy = load_policy(str(run_dir / "checkpoint.pt"), make_task("reach"))
+    policy = load_policy(str(run_dir / "checkpoint.pt"), make_task("reach"), checkpoints=CHECKPOINTS)
     assert policy.act(load_demos(store, "reach").states[0]).shape == (7,)
 
     code, _, err = _run(argv, capsys)
@@ -133,7 +133,8 @@ def test_train_evaluates_logs_and_resumes(store: Path, tmp_path: Path, capsys) -
     assert [o["seed"] for o in logged["outcomes"]] == held_out
 
     def rollouts(checkpoint: str, seeds: list[int]) -> list[dict]:
-        return [o.to_json() for o in run_episodes("reach", str(run_dir / checkpoint), seeds)[0]]
+        outcomes, _ = run_episodes("reach", str(run_dir / checkpoint), seeds, checkpoints=CHECKPOINTS)
+        return [o.to_json() for o in outcomes]
 
     # what the test logged is what best.pt does on those scenes, and not what the last checkpoint does
     assert logged["outcomes"] == rollouts("best.pt", held_out)
@@ -171,10 +172,12 @@ def test_ctrl_c_stops_training_with_a_valid_resumable_checkpoint(store: Path, tm
     proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             preexec_fn=sigint_at_default)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 180  # torch's import and 25 epochs, on a busy machine
         while not (run_dir / "checkpoint.pt").exists() and time.monotonic() < deadline and proc.poll() is None:
             time.sleep(0.05)
-        assert (run_dir / "checkpoint.pt").exists(), proc.communicate()[1]
+        if not (run_dir / "checkpoint.pt").exists():  # its stderr only once it has ended: it trains for ever
+            proc.kill()
+            pytest.fail(f"no checkpoint within 180 s: {proc.communicate()[1]}")
         os.kill(proc.pid, signal.SIGINT)
         out, _ = proc.communicate(timeout=60)
     finally:

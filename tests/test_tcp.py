@@ -256,6 +256,8 @@ def refused(rx: TcpReceiver) -> int:
     return rx.stats.dropped["connection_limit"] + rx.stats.dropped["evicted"]
 
 
+@pytest.mark.engine
+@pytest.mark.subprocess
 def test_the_engine_runs_headless_on_a_tcp_listener() -> None:
     out = subprocess.run(
         [sys.executable, "-m", "vrimit_tui", "engine", "--headless", "--json", "--listen", "tcp://127.0.0.1:0",
