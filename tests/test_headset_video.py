@@ -32,6 +32,7 @@ from vrimit_tui.headset.process import HeadsetVideo
 from vrimit_tui.headset.scene import OVERVIEW, RenderConfig, SceneMirror
 from vrimit_tui.headset.server import HeadsetVideoServer
 from vrimit_tui.transforms import matrix_to_quat
+from vrimit_tui.waiting import wait_for
 
 FIXTURE = Path(__file__).parent / "fixtures" / "telemetry-pick-idle.json"
 FRAMES_DIR = Path(os.environ.get("VRIMIT_HEADSET_FRAMES", "/work/notes"))
@@ -228,7 +229,9 @@ def test_the_stream_follows_the_engine_during_a_pick_and_the_engine_keeps_runnin
         try:
             frames = asyncio.run(run())
             after = engine.snapshot()
-            stats = video.stats()
+            # The renderer publishes its statistics every STATS_PERIOD_S: wait for the ones that count these frames.
+            stats = wait_for(lambda: (s := video.stats()).get("frames", 0) >= len(frames) and s, 10,
+                             "the renderer's statistics to count the frames the headset received")
         finally:
             sender.stop()
             heads.stop.set()

@@ -201,6 +201,8 @@ def app_trial(trial: Trial, store: Path, logs: Path) -> Trial:
         def screen() -> str:
             return tmux(name, "capture-pane", "-p", "-t", "op").stdout
 
+        wait_for(lambda: "Guide" in screen(), 90, "the teleop screen (its side panel opens on the guide at 80×24)")
+        tmux(name, "send-keys", "-t", "op", "l")  # the hand panel, which shows the clutch
         wait_for(lambda: "ENGAGED" in screen(), 90, "the app to engage on its synthetic hand")
         children = subprocess.run(["pgrep", "-P", str(app_pid)], capture_output=True, text=True).stdout.split()
         kill_at = time.monotonic() + trial.kill_after_s

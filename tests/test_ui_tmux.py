@@ -67,9 +67,16 @@ def launch(tmp_path: Path, name: str) -> tuple[Pane, Path]:
     return Pane(command, f"{name}-{os.getpid()}"), rc
 
 
+def show_hand_panel(pane: Pane) -> None:
+    """At 80×24 the side panel opens on the guide; ``l`` turns it to the hand panel, which shows the clutch."""
+    pane.wait_for("Guide", timeout_s=START_TIMEOUT_S)
+    pane.keys("l")
+
+
 def test_live_joints_change_between_captures_and_q_quits_with_status_0(tmp_path: Path) -> None:
     pane, rc = launch(tmp_path, "vrimit-quit")
     try:
+        show_hand_panel(pane)
         pane.wait_for("tracked", "ENGAGED", "j6", timeout_s=START_TIMEOUT_S)
         first = joint_lines(pane.text())
         pane.keys("r")  # the synthetic operator reaches once a recording runs
@@ -92,6 +99,7 @@ def test_a_dropped_terminal_leaves_the_demo_in_progress_saved(tmp_path: Path) ->
     pane, _rc = launch(tmp_path, "vrimit-hup")
     store = tmp_path / "demos-reach.zarr"
     try:
+        show_hand_panel(pane)
         pane.wait_for("tracked", "ENGAGED", timeout_s=START_TIMEOUT_S)
         pane.keys("r")
         pane.wait_for("REC", timeout_s=20)

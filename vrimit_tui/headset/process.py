@@ -182,11 +182,21 @@ class _Reader:
 
 
 def _child_main(config: HeadsetVideoConfig, conn: Connection) -> None:
+    _quiet_output()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
     with contextlib.suppress(OSError):
         os.nice(RENDER_NICE)
     asyncio.run(_serve(config, conn))
+
+
+def _quiet_output() -> None:
+    """Point this process's stdout and stderr (the C libraries' too) at /dev/null: they are the operator's
+    terminal, where PyBullet's build banner or a media library's log line would tear the app's screen."""
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, 1)
+    os.dup2(devnull, 2)
+    os.close(devnull)
 
 
 async def _serve(config: HeadsetVideoConfig, conn: Connection) -> None:

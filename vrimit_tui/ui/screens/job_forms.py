@@ -29,6 +29,8 @@ RECOMMENDED_TEST_EPISODES = 100
 """Held-out rollouts the train form proposes, so the results screen shows a success rate with its interval."""
 RECOMMENDED_PRESET = "strong"
 """What the train form proposes: on reach and pick-and-place it beats the paper's BC (docs/learning.md)."""
+AUGMENTED_PRESET = "paper"
+"""The preset proposed when the form proposes augmented pairs: strong's action chunks cannot use them."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -164,7 +166,9 @@ class TrainForm(JobForm):
             demos,
             # Augment, then train: the newest finished augmentation of the task is proposed; emptied, pure BC.
             Field("augmented", "augmented store", "" if augmented is None else str(augmented), "empty: pure BC"),
-            Field("preset", "preset", RECOMMENDED_PRESET, "strong (recommended) / paper (the paper's BC)"),
+            # strong's action chunks need each pair's episode, which augmented pairs lack: with them, paper.
+            Field("preset", "preset", RECOMMENDED_PRESET if augmented is None else AUGMENTED_PRESET,
+                  "strong (recommended, demos only) / paper (the paper's BC; trains on augmented pairs too)"),
             Field("epochs", "epochs", str(d["epochs"].default)),
             Field("eval_every", "evaluate every", str(d["eval_every"].default), "epochs (0: never)"),
             Field("episodes", "rollouts", str(d["episodes"].default), "per evaluation"),
