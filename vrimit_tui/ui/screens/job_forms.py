@@ -168,7 +168,7 @@ class TrainForm(JobForm):
             Field("augmented", "augmented store", "" if augmented is None else str(augmented), "empty: pure BC"),
             # strong's action chunks need each pair's episode, which augmented pairs lack: with them, paper.
             Field("preset", "preset", RECOMMENDED_PRESET if augmented is None else AUGMENTED_PRESET,
-                  "strong (recommended, demos only) / paper (the paper's BC; trains on augmented pairs too)"),
+                  "strong (recommended) / paper (the paper's BC; takes augmented pairs)"),
             Field("epochs", "epochs", str(d["epochs"].default)),
             Field("eval_every", "evaluate every", str(d["eval_every"].default), "epochs (0: never)"),
             Field("episodes", "rollouts", str(d["episodes"].default), "per evaluation"),
