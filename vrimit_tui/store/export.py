@@ -115,16 +115,6 @@ def _check_dest(dest: Path, fmt: str, overwrite: bool) -> bool:
     return True
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def remove_orphans(folder: Path) -> list[str]:
     """Delete the hidden partial copies in ``folder`` that exports (and store creations) killed mid-way
     left behind: those named by a process that is gone. Returns their names."""
@@ -135,7 +125,7 @@ def remove_orphans(folder: Path) -> list[str]:
         return removed
     for entry in entries:
         m = _PARTIAL.match(entry.name)
-        if m is None or int(m.group(1)) == os.getpid() or _pid_alive(int(m.group(1))):
+        if m is None or int(m.group(1)) == os.getpid() or fsio.pid_alive(int(m.group(1))):
             continue
         _remove(Path(entry.path))
         removed.append(entry.name)

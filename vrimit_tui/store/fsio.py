@@ -27,6 +27,17 @@ TMP_SUFFIX = ".vrimit-tmp"
 """Suffix of our temporary files; zarr's own end in ``.partial``."""
 
 
+def pid_alive(pid: int) -> bool:
+    """Whether a process ``pid`` exists (one of another user counts: it may still hold what it named)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def fsync_path(path: Path) -> None:
     """Flush one file or directory to disk."""
     fd = os.open(path, os.O_RDONLY)

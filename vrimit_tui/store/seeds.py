@@ -14,6 +14,7 @@ import os
 from pathlib import Path
 
 from vrimit_tui.errors import ConfigError, StoreError
+from vrimit_tui.store.fsio import pid_alive
 from vrimit_tui.tasks.seeds import EVAL_SEED_BASE
 
 
@@ -32,16 +33,6 @@ def stored_seeds(store_path: Path, task: str) -> set[int]:
             return {i.seed for i in store.episodes(task=task) if i.seed is not None}
     except StoreError:
         return set()
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 class SeedClaims:
@@ -63,7 +54,7 @@ class SeedClaims:
                     pid = int(path.read_text() or "0")
                 except (OSError, ValueError):
                     pid = 0
-                if pid == os.getpid() or (pid and _alive(pid)):
+                if pid == os.getpid() or (pid and pid_alive(pid)):
                     return pid == os.getpid() and seed in self.held
                 with contextlib.suppress(FileNotFoundError):
                     path.unlink()  # stale: its claimer is gone
