@@ -125,6 +125,10 @@ def test_garbage_flood_is_counted_while_valid_samples_pass(client: socket.socket
             assert stats.dropped[reason] == len(datagrams), reason
         assert stats.dropped["source_not_allowed"] == 0
         assert stats.dropped_total == stats.received - stats.accepted
+        # The engine's per-publish counters (no copy of the drop tables) agree with the full statistics.
+        received, accepted, rate_hz, source = rx.counts()
+        assert (received, accepted, source) == (stats.received, stats.accepted, stats.last_source)
+        assert rate_hz == pytest.approx(stats.packet_rate_hz, abs=1.0)
 
 
 def test_latest_wins_and_raw_only_when_asked(client: socket.socket) -> None:

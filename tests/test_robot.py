@@ -242,6 +242,19 @@ def test_sim_follows_commanded_q(sim: Sim) -> None:
     assert sim.t_s == pytest.approx(0.5)
 
 
+def test_one_link_states_call_gives_the_arm_points_and_the_tcp_pose(sim: Sim) -> None:
+    """The engine's publish reads the stick figure and the TCP pose in one PyBullet call: both must be what
+    ``arm_points_m`` and ``tcp_pose`` give, in any pose."""
+    sim.reset(np.array([0.3, -0.2, -0.6, 0.4, 1.1, -0.5]), gripper_open=0.4)
+    sim.step(20)
+    points, tcp_pos, tcp_quat = sim.arm_points_and_tcp()
+    pos, quat = sim.tcp_pose()
+    np.testing.assert_allclose(points, sim.arm_points_m(), atol=1e-12)
+    np.testing.assert_allclose(tcp_pos, pos, atol=1e-12)
+    np.testing.assert_allclose(tcp_quat, quat, atol=1e-12)
+    np.testing.assert_allclose(points[-1], pos, atol=1e-12)  # the stick figure ends at the TCP
+
+
 def test_ik_and_sim_follow_a_moving_hand_target(ik: IKSolver, sim: Sim) -> None:
     """The teleop contract: a 10 cm hand motion (here at up to 0.5 m/s) is followed within 1 cm."""
     ik.reset(HOME_Q_RAD)

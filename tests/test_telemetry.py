@@ -45,3 +45,22 @@ def test_ring_keeps_the_newest_ticks_in_order() -> None:
     assert total.size == RING
     assert total[0] == 5.0 and total[-1] == RING + 4.0
     assert np.all(np.diff(total) == 1.0)
+
+
+def test_the_sender_text_reads_back_as_last_published_through_its_cache() -> None:
+    """The writer encodes the sender's address only when it changes: each change, a return to an old
+    address, and publishes that leave it out must all read back right."""
+    buf = TelemetryBuffer(REASONS)
+    assert buf.snapshot().sender == ""
+    buf.publish(sender="127.0.0.1:5555", tick=1)
+    assert buf.snapshot().sender == "127.0.0.1:5555"
+    buf.publish(tick=2)
+    assert buf.snapshot().sender == "127.0.0.1:5555"
+    buf.publish(sender="[::1]:6000", tick=3)
+    assert (buf.snapshot().sender, buf.snapshot().tick) == ("[::1]:6000", 3)
+    buf.publish(sender="127.0.0.1:5555", tick=4)
+    assert buf.snapshot().sender == "127.0.0.1:5555"
+    buf.publish(sender="", pair_count=7, success_now=float("nan"), q_rad=np.ones(6))
+    snap = buf.snapshot()
+    assert snap.sender == "" and snap.pair_count == 7 and snap.success_now is None
+    np.testing.assert_array_equal(snap.q_rad, np.ones(6))

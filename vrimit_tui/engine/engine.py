@@ -445,15 +445,14 @@ class Engine:
             self._target_prev = target
 
     def _publish(self) -> None:
-        stats = self.receiver.stats
+        received, accepted, packet_rate_hz, last_source = self.receiver.counts()
         schedule = self._schedule
-        tcp_pos, tcp_quat = self.sim.tcp_pose()
+        arm_points, tcp_pos, tcp_quat = self.sim.arm_points_and_tcp()
         hand = self._hand
         if hand.fingers_tracked:
-            d = hand.thumb_tip_m - hand.index_tip_m
-            self._pinch_m = math.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-        if stats.last_source != self._sender[0]:
-            src = stats.last_source
+            self._pinch_m = math.dist(hand.thumb_tip_m.tolist(), hand.index_tip_m.tolist())
+        if last_source != self._sender[0]:
+            src = last_source
             self._sender = (src, "" if src is None else (f"[{src[0]}]:{src[1]}" if ":" in src[0] else
                                                           f"{src[0]}:{src[1]}"))
         hand_points, hand_quat = _NAN9, _NAN4
@@ -488,7 +487,7 @@ class Engine:
             q_rad=self.q_rad, q_cmd_rad=self.q_cmd_rad, gripper_cmd=self.gripper_cmd,
             gripper_open=self.sim.gripper_open(), tcp_pos_m=tcp_pos, tcp_quat_xyzw=tcp_quat,
             target_pos_m=self._target_pos_m, target_quat_xyzw=self._target_quat,
-            packet_rate_hz=stats.packet_rate_hz, received=stats.received, accepted=stats.accepted,
+            packet_rate_hz=packet_rate_hz, received=received, accepted=accepted,
             overruns=self.overruns, ik_faults=self.ik_faults, tcp_step_max_m=self.tcp_step_max_m,
             target_step_max_m=self.target_step_max_m,
             slots_total=schedule.slots_total if schedule else self.tick_count,
@@ -497,7 +496,7 @@ class Engine:
             has_episode=float(self.recorder.has_episode), recording_s=self.recorder.duration_s,
             success_now=success, pinch_m=self._pinch_m, fingers_tracked=float(hand.fingers_tracked),
             last_sample_ns=self._stamps.to_wall(hand.t_last_sample_ns) if hand.t_last_sample_ns else 0,
-            wire=self._wire, sender=self._sender[1], arm_points_m=self.sim.arm_points_m().reshape(-1),
+            wire=self._wire, sender=self._sender[1], arm_points_m=arm_points.reshape(-1),
             goal_pos_m=goal, object_pos_m=_NAN3 if obj is None else obj,
             saves_in_flight=self.writer.in_flight, saves_held=self.writer.held, save_outcomes=self.writer.ready,
             object_quat_xyzw=_NAN4 if obj_quat is None else obj_quat,
@@ -507,7 +506,7 @@ class Engine:
         )
         self._publishes += 1
         if self._publishes % 25 == 0:  # drop counters change rarely: ~10 Hz is plenty
-            self.telemetry.publish_drops(stats.dropped)
+            self.telemetry.publish_drops(self.receiver.stats.dropped)
 
     # -- the loop ------------------------------------------------------------------------------
     def enter_realtime(self) -> Scheduling:

@@ -253,6 +253,14 @@ class TelemetryBuffer:
         self._ring_start = {name: s.start for name, s in self._rings.items()}
         self._ring_n = 0
         self._lat_n = 0
+        # The writer's per-field work, decided once: a scalar is one store through a memoryview (~4x
+        # cheaper than numpy's item assignment), a vector one slice assignment, a text re-encoded only
+        # when it changes. A publish at 250 Hz writes ~50 fields.
+        self._view = memoryview(self.array)
+        self._one = {name: s.start for name, s in offsets.items() if s.stop - s.start == 1}
+        self._many = {name: s for name, s in offsets.items() if s.stop - s.start > 1 and name != "sender"}
+        self._stage_starts = [self._ring_start[name] for name in STAGES]
+        self._text = ("", _text_to_floats(""))
 
     @staticmethod
     def nbytes(drop_reasons: tuple[str, ...]) -> int:
@@ -262,38 +270,40 @@ class TelemetryBuffer:
     # -- writer side (the engine loop) --------------------------------------------------------
     def push_tick(self, stage_ns: list[int], total_ns: int, period_ns: int, late_ns: int) -> None:
         """Append one tick's timings to the rings (cheap: a handful of stores)."""
-        a = self.array
+        v = self._view
         j = self._ring_n % RING
         rs = self._ring_start
-        for name, ns in zip(STAGES, stage_ns, strict=True):
-            a[rs[name] + j] = ns * 1e-3
-        a[rs["total"] + j] = total_ns * 1e-3
-        a[rs["period"] + j] = period_ns * 1e-3
-        a[rs["late"] + j] = late_ns * 1e-3
+        for start, ns in zip(self._stage_starts, stage_ns, strict=True):
+            v[start + j] = ns * 1e-3
+        v[rs["total"] + j] = total_ns * 1e-3
+        v[rs["period"] + j] = period_ns * 1e-3
+        v[rs["late"] + j] = late_ns * 1e-3
         self._ring_n += 1
 
     def push_latency(self, latency_ns: int) -> None:
         """Append one receive→command latency."""
-        self.array[self._ring_start["latency"] + self._lat_n % RING] = latency_ns * 1e-3
+        self._view[self._ring_start["latency"] + self._lat_n % RING] = latency_ns * 1e-3
         self._lat_n += 1
 
     def publish(self, **values: float | np.ndarray) -> None:
         """Write scalar fields (and the ring counters) as one consistent update; ``sender`` takes a str."""
-        a, i = self.array, self._i
-        seq = a[i["seq"]] + 1.0
-        a[i["seq"]] = seq  # odd: an update is in progress
+        a, v, i, one = self.array, self._view, self._i, self._one
+        seq = v[i["seq"]] + 1.0
+        v[i["seq"]] = seq  # odd: an update is in progress
         for name, value in values.items():
-            s = self._slot[name]
-            if isinstance(value, str):
-                a[s] = _text_to_floats(value)
-            elif s.stop - s.start == 1:
-                a[s.start] = value
+            j = one.get(name)
+            if j is not None:
+                v[j] = value
+            elif name == "sender":
+                if value != self._text[0]:
+                    self._text = (value, _text_to_floats(value))
+                a[self._slot["sender"]] = self._text[1]
             else:
-                a[s] = value
-        a[i["ring_count"]] = self._ring_n
-        a[i["latency_count"]] = self._lat_n
-        a[i["t_ns"]] = time.time_ns()
-        a[i["seq"]] = seq + 1.0
+                a[self._many[name]] = value
+        v[i["ring_count"]] = self._ring_n
+        v[i["latency_count"]] = self._lat_n
+        v[i["t_ns"]] = time.time_ns()
+        v[i["seq"]] = seq + 1.0
 
     def publish_drops(self, drops: dict[str, int]) -> None:
         """Write the drop counters by reason (inside the same sequence lock as ``publish``)."""

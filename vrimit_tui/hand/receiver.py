@@ -309,16 +309,24 @@ class Intake:
             self._seq = {s: v for s, v in self._seq.items() if t_ns - v[1] <= self._reset_ns}
         self._seq[stream] = (seq, t_ns)
 
-    @property
-    def stats(self) -> ReceiverStats:
-        """Counters and the packet rate over the last second (cheap: called from the control loop)."""
+    def _packet_rate_hz(self) -> float:
         times = self._accept_times
         cutoff = time.time_ns() - RATE_WINDOW_NS
         while times and times[0] < cutoff:
             times.popleft()
+        return len(times) * 1e9 / RATE_WINDOW_NS
+
+    def counts(self) -> tuple[int, int, float, tuple[str, int] | None]:
+        """(received, accepted, packet rate over the last second [Hz], last source): what the engine
+        publishes every few ticks, without copying the drop tables as ``stats`` does."""
+        return self._received, self._accepted, self._packet_rate_hz(), self._last_source
+
+    @property
+    def stats(self) -> ReceiverStats:
+        """Counters and the packet rate over the last second (cheap: called from the control loop)."""
         return ReceiverStats(
             received=self._received, accepted=self._accepted, dropped=dict(self._dropped),
-            packet_rate_hz=len(times) * 1e9 / RATE_WINDOW_NS, last_t_recv_ns=self._last_ns,
+            packet_rate_hz=self._packet_rate_hz(), last_t_recv_ns=self._last_ns,
             last_source=self._last_source, partial=dict(self._partial), connections=self._connections(),
             head_poses=self._heads,
         )

@@ -345,11 +345,18 @@ class Sim:
 
     def arm_points_m(self) -> np.ndarray:
         """Positions of ``ARM_POINTS`` (9, 3) in the base frame [m] (one PyBullet call, ~6 µs)."""
+        return self.arm_points_and_tcp()[0]
+
+    def arm_points_and_tcp(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``arm_points_m()`` and ``tcp_pose()`` (position, quaternion xyzw) from the one PyBullet call
+        both need: the TCP is the last of ``ARM_POINTS``, at its link frame."""
         self._check_open()
         states = self._pb.getLinkStates(
             self.robot_id, self._point_links, computeForwardKinematics=True, physicsClientId=self.client_id,
         )
-        return np.array([s[0] if com else s[4] for s, com in zip(states, self._point_com, strict=True)])
+        tcp = states[-1]
+        points = np.array([s[0] if com else s[4] for s, com in zip(states, self._point_com, strict=True)])
+        return points, np.array(tcp[4]), np.array(tcp[5])
 
     def close(self) -> None:
         """Disconnect the physics client; further calls raise RobotError. Idempotent."""

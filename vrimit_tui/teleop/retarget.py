@@ -107,6 +107,10 @@ class Retargeter:
         self._engaged = True
         self._anchored = True
         self.anchor_count += 1
+        # ``points_to_base`` as one affine map, p @ M + b, fixed until the next engage (the engine maps the
+        # hand's points at every publish).
+        self._points_m = self.config.scale * self._R.T
+        self._points_b = self._tcp_anchor_m - self._hand_anchor_m @ self._points_m
 
     def to_base(self, pos_xr_m: np.ndarray, quat_xr_xyzw: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
         """A headset-frame pose (the operator's head) in the base frame by the hands' calibration: the map
@@ -123,7 +127,7 @@ class Retargeter:
         engage's anchors and the scale, unclamped), base frame [m]; None before the first engage."""
         if not self._anchored:
             return None
-        return self._tcp_anchor_m + self.config.scale * (np.asarray(points_m) - self._hand_anchor_m) @ self._R.T
+        return np.asarray(points_m) @ self._points_m + self._points_b
 
     def wrist_quat_in_base(self, wrist_quat_xyzw: np.ndarray) -> np.ndarray:
         """A headset-frame wrist orientation in the base frame (the retargeting's frame change)."""
