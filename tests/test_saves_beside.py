@@ -27,6 +27,8 @@ from vrimit_tui.engine.engine import EngineConfig
 from vrimit_tui.engine.process import EngineProcess
 from vrimit_tui.engine.realtime import RealtimeConfig
 from vrimit_tui.engine.telemetry import Telemetry
+from vrimit_tui.engine.writer import EpisodeWriter, WriterChild
+from vrimit_tui.engine.writer_child import STOP_AFTER_COMMIT_ENV
 from vrimit_tui.errors import ConfigError, PortInUseError, StoreError
 from vrimit_tui.hand.receiver import ReceiverConfig
 from vrimit_tui.hand.synthetic import DEFAULT_CENTER_M, CirclePath
@@ -199,6 +201,71 @@ def test_a_save_onto_a_full_disk_fails_keeps_the_episode_and_saves_once_there_is
     assert store_ids(store) == [episode_id]
     with DemoStore.open(store) as s:
         assert s.info(episode_id).n_pairs == pairs
+
+
+def _record_ticks(rec: EpisodeRecorder, n: int, value: float, operator: str = "") -> None:
+    rec.start("free", [f"s{i}" for i in range(9)], [*(f"j{i}" for i in range(6)), "gripper"], operator=operator)
+    for i in range(n):
+        rec.on_tick(i * 5_000_000, np.full(6, value), np.full(6, value + 1e-3 * i), 0.5, np.full(9, value), False)
+    rec.on_packets([(1_000, b"datagram")])
+
+
+def _state(pid: int) -> str:
+    with open(f"/proc/{pid}/stat") as f:
+        return f.read().split(") ")[1][0]
+
+
+def test_a_writer_killed_between_its_commit_and_its_answer_reports_the_save_once_and_never_saves_twice(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    store = tmp_path / "demos.zarr"
+    rec = EpisodeRecorder(RecorderConfig(demo_rate_hz=100.0, initial_ticks=64))
+    writer = EpisodeWriter(rec)
+    monkeypatch.setenv(STOP_AFTER_COMMIT_ENV, "1")  # the writer stops itself after its commit, unanswered
+    try:
+        _record_ticks(rec, 120, 1.0, operator="tester")
+        ticket = writer.submit(rec.hand_over(label="first"), store)
+        child = wait_for(lambda: writer.child_pid, 60, "the writer process")
+        wait_for(lambda: _state(child) == "T", 120, "the writer to stop between its commit and its answer")
+        committed = store_ids(store)
+        assert len(committed) == 1  # on disk, and the engine has not been told
+        monkeypatch.delenv(STOP_AFTER_COMMIT_ENV)
+        os.kill(child, signal.SIGKILL)
+        assert writer.drain(120)
+        (outcome,) = writer.outcomes()
+        # Reported saved, under the id the dead writer committed: nothing is held to be saved again.
+        assert (outcome.ticket, outcome.episode_id, outcome.error) == (ticket, committed[0], None)
+        assert writer.held == 0 and writer.child_pid not in (None, child)
+        _record_ticks(rec, 80, 2.0, operator="tester")  # the next recording is a new episode
+        writer.submit(rec.hand_over(label="second"), store)
+        assert writer.drain(120)
+        assert [o.saved for o in writer.outcomes()] == [True]
+    finally:
+        writer.close(30)
+    with DemoStore.open(store) as s:
+        assert [(i.label, i.n_ticks) for i in s.episodes()] == [("first", 120), ("second", 80)]
+
+
+def test_a_save_retried_after_an_unanswered_commit_finds_the_first_and_writes_nothing(tmp_path: Path) -> None:
+    """The retry paths (a save again after a failure report, the stopping engine's rescue) save through
+    ``append_once``: a recording the store already holds is not stored twice; another one is."""
+    store = tmp_path / "demos.zarr"
+    rec = EpisodeRecorder(RecorderConfig(demo_rate_hz=100.0, initial_ticks=64))
+    _record_ticks(rec, 100, 1.0)
+    taken = rec.hand_over(label="once")
+    child = WriterChild()
+    try:
+        first = child.save(taken, store)
+        assert child.find(taken, store) == first
+        assert child.save(taken, store) == first  # the writer's retry
+    finally:
+        child.close()
+    with DemoStore.open(store, writable=True) as s:
+        assert s.append_once(taken.episode()) == first  # the rescue's
+        _record_ticks(rec, 100, 1.0)  # the same lengths, a later start: another recording
+        other = rec.hand_over(label="twice")
+        assert s.saved_as(other.key()) is None
+        second = s.append_once(other.episode())
+        assert second != first and [i.id for i in s.episodes()] == [first, second]
 
 
 def test_sigkill_during_a_save_leaves_the_store_whole_and_writable_at_once(tmp_path: Path) -> None:

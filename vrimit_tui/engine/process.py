@@ -340,7 +340,7 @@ class _Commands:
         while True:
             try:
                 with DemoStore.open(store, writable=True, create=True) as s:
-                    episode_id = s.append_episode(taken.episode())
+                    episode_id = s.append_once(taken.episode())  # the writer may have committed it unanswered
                 break
             except StoreLockedError as exc:
                 if time.monotonic() >= deadline:

@@ -41,6 +41,10 @@ SWITCH_INTERVAL_S = 0.0005
 """``sys.setswitchinterval`` in the engine process: the longest the loop waits for the GIL while the
 shipping thread runs Python between its pipe writes (the default 5 ms is five ticks at 1 kHz) [s]."""
 
+class WriterDiedError(StoreError):
+    """The writer process died before it answered (killed, crashed): its save may or may not have committed."""
+
+
 WRITER_NICE = 10
 """The writer process runs at this nice value under SCHED_BATCH, so under normal scheduling too the loop
 wins the CPU from it (a save then takes longer; the loop does not)."""
@@ -81,6 +85,7 @@ class EpisodeWriter:
         self._busy = 0
         self._tickets = 0
         self._closing = False
+        self._aborting = False
         self._thread: threading.Thread | None = None
         self._child: WriterChild | None = None
 
@@ -151,6 +156,7 @@ class EpisodeWriter:
     def abort(self, timeout_s: float = 5.0) -> None:
         """Kill the writer process in the middle of its save (the store survives a cut save) and wait
         until its thread has held that episode as failed, so the caller can save it another way."""
+        self._aborting = True  # the caller saves the cut episode itself, through ``append_once``
         child = self._child
         if child is not None:
             child.kill()
@@ -192,13 +198,36 @@ class EpisodeWriter:
             if self._child is not None:
                 self._child.close()
 
+    def _find(self, episode: HandedOver, store: Path) -> str | None:
+        """The id under which ``store`` holds ``episode`` (asked of a fresh writer process), or None;
+        None too when that cannot be told (the save then counts as failed, and its retry saves once)."""
+        try:
+            return self._fresh_child().find(episode, store)
+        except (VrimitError, OSError):
+            return None
+
+    def _fresh_child(self) -> WriterChild:
+        """A new writer process in place of one that died (whose pipes are closed)."""
+        if self._child is not None:
+            self._child.close()
+        self._child = None
+        self._child = WriterChild()
+        return self._child
+
     def _save(self, job: _Job) -> SaveOutcome:
         episode = job.episode
         figures = {"pairs": episode.pair_count, "ticks": episode.tick_count}
         try:
-            if self._child is None or not self._child.alive:
-                self._child = WriterChild()
-            episode_id = self._child.save(episode, job.store)
+            child = self._child if self._child is not None and self._child.alive else self._fresh_child()
+            try:
+                episode_id = child.save(episode, job.store)
+            except WriterDiedError:
+                # It may have died between its commit and its answer: a fresh writer looks for the
+                # recording first, so the episode is neither reported lost nor saved twice.
+                found = None if self._aborting else self._find(episode, job.store)
+                if found is None:
+                    raise
+                episode_id = found
         except VrimitError as exc:
             error: VrimitError = exc
         except OSError as exc:  # the writer process could not be started or died
@@ -244,14 +273,31 @@ class WriterChild:
                 self._to.send_bytes(block)
             kind, payload = self._from.recv()
         except (EOFError, OSError) as exc:
-            code = self._proc.poll()
-            raise StoreError(f"the writer process died during the save into {store} (exit status {code}): "
-                             f"{type(exc).__name__}") from None
+            raise self._died(store, exc) from None
+        return str(self._answer(kind, payload))
+
+    def find(self, episode: HandedOver, store: Path) -> str | None:
+        """The id of the committed episode in ``store`` that is ``episode``'s recording, or None."""
+        try:
+            self._to.send({"find": tuple(episode.key()), "store": str(store), "arrays": []})
+            kind, payload = self._from.recv()
+        except (EOFError, OSError) as exc:
+            raise self._died(store, exc) from None
+        found = self._answer(kind, payload)
+        return None if found is None else str(found)
+
+    def _died(self, store: Path, exc: BaseException) -> WriterDiedError:
+        code = self._proc.poll()
+        return WriterDiedError(f"the writer process died during the save into {store} (exit status {code}): "
+                               f"{type(exc).__name__}")
+
+    @staticmethod
+    def _answer(kind: str, payload: Any) -> Any:
         if kind == "error":
             from vrimit_tui.engine.protocol import decode_error
 
             raise decode_error(*payload)
-        return str(payload)
+        return payload
 
     def kill(self) -> None:
         """Kill the writer process now (a save it is in is cut)."""

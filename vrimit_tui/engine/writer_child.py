@@ -2,10 +2,14 @@
 
 Started by ``engine/writer.py`` (``python -m vrimit_tui.engine.writer_child``) with its stdin and
 stdout as the two ends of a pipe. Per save it reads a header and the episode's buffers (``pack``),
-opens the store for just this save, appends the episode, and answers ``("ok", episode_id)`` or
-``("error", encoded error)``. It exits when the engine closes the pipe, after the save it is in;
-it is killed with the engine (``PR_SET_PDEATHSIG``), so a killed engine's save is cut like any
-killed save (the store keeps every committed episode) and no orphan keeps the store locked.
+opens the store for just this save, appends the episode unless the store already holds that
+recording (``DemoStore.append_once``: a save retried after an unanswered commit), and answers
+``("ok", episode_id)`` or ``("error", encoded error)``. A header with ``find`` asks only whether the
+store holds a recording (``("ok", id)`` or ``("ok", None)``): the question a restarted writer answers
+when the last one died before saying how its save ended. It exits when the engine closes the pipe,
+after the save it is in; it is killed with the engine (``PR_SET_PDEATHSIG``), so a killed engine's
+save is cut like any killed save (the store keeps every committed episode) and no orphan keeps the
+store locked.
 """
 
 from __future__ import annotations
@@ -15,13 +19,22 @@ import os
 import signal
 import sys
 from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 from vrimit_tui.engine.protocol import encode_error
 from vrimit_tui.engine.realtime import lower_priority
 from vrimit_tui.engine.writer import WRITER_NICE, unpack
 from vrimit_tui.errors import StoreError, VrimitError
+from vrimit_tui.store.episode import RecordingKey
+
+if TYPE_CHECKING:
+    from vrimit_tui.store.store import DemoStore
 
 _PR_SET_PDEATHSIG = 1
+STOP_AFTER_COMMIT_ENV = "VRIMIT_WRITER_STOP_AFTER_COMMIT"
+"""Fault injection for the tests: set, the writer stops itself (SIGSTOP) right after a save's commit and
+before its answer, so a test can kill it at exactly that moment."""
 
 
 def main() -> None:
@@ -48,9 +61,7 @@ def main() -> None:
         except (EOFError, OSError):
             return
         try:
-            episode = unpack(header, blocks).episode()
-            with DemoStore.open(header["store"], writable=True, create=True) as store:
-                answer = ("ok", store.append_episode(episode))
+            answer = ("ok", _find(DemoStore, header) if header.get("find") else _save(DemoStore, header, blocks))
         except VrimitError as exc:
             answer = ("error", encode_error(exc))
         except Exception as exc:  # a bug or an OS error the store did not wrap: the episode stays held
@@ -59,6 +70,22 @@ def main() -> None:
             answers.send(answer)
         except OSError:
             return
+
+
+def _save(store_class: type[DemoStore], header: dict[str, Any], blocks: list[bytes]) -> str:
+    episode = unpack(header, blocks).episode()
+    with store_class.open(header["store"], writable=True, create=True) as store:
+        episode_id = store.append_once(episode)
+        if os.environ.get(STOP_AFTER_COMMIT_ENV):
+            os.kill(os.getpid(), signal.SIGSTOP)
+    return episode_id
+
+
+def _find(store_class: type[DemoStore], header: dict[str, Any]) -> str | None:
+    if not Path(header["store"]).exists():
+        return None
+    with store_class.open(header["store"]) as store:
+        return store.saved_as(RecordingKey(*header["find"]))
 
 
 if __name__ == "__main__":

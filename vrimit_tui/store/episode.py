@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 
@@ -150,6 +150,26 @@ class Spans:
 INTERRUPTED_LABEL = "interrupted"
 """Label of an episode the engine saved by itself because its client vanished or it was told to stop:
 kept, but left out of training until the operator reviews it (labels it otherwise, or discards it)."""
+
+
+class RecordingKey(NamedTuple):
+    """What tells one recording from every other: when it started, what, by whom, and its lengths. A save
+    retried after its writer died between the commit and the answer finds the first one by it
+    (``DemoStore.saved_as``) instead of storing the demo twice."""
+
+    created_unix_s: float
+    task: str
+    operator: str
+    seed: int | None
+    n_pairs: int
+    n_ticks: int
+    n_packets: int
+    n_raw_bytes: int
+
+    @classmethod
+    def of(cls, ep: Episode) -> RecordingKey:
+        return cls(float(ep.created_unix_s), ep.task, ep.operator, None if ep.seed is None else int(ep.seed),
+                   ep.n_pairs, ep.n_ticks, ep.n_packets, int(np.asarray(ep.raw_bytes).shape[0]))
 
 
 @dataclass(frozen=True, slots=True)

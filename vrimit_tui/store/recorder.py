@@ -23,7 +23,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from vrimit_tui.errors import ConfigError
-from vrimit_tui.store.episode import SOURCES, Episode, Source, check_names, check_text
+from vrimit_tui.store.episode import SOURCES, Episode, RecordingKey, Source, check_names, check_text
 from vrimit_tui.store.errors import EpisodeError, RecorderError
 
 if TYPE_CHECKING:
@@ -331,6 +331,14 @@ class HandedOver:
     @property
     def tick_count(self) -> int:
         return int(self.fields["_n"])
+
+    def key(self) -> RecordingKey:
+        """Which recording this is (``DemoStore.saved_as`` finds it in a store), without copying anything."""
+        f: dict[str, Any] = self.fields
+        seed = f["_seed"]
+        return RecordingKey(float(f["_created_unix_s"]), str(f["_task"]), str(f["_operator"]),
+                            None if seed is None else int(seed), self.pair_count, self.tick_count,
+                            len(f["_raw_ends"]), len(f["_raw"]))
 
     def episode(self) -> Episode:
         """The ``Episode`` to store (copies out of the buffers; call it on the writer's thread)."""

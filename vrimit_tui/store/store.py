@@ -74,7 +74,15 @@ from vrimit_tui.store.compaction import (
     sibling,
     swap_in,
 )
-from vrimit_tui.store.episode import SOURCES, STATUSES, Episode, EpisodeInfo, check_text, normalized
+from vrimit_tui.store.episode import (
+    SOURCES,
+    STATUSES,
+    Episode,
+    EpisodeInfo,
+    RecordingKey,
+    check_text,
+    normalized,
+)
 from vrimit_tui.store.errors import (
     ForeignDirectoryError,
     ForeignEpisodesError,
@@ -864,6 +872,24 @@ class DemoStore:
             self._set_commit(commit, None, len(episodes) - 1)
         self._publish(views, prepared)
         return episode_id
+
+    def saved_as(self, key: RecordingKey) -> str | None:
+        """The id of the committed episode that is the recording ``key`` names (newest first), or None. A
+        key without a start time (``created_unix_s`` 0: not set) names no recording and never matches."""
+        if not key.created_unix_s:
+            return None
+        self.refresh()
+        for rec, info in zip(reversed(self._commit["episodes"]), reversed(self._infos), strict=True):
+            if rec.get("created_unix_s") == key.created_unix_s and RecordingKey(
+                    key.created_unix_s, info.task, info.operator, info.seed, info.n_pairs, info.n_ticks,
+                    info.n_packets, info.n_raw_bytes) == key:
+                return info.id
+        return None
+
+    def append_once(self, episode: Episode) -> str:
+        """``append_episode``, unless the store already holds this recording (``saved_as``): then its id,
+        and nothing is written. Saves that may be retried after an unanswered commit go through here."""
+        return self.saved_as(RecordingKey.of(episode)) or self.append_episode(episode)
 
     def _write_rows(self, starts: Ends, blocks: dict[str, np.ndarray], planned: dict[str, AsyncArray],
                     ends: list[int]) -> tuple[dict[str, AsyncArray], list[tuple[str, int, np.ndarray]]]:
