@@ -42,6 +42,26 @@ def test_bench_loop_targets_agree_with_its_figures(capsys) -> None:
     }
 
 
+def test_bench_loop_with_saves_beside_the_loop_reports_them_and_its_targets_agree(capsys) -> None:
+    result = _bench(capsys, "loop", "--seconds", "1.6", "--window", "0.8", "--rate", "200", "--modes", "default",
+                    "--save-every", "0.5")
+    saves = result["modes"]["default"]["saves"]
+    engine = result["modes"]["default"]["engine"]
+    assert saves["saved"] >= 2 and not saves["errors"] and result["save_every_s"] == 0.5
+    assert result["store"] == {"episodes": saves["saved"], "saved_reported": saves["saved"], "damaged": [],
+                               "each_saved_episode_once": True}
+    assert saves["slots_during_saves"] + saves["slots_outside_saves"] == engine["ticks"] + engine["skipped_slots"]
+    assert saves["on_time_all_slots"] == pytest.approx(engine["on_time_fraction"], abs=1e-4)
+    assert saves["largest_tick_gap_during_save_ms"].keys() == {"p50", "max"}
+    outside, points = saves["on_time_outside_saves"], saves["all_minus_outside_points"]
+    if outside is not None:
+        assert points == pytest.approx(100 * (saves["on_time_all_slots"] - outside), abs=1e-3)
+    assert saves["targets"] == {
+        "on_time_with_saves_within_half_a_point_of_outside_saves": points is not None and abs(points) <= 0.5,
+        "largest_tick_gap_during_saves_at_most_5_ms": saves["largest_tick_gap_during_save_ms"]["max"] <= 5.0,
+    }
+
+
 def test_bench_store_targets_agree_with_its_figures(capsys) -> None:
     result = _bench(capsys, "store", "--episodes", "10", "--pairs", "4", "--tick-hz", "100", "--packet-hz", "10",
                     "--no-compact")
