@@ -59,9 +59,12 @@ rm -rf "$work/robomimic-bc"
 import json
 import sys
 
+import h5py
 from robomimic.config import config_factory
 
 work, epochs = sys.argv[1], int(sys.argv[2])
+with h5py.File(f"{work}/demos.hdf5") as f:  # every low-dim key but "state", their concatenation
+    obs_keys = [key for key in f["data/demo_0/obs"] if key != "state"]
 config = config_factory("bc")
 with config.values_unlocked():
     config.experiment.name = "vrimit-bc"
@@ -80,7 +83,7 @@ with config.values_unlocked():
     config.train.batch_size = 8
     config.train.cuda = False
     config.train.hdf5_cache_mode = "all"
-    config.observation.modalities.obs.low_dim = ["q", "target"]
+    config.observation.modalities.obs.low_dim = obs_keys
 with open(f"{work}/robomimic-bc.json", "w") as f:
     json.dump(json.loads(config.dump()), f, indent=1)
 PY
@@ -103,7 +106,7 @@ with h5py.File(f"{work}/demos-split.hdf5") as f:
     scale, offset = f["data"].attrs["action_scale"], f["data"].attrs["action_offset"]
     demo = f["data"][f["mask/valid"][0].decode()]
     for t in (0, len(demo["actions"]) - 1):
-        action = policy(ob={key: demo["obs"][key][t] for key in ("q", "target")})
+        action = policy(ob={key: demo["obs"][key][t] for key in demo["obs"] if key != "state"})
         print(f"t={t} policy {np.round(action, 3)}")
         print(f"    joints+gripper {np.round(action * scale + offset, 3)}")
         print(f"    demo's         {np.round(demo['actions'][t] * scale + offset, 3)}")
