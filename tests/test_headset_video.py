@@ -32,6 +32,7 @@ from vrimit_tui.headset.process import HeadsetVideo
 from vrimit_tui.headset.scene import OVERVIEW, RenderConfig, SceneMirror
 from vrimit_tui.headset.server import HeadsetVideoServer
 from vrimit_tui.transforms import matrix_to_quat
+from vrimit_tui.ui.keys import press_keys
 from vrimit_tui.waiting import wait_for
 
 FIXTURE = Path(__file__).parent / "fixtures" / "telemetry-pick-idle.json"
@@ -269,7 +270,7 @@ async def test_the_app_serves_the_headset_shows_its_client_and_switches_the_came
                 START_TIMEOUT_S,
                 "the panel to show the headset",
             )
-            await pilot.press("v")
+            await press_keys(pilot, "v")
             await peer.frames(3)
             await wait_until(
                 pilot, lambda: app.session.video_stats().get("camera") == "overview", 10, "the overview camera"

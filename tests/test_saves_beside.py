@@ -36,6 +36,7 @@ from vrimit_tui.store.errors import EpisodeDamagedError, StoreLockedError
 from vrimit_tui.store.recorder import EpisodeRecorder, RecorderConfig
 from vrimit_tui.store.store import DemoStore
 from vrimit_tui.ui import make_app
+from vrimit_tui.ui.keys import press_keys
 from vrimit_tui.ui.modals import ChoiceDialog, SaveDialog
 from vrimit_tui.ui.widgets.recording import RecordingPanel
 from vrimit_tui.waiting import wait_for
@@ -293,18 +294,18 @@ async def test_the_app_names_each_save_once_the_writer_reports_and_quitting_mid_
     app = make_app(app_config(store, first_seed=3))
     async with app.run_test(size=(80, 24)) as pilot:
         await wait_engaged(pilot)
-        await pilot.press("r")
+        await press_keys(pilot, "r")
         await wait_until(pilot, lambda: app.telemetry.pair_count >= 20, 30, "twenty pairs")
-        await pilot.press("s")
+        await press_keys(pilot, "s")
         await wait_until(pilot, lambda: isinstance(app.screen, SaveDialog), 5, "the label prompt")
-        await pilot.press(*"first", "enter")
+        await press_keys(pilot, *"first", "enter")
         panel = app.screen.query_one(RecordingPanel)
         await wait_until(pilot, lambda: "ep-00001" in panel.text, 30, "the panel to name the saved episode")
-        await pilot.press("r")
+        await press_keys(pilot, "r")
         await wait_until(pilot, lambda: app.telemetry.pair_count >= 20, 30, "twenty pairs of the second")
-        await pilot.press("q")  # quit with the demo in memory: save it, then quit (the save is in flight)
+        await press_keys(pilot, "q")  # quit with the demo in memory: save it, then quit (the save is in flight)
         await wait_until(pilot, lambda: isinstance(app.screen, ChoiceDialog), 5, "the quit question")
-        await pilot.press("s")
+        await press_keys(pilot, "s")
         await wait_until(pilot, lambda: not app.is_running, 60, "the app to exit")
     ids = store_ids(store)
     assert app.session.saved_ids == ids and len(ids) == 2  # each saved episode reported once, none lost

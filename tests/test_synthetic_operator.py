@@ -22,6 +22,7 @@ from vrimit_tui.session.config import SYNTHETIC_PATHS, SessionConfig, SyntheticC
 from vrimit_tui.session.session import TeleopSession
 from vrimit_tui.store.store import DemoStore
 from vrimit_tui.ui import make_app
+from vrimit_tui.ui.keys import press_keys
 from vrimit_tui.ui.modals import SaveDialog
 from vrimit_tui.waiting import wait_for
 
@@ -151,11 +152,11 @@ async def test_in_the_app_r_a_wait_and_s_record_one_successful_demo(tmp_path: Pa
     app = make_app(app_config(store, path="task", first_seed=0))
     async with app.run_test(size=(80, 24)) as pilot:
         await wait_engaged(pilot)
-        await pilot.press("r")
+        await press_keys(pilot, "r")
         await wait_until(pilot, lambda: app.session.source.finished, 30, "the synthetic operator's reach")
-        await pilot.press("s")
+        await press_keys(pilot, "s")
         await wait_until(pilot, lambda: isinstance(app.screen, SaveDialog), 5, "the label prompt")
-        await pilot.press("enter")
+        await press_keys(pilot, "enter")
         await wait_until(pilot, lambda: _episodes(store), 20, "the saved episode")
     [info] = _episodes(store)
     assert info.success is True and info.seed == 0 and info.n_pairs >= 32

@@ -14,6 +14,7 @@ from vrimit_tui.learning.data import DemoCounts, load_demos
 from vrimit_tui.learning.errors import DataError
 from vrimit_tui.store.episode import INTERRUPTED_LABEL
 from vrimit_tui.store.store import DemoStore
+from vrimit_tui.ui.keys import press_keys
 from vrimit_tui.ui.screens.job_forms import AugmentForm, TrainForm
 from vrimit_tui.ui.screens.jobs import JobsScreen
 
@@ -71,11 +72,11 @@ async def test_the_form_counts_the_demos_refuses_and_follows_include_failed(tmp_
     async with app.run_test(size=(80, 24)) as pilot:
         await open_screen(pilot, "j", JobsScreen)
         await wait_until(pilot, lambda: app.store_summary is not None and app.store_summary.counts, 10, "counts")
-        await pilot.press(key)
+        await press_keys(pilot, key)
         form = await wait_until(pilot, lambda: isinstance(app.screen, form_type) and app.screen, 10, "the form")
         hint = form.query_one("#demos-hint")
         assert "4 kept: 0 succeeded, 4 failed (left out" in str(hint.render())
-        await pilot.press("enter")
+        await press_keys(pilot, "enter")
         await pilot.pause(0.2)
         assert isinstance(app.screen, form_type)  # refused, not started
         assert "no kept 'reach' demo succeeded; 4 failed" in str(form.query_one("#error").render())
@@ -84,7 +85,7 @@ async def test_the_form_counts_the_demos_refuses_and_follows_include_failed(tmp_
         assert "4 failed (included)" in str(hint.render())
         spec = form.build(form.values())
         assert spec.include_failed and "--include-failed" in spec.command(tmp_path / "run")
-        await pilot.press("escape")
+        await press_keys(pilot, "escape")
 
 
 async def test_interrupted_demos_are_announced_when_the_app_starts(tmp_path: Path) -> None:

@@ -14,6 +14,7 @@ from ui_screens_helpers import demo_store, notifications, open_screen, replay_ap
 
 from vrimit_tui.store.store import DemoStore
 from vrimit_tui.tasks.reach import ReachTask
+from vrimit_tui.ui.keys import press_keys
 from vrimit_tui.ui.modals import ChoiceDialog
 from vrimit_tui.ui.screens.demo_details import DemoDetailsScreen
 from vrimit_tui.ui.screens.demos import DemosScreen
@@ -55,19 +56,19 @@ async def test_label_discard_and_restore_change_exactly_that_in_the_store(tmp_pa
     app = replay_app(store)
     async with app.run_test(size=(120, 40)) as pilot:
         screen = await demos_screen(pilot, 5)
-        await pilot.press("n")
-        await pilot.press("l")
+        await press_keys(pilot, "n")
+        await press_keys(pilot, "l")
         dialog = await wait_screen(pilot, LineDialog, 5, "the label")
         await type_into(pilot, dialog.query_one("Input"), "fine grasp")
-        await pilot.press("enter")
+        await press_keys(pilot, "enter")
         await wait_until(pilot, lambda: records(store)["ep-00002"]["label"] == "fine grasp", WAIT_S, "the label saved")
-        await pilot.press("n", "x")
+        await press_keys(pilot, "n", "x")
         await wait_until(pilot, lambda: records(store)["ep-00003"]["status"] == "discarded", WAIT_S, "the discard")
         after_discard = records(store)
         await wait_until(pilot, lambda: "discarded" in screen.query_one("#demos-summary").text
                          and screen.view.every == screen.view.shown and
                          any(i.status == "discarded" for i in screen.view.shown), WAIT_S, "the table to show it")
-        await pilot.press("u")
+        await press_keys(pilot, "u")
         await wait_until(pilot, lambda: records(store)["ep-00003"]["status"] == "kept", WAIT_S, "the restore")
     assert after_discard["ep-00003"] == {**before["ep-00003"], "status": "discarded"}
     after = records(store)
@@ -81,15 +82,15 @@ async def test_compact_says_what_goes_then_drops_exactly_the_discarded(tmp_path:
     async with app.run_test(size=(120, 40)) as pilot:
         screen = await demos_screen(pilot, 5)
         for _ in range(2):
-            await pilot.press("n", "x")
+            await press_keys(pilot, "n", "x")
             target = screen.selected_id()
             await wait_until(pilot, lambda t=target: records(store)[t]["status"] == "discarded", WAIT_S, "a discard")
-            await pilot.press("n")
-        await pilot.press("c")
+            await press_keys(pilot, "n")
+        await press_keys(pilot, "c")
         dialog = await wait_screen(pilot, ChoiceDialog, WAIT_S, "the ask")
         assert "2 discarded episode(s) (ep-00002, ep-00004)" in dialog.question and "kB go for good" in dialog.question
         assert "3 kept stay" in dialog.question
-        await pilot.press("y")
+        await press_keys(pilot, "y")
         await wait_until(pilot, lambda: sorted(records(store)) == ["ep-00001", "ep-00003", "ep-00005"], 20,
                          "the compaction")
         await wait_until(pilot, lambda: rows(screen) == ["ep-00001", "ep-00003", "ep-00005"], WAIT_S, "the table")
@@ -104,7 +105,7 @@ async def test_a_write_waits_while_the_engine_holds_the_lock_for_a_save(tmp_path
     async with app.run_test(size=(80, 24)) as pilot:
         await demos_screen(pilot, 5)
         holder = hold_lock(store, 1.0)
-        await pilot.press("x")
+        await press_keys(pilot, "x")
         await wait_until(pilot, lambda: records(store)["ep-00001"]["status"] == "discarded", 15, "the discard")
         holder.wait(10)
         assert not [n for n in app.notices if n.severity == "error"], notifications(pilot)
@@ -117,24 +118,24 @@ async def test_filter_sort_and_export_of_the_kept_episodes(tmp_path: Path, runs:
     app = replay_app(store)
     async with app.run_test(size=(120, 40)) as pilot:
         screen = await demos_screen(pilot, 5)
-        await pilot.press("f")
+        await press_keys(pilot, "f")
         dialog = await wait_screen(pilot, FilterDialog, 5, "filter")
         await type_into(pilot, dialog.query_one("#status"), "discarded")
-        await pilot.press("enter")
+        await press_keys(pilot, "enter")
         await wait_until(pilot, lambda: rows(screen) == ["ep-00004"], WAIT_S, "only the discarded one")
-        await pilot.press("f")
+        await press_keys(pilot, "f")
         dialog = await wait_screen(pilot, FilterDialog, 5, "filter")
         await type_into(pilot, dialog.query_one("#status"), "kept")
-        await pilot.press("enter")
+        await press_keys(pilot, "enter")
         await wait_until(pilot, lambda: len(rows(screen)) == 4, WAIT_S, "the kept ones")
-        await pilot.press("s", "s", "r")  # status, then success; reversed
+        await press_keys(pilot, "s", "s", "r")  # status, then success; reversed
         await wait_until(pilot, lambda: "sort: ok ▼" in screen.query_one("#demos-summary").text, 5, "the sort")
         assert [r for r in rows(screen)] == ["ep-00001", "ep-00002", "ep-00005", "ep-00003"], "yes before no"
-        await pilot.press("w")
+        await press_keys(pilot, "w")
         dialog = await wait_screen(pilot, LineDialog, 5, "export")
         dest = tmp_path / "export.zarr"
         await type_into(pilot, dialog.query_one("Input"), str(dest))
-        await pilot.press("enter")
+        await press_keys(pilot, "enter")
         await wait_until(pilot, lambda: any("exported 4 episode(s)" in n for n in notifications(pilot)), 20,
                          "the export")
     assert sorted(records(dest)) == ["ep-00001", "ep-00002", "ep-00003", "ep-00005"]
@@ -145,7 +146,7 @@ async def test_details_plot_the_joints_and_replay_the_scene_at_real_speed(tmp_pa
     app = replay_app(store)
     async with app.run_test(size=(100, 30)) as pilot:
         await demos_screen(pilot, 2)
-        await pilot.press("i")
+        await press_keys(pilot, "i")
         details = await wait_screen(pilot, DemoDetailsScreen, 10, "the details")
         assert "seed 7" in details.query_one("#episode-meta").text
         plot = details.query_one("#joint-plot", PlotPanel)
@@ -157,10 +158,10 @@ async def test_details_plot_the_joints_and_replay_the_scene_at_real_speed(tmp_pa
         np.testing.assert_allclose(details.frames.goal_pos_m[0], ReachTask().sample_target(7))
         arm = details.query_one(ArmView)
         first = arm.text
-        await pilot.press("p")
+        await press_keys(pilot, "p")
         await wait_until(pilot, lambda: details.frame >= 3 and arm.text != first, 5, "the arm to move")
         assert details.playing
         await wait_until(pilot, lambda: not details.playing, WAIT_S, "the replay to end")
         assert details.frame == len(details.frames) - 1
-        await pilot.press("b")
+        await press_keys(pilot, "b")
         await wait_screen(pilot, DemosScreen, 5, "the demos again")

@@ -18,6 +18,7 @@ from vrimit_tui.tasks.guidance import LINE_WIDTH
 from vrimit_tui.tasks.pick_place import PickPlaceTask
 from vrimit_tui.transforms import quat_to_matrix
 from vrimit_tui.ui import AppConfig, make_app
+from vrimit_tui.ui.keys import press_keys
 from vrimit_tui.ui.screens.teleop import TeleopScreen
 from vrimit_tui.ui.widgets.arm_view import ArmView
 from vrimit_tui.ui.widgets.guidance import GuidancePanel
@@ -88,14 +89,14 @@ async def test_z_zooms_the_arm_view_onto_the_gripper_and_the_legend_names_what_i
         whole = arm.text
         assert "2.1 cm" in str(arm.border_title) and "cube" in str(arm.border_subtitle)
         assert "goal" in str(arm.border_subtitle) and "engaged" in str(arm.border_subtitle)
-        await pilot.press("z")
+        await press_keys(pilot, "z")
         await pilot.pause(0.2)
         assert arm.zoom and "zoom on TCP · 1 dot ≈ 0.5 cm" in str(arm.border_title)
         assert arm.text != whole
         # The ruler is centred on the TCP, in cm.
         ruler = arm.text.splitlines()[-1]
         assert str(round(t.tcp_pos_m[0] * 100 / 5) * 5) in ruler
-        await pilot.press("z")
+        await press_keys(pilot, "z")
         await pilot.pause(0.2)
         assert not arm.zoom and arm.text == whole
 
@@ -104,6 +105,6 @@ async def test_the_side_panel_cycles_from_the_guidance_at_80x24() -> None:
     async with _app(_telemetry("telemetry-pick-between.json")).run_test(size=(80, 24)) as pilot:
         screen = await _teleop(pilot)
         assert screen.guidance_panel is not None
-        await pilot.press("l")
+        await press_keys(pilot, "l")
         await pilot.pause(0.1)
         assert screen.guidance_panel is None and screen.query_one("#side").current == "hand"

@@ -18,6 +18,7 @@ from vrimit_tui.jobs.board import JobBoard
 from vrimit_tui.jobs.process import is_running
 from vrimit_tui.jobs.record import jobs_dir, read_record
 from vrimit_tui.jobs.specs import TRAIN_CHECKPOINT
+from vrimit_tui.ui.keys import press_keys
 from vrimit_tui.ui.modals import ChoiceDialog
 from vrimit_tui.ui.screens.job_forms import TrainForm
 from vrimit_tui.ui.screens.jobs import JobsScreen
@@ -39,14 +40,14 @@ async def test_a_tiny_training_started_from_the_menu_runs_to_completion_and_draw
     app = replay_app(store)
     async with app.run_test(size=(120, 40)) as pilot:
         screen = await open_screen(pilot, "j", JobsScreen)
-        await pilot.press("t")
+        await press_keys(pilot, "t")
         form = await wait_screen(pilot, TrainForm, 10, "the form")
         assert form.query_one("#store").value == str(store) and form.query_one("#task").value == "reach"
         await type_into(pilot, form.query_one("#epochs"), "50")
         await type_into(pilot, form.query_one("#eval_every"), "25")
         await type_into(pilot, form.query_one("#episodes"), "2")
         await type_into(pilot, form.query_one("#test_episodes"), "0")  # the form proposes 100 held-out rollouts
-        await pilot.press("enter")
+        await press_keys(pilot, "enter")
         job = await wait_until(pilot, lambda: screen.selected and screen.selected.record, 30, "the job")
         assert os.getsid(job.pid) == job.pid, "a session of its own: a dropped SSH link does not reach it"
         await wait_until(pilot, lambda: os.getpriority(os.PRIO_PROCESS, job.pid) == 19 or not is_running(job), 10,
@@ -91,22 +92,22 @@ def test_a_job_outlives_its_app_and_a_new_app_reattaches_cancels_and_resumes(tmp
             screen = await open_screen(pilot, "j", JobsScreen)
             await wait_until(pilot, lambda: screen.selected and screen.selected.record.id == job_id
                              and screen.selected.state == "running", 20, "the job, running")
-            await pilot.press("c")
+            await press_keys(pilot, "c")
             await wait_screen(pilot, ChoiceDialog, 5, "the question")
-            await pilot.press("y")
+            await press_keys(pilot, "y")
             await wait_until(pilot, lambda: screen.selected.state == "cancelled", 60, "the job to stop")
             assert screen.selected.resumable
             saved_epoch = int(load_checkpoint(record.run_dir / TRAIN_CHECKPOINT, kind="train").payload["epoch"])
             assert saved_epoch > 0
-            await pilot.press("u")
+            await press_keys(pilot, "u")
             await wait_until(pilot, lambda: screen.selected.record.resumes == job_id
                              and screen.selected.state == "running", 30, "the resumed job")
             resumed = screen.selected.record
             await wait_until(pilot, lambda: screen.selected.epoch, JOB_TIMEOUT_S, "the resumed job's epochs")
             assert screen.selected.epoch[0] > saved_epoch, "it went on from the checkpoint, not from scratch"
-            await pilot.press("c")
+            await press_keys(pilot, "c")
             await wait_screen(pilot, ChoiceDialog, 5, "the question")
-            await pilot.press("k")
+            await press_keys(pilot, "k")
             await wait_until(pilot, lambda: not is_running(resumed), 30, "the killed job to end")
 
     asyncio.run(reattach())

@@ -11,6 +11,7 @@ from textual.widgets._footer import FooterKey
 from ui_helpers import wait_until
 from ui_screens_helpers import demo_store, notifications, on_teleop, open_screen, replay_app
 
+from vrimit_tui.ui.keys import press_keys
 from vrimit_tui.ui.modals import APP_KEYS, ChoiceDialog, HelpDialog, SaveDialog
 from vrimit_tui.ui.screens.base import NAV_KEYS
 from vrimit_tui.ui.screens.demos import DemosScreen
@@ -64,7 +65,7 @@ async def test_help_lists_every_key_scrolls_with_letters_and_closes_only_on_esc_
     app = replay_app(demo_store(tmp_path / "demos.zarr"))
     async with app.run_test(size=(80, 24)) as pilot:
         screen = await open_screen(pilot, "j", JobsScreen)
-        await pilot.press("question_mark")
+        await press_keys(pilot, "question_mark")
         help_dialog = await wait_until(pilot, lambda: isinstance(app.screen, HelpDialog) and app.screen, 5, "help")
         text = str(help_dialog.query_one("#help-text").render())
         for k in (*screen.KEYS, *NAV_KEYS):
@@ -73,19 +74,19 @@ async def test_help_lists_every_key_scrolls_with_letters_and_closes_only_on_esc_
             assert what in text
         scroll = help_dialog.query_one("#help-keys")
         assert scroll.max_scroll_y > 0  # more keys than rows at 80×24
-        await pilot.press("j", "j", "j")
+        await press_keys(pilot, "j", "j", "j")
         await pilot.pause(0.2)
         assert scroll.scroll_y > 0
-        await pilot.press("t", "x", "d", "enter")  # keys of the screen below: they neither close nor leak
+        await press_keys(pilot, "t", "x", "d", "enter")  # keys of the screen below: they neither close nor leak
         await pilot.pause(0.2)
         assert isinstance(app.screen, HelpDialog) and app.screen.__class__ is not JobsScreen
-        await pilot.press("q")
+        await press_keys(pilot, "q")
         await wait_until(pilot, lambda: isinstance(app.screen, JobsScreen), 5, "help closed by q")
         assert app.is_running  # q closed the help; it did not quit
         for close in ("escape", "question_mark"):
-            await pilot.press("question_mark")
+            await press_keys(pilot, "question_mark")
             await wait_until(pilot, lambda: isinstance(app.screen, HelpDialog), 5, "help")
-            await pilot.press(close)
+            await press_keys(pilot, close)
             await wait_until(pilot, lambda: isinstance(app.screen, JobsScreen), 5, f"help closed by {close}")
 
 
@@ -93,10 +94,10 @@ async def test_the_quit_dialog_discards_with_x(tmp_path: Path) -> None:
     app = replay_app(demo_store(tmp_path / "demos.zarr"))  # the recorded snapshot holds a demo in memory
     async with app.run_test(size=(80, 24)) as pilot:
         await on_teleop(pilot)
-        await pilot.press("q")
+        await press_keys(pilot, "q")
         dialog = await wait_until(pilot, lambda: isinstance(app.screen, ChoiceDialog) and app.screen, 5, "quit?")
         assert set(dialog.choices) == {"s", "x"} and dialog.choices["x"][0] == "discard"
-        await pilot.press("escape")
+        await press_keys(pilot, "escape")
 
 
 async def test_a_label_over_the_limit_is_refused_with_the_limit(tmp_path: Path) -> None:
@@ -106,12 +107,12 @@ async def test_a_label_over_the_limit_is_refused_with_the_limit(tmp_path: Path) 
         await on_teleop(pilot)
         app.push_screen(SaveDialog("12 pairs"), answers.append)
         await wait_until(pilot, lambda: isinstance(app.screen, SaveDialog), 5, "the save dialog")
-        await pilot.press(*("a" * 205), "enter")
+        await press_keys(pilot, *("a" * 205), "enter")
         await pilot.pause(0.2)
         assert isinstance(app.screen, SaveDialog) and answers == []
         assert "at most 200 characters; this one has 205" in str(app.screen.query_one("#label-error").render())
         assert len(app.screen.query_one("#label").value) == 205  # nothing was cut
-        await pilot.press("backspace", "backspace", "backspace", "backspace", "backspace", "enter")
+        await press_keys(pilot, "backspace", "backspace", "backspace", "backspace", "backspace", "enter")
         await wait_until(pilot, lambda: answers, 5, "the label accepted")
     assert answers == ["a" * 200]
 

@@ -10,6 +10,7 @@ from textual.widgets import DataTable
 from ui_helpers import wait_until
 from ui_screens_helpers import demo_store, open_screen, replay_app
 
+from vrimit_tui.ui.keys import press_keys
 from vrimit_tui.ui.screens.results import PUBLISHED_RESULTS, ResultsScreen
 
 
@@ -51,10 +52,10 @@ async def test_growing_broken_and_published_results_side_by_side(tmp_path: Path,
         plot = screen.query_one("#result-plot")
         await wait_until(pilot, lambda: "50 demos: success against epoch (mean over seeds" in plot.border_title,
                          5, "the bench's curves")
-        await pilot.press("m")
+        await press_keys(pilot, "m")
         await wait_until(pilot, lambda: "mean and every seed" in plot.border_title, 5, "every seed")
         assert "unavailable" not in plot.text
-        await pilot.press("x")
+        await press_keys(pilot, "x")
         await wait_until(pilot, lambda: "against gradient steps" in plot.border_title, 5, "steps")
         assert "gradient steps" in plot.text and "unavailable" not in plot.text
         table.move_cursor(row=table.get_row_index("problem:" + str(broken)))

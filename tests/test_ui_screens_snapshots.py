@@ -17,6 +17,7 @@ from ui_screens_helpers import open_screen, replay_app
 
 from vrimit_tui.jobs.record import EXIT_JSON, PROGRESS_JSONL, STDERR_NAME, JobRecord, jobs_dir, write_record
 from vrimit_tui.store.store import DemoStore
+from vrimit_tui.ui.keys import press_keys
 from vrimit_tui.ui.screens import results as results_screen
 from vrimit_tui.ui.screens.demo_details import DemoDetailsScreen
 from vrimit_tui.ui.screens.demos import DemosScreen
@@ -106,7 +107,7 @@ def test_demos_screen(snap_compare, here: Path, size: tuple[int, int]) -> None:
 def test_episode_details_screen(snap_compare, here: Path, size: tuple[int, int]) -> None:
     async def run_before(pilot) -> None:
         await settle(pilot, DemosScreen, "d")
-        await pilot.press("n", "i")
+        await press_keys(pilot, "n", "i")
         details = await wait_screen(pilot, DemoDetailsScreen, 10, "the details")
         await wait_until(pilot, lambda: details.frames is not None and details.episode is not None, 60, "the replay")
         await pilot.pause(0.5)
@@ -131,7 +132,7 @@ def test_train_form(snap_compare, here: Path, size: tuple[int, int]) -> None:
     async def run_before(pilot) -> None:
         screen = await open_screen(pilot, "j", JobsScreen)
         await engine_line(pilot, screen)
-        await pilot.press("t")
+        await press_keys(pilot, "t")
         await wait_screen(pilot, TrainForm, 10, "the form")
         await pilot.pause(0.3)
 

@@ -16,6 +16,7 @@ from ui_helpers import START_TIMEOUT_S, app_config, wait_engaged, wait_screen, w
 from vrimit_tui.engine.process import INTERRUPTED_LABEL
 from vrimit_tui.store.store import DemoStore
 from vrimit_tui.ui import make_app
+from vrimit_tui.ui.keys import press_keys
 from vrimit_tui.ui.modals import ChoiceDialog, SaveDialog
 from vrimit_tui.ui.screens.teleop import TeleopScreen
 from vrimit_tui.ui.widgets.arm_view import ArmView
@@ -51,13 +52,13 @@ async def test_record_then_save_puts_the_episode_with_its_label_in_the_store(tmp
     app = make_app(app_config(store, first_seed=40))
     async with app.run_test(size=(80, 24)) as pilot:
         await wait_engaged(pilot)
-        await pilot.press("r")
+        await press_keys(pilot, "r")
         await wait_until(pilot, lambda: app.telemetry.pair_count >= 8, 20, "eight pairs recorded")
-        await pilot.press("s")
+        await press_keys(pilot, "s")
         await wait_screen(pilot, SaveDialog, 5, "the label prompt")
         await wait_until(pilot, lambda: not app.telemetry.recording, 5, "the recording to stop for the prompt")
-        await pilot.press(*"good reach")
-        await pilot.press("enter")
+        await press_keys(pilot, *"good reach")
+        await press_keys(pilot, "enter")
         await wait_until(pilot, lambda: episodes(store), 20, "the saved episode")
         await wait_until(pilot, lambda: app.telemetry.episode_seed == 41, 10, "the next scene")
         panel = app.screen.query_one(RecordingPanel)
@@ -76,11 +77,11 @@ async def test_discard_leaves_the_store_unchanged_and_keeps_the_scene(tmp_path: 
     app = make_app(app_config(store, first_seed=5))
     async with app.run_test(size=(80, 24)) as pilot:
         await wait_engaged(pilot)
-        await pilot.press("r")
+        await press_keys(pilot, "r")
         await wait_until(pilot, lambda: app.telemetry.pair_count >= 3, 20, "three pairs")
-        await pilot.press("x")
+        await press_keys(pilot, "x")
         await wait_screen(pilot, ChoiceDialog, 5, "the discard question")
-        await pilot.press("y")
+        await press_keys(pilot, "y")
         await wait_until(pilot, lambda: not app.telemetry.has_episode, 10, "the episode to be dropped")
         assert app.telemetry.episode_seed == 5  # the same scene, to try again
     assert episodes(store) == []
@@ -92,16 +93,16 @@ async def test_quitting_while_recording_asks_and_save_stores_the_episode(tmp_pat
     app = make_app(app_config(store))
     async with app.run_test(size=(80, 24)) as pilot:
         await wait_engaged(pilot)
-        await pilot.press("r")
+        await press_keys(pilot, "r")
         await wait_until(pilot, lambda: app.telemetry.pair_count >= 3, 20, "three pairs")
-        await pilot.press("q")
+        await press_keys(pilot, "q")
         await wait_screen(pilot, ChoiceDialog, 5, "the quit question")
-        await pilot.press("escape")  # stay
+        await press_keys(pilot, "escape")  # stay
         await wait_screen(pilot, TeleopScreen, 5, "the teleop screen again")
         assert app.telemetry.recording and app.is_running
-        await pilot.press("ctrl+q")  # Textual's own quit key asks too
+        await press_keys(pilot, "ctrl+q")  # Textual's own quit key asks too
         await wait_screen(pilot, ChoiceDialog, 5, "the quit question")
-        await pilot.press("s")
+        await press_keys(pilot, "s")
         await wait_until(pilot, lambda: not app.is_running, 30, "the app to exit")
     [info] = episodes(store)
     assert info.label == "" and info.n_pairs >= 3
@@ -112,15 +113,15 @@ async def test_a_store_of_another_task_is_refused_before_anything_is_recorded(tm
     app = make_app(app_config(store))
     async with app.run_test(size=(80, 24)) as pilot:
         await wait_engaged(pilot)
-        await pilot.press("r")
+        await press_keys(pilot, "r")
         await wait_until(pilot, lambda: app.telemetry.pair_count >= 3, 20, "three pairs")
-        await pilot.press("s")
+        await press_keys(pilot, "s")
         await wait_screen(pilot, SaveDialog, 5, "the label prompt")
-        await pilot.press("enter")
+        await press_keys(pilot, "enter")
         await wait_until(pilot, lambda: episodes(store), 20, "the reach episode")
         # Switching to pick-and-place with this explicit store is refused, and the engine keeps running.
-        await pilot.press("t")
-        await pilot.press("2")
+        await press_keys(pilot, "t")
+        await press_keys(pilot, "2")
         await wait_until(pilot, lambda: any("holds reach demos" in str(n.message) for n in app.notices),
                          20, "the refusal")
         assert app.session.task == "reach" and app.session.engine.alive
@@ -140,15 +141,15 @@ async def test_switching_task_restarts_the_engine_on_the_same_port_into_the_task
         await wait_engaged(pilot)
         port = app.session.listen[1]
         assert app.session.store_path == tmp_path / "demos-reach.zarr"
-        await pilot.press("r")
+        await press_keys(pilot, "r")
         await wait_until(pilot, lambda: app.telemetry.pair_count >= 4, 20, "four pairs recorded")
-        await pilot.press("s")
+        await press_keys(pilot, "s")
         await wait_screen(pilot, SaveDialog, 5, "the label prompt")
-        await pilot.press("enter")
+        await press_keys(pilot, "enter")
         panel = app.screen.query_one(RecordingPanel)
         await wait_until(pilot, lambda: "last saved ep-00001" in panel.text, 20, "the save in the recording panel")
-        await pilot.press("t")
-        await pilot.press("2")
+        await press_keys(pilot, "t")
+        await press_keys(pilot, "2")
         await wait_until(pilot, lambda: app.session.task == "pick_place" and app.telemetry is not None
                          and np.all(np.isfinite(app.telemetry.object_pos_m)), START_TIMEOUT_S, "the pick scene")
         assert app.session.listen[1] == port

@@ -16,6 +16,7 @@ from vrimit_tui.session.config import SessionConfig
 from vrimit_tui.session.session import ReplayEngine
 from vrimit_tui.store.store import DemoStore
 from vrimit_tui.ui import AppConfig, VrimitApp, make_app
+from vrimit_tui.ui.keys import press_keys
 from vrimit_tui.ui.screens.teleop import TeleopScreen
 
 FIXTURES = Path(__file__).resolve().parent / "fixtures"
@@ -43,7 +44,7 @@ async def on_teleop(pilot: Pilot) -> None:
 async def open_screen(pilot: Pilot, key: str, screen_type: type) -> object:
     """Press ``key`` on the teleop screen and wait for ``screen_type`` on top."""
     await on_teleop(pilot)
-    await pilot.press(key)
+    await press_keys(pilot, key)
     return await wait_screen(pilot, screen_type, SCREEN_TIMEOUT_S, f"the {screen_type.__name__}")
 
 
@@ -51,7 +52,7 @@ async def type_into(pilot: Pilot, field: Input, text: str) -> None:
     """Replace a form field's text by typing, as an operator would."""
     field.focus()
     await pilot.pause()
-    await pilot.press("end", "ctrl+u", *text)
+    await press_keys(pilot, "end", "ctrl+u", *text)
 
 
 def notifications(pilot: Pilot) -> list[str]:

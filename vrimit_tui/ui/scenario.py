@@ -33,6 +33,7 @@ from vrimit_tui.scenario.spec import FaultSpec, Scenario, Step
 from vrimit_tui.session.config import TASK_OPERATOR, SessionConfig, SyntheticConfig
 from vrimit_tui.ui.app import VrimitApp, make_app
 from vrimit_tui.ui.config import AppConfig
+from vrimit_tui.ui.keys import press_keys
 from vrimit_tui.ui.screens.teleop import TeleopScreen
 from vrimit_tui.waiting import WaitTimeout, wait_until
 
@@ -311,11 +312,11 @@ async def _run_step(run: _Run, pilot: Any, step: Step) -> StepResult:
     if step.kind == "press":
         if not app.is_running:
             return done(False, "the app has exited")
-        await pilot.press(*step.keys)
+        await press_keys(pilot, *step.keys)
         await _pause(pilot, 0.1)
         return done(True)
     if step.kind == "type":
-        await pilot.press(*("space" if c == " " else c for c in step.text))
+        await press_keys(pilot, *step.text)
         return done(True)
     if step.kind == "sleep":
         await _pause(pilot, step.seconds)
