@@ -11,9 +11,21 @@ test silently proved nothing.
 from __future__ import annotations
 
 import os
+import sys
 
 import pytest
 from tiers import MARKS_BY_FILE, MARKS_BY_FIXTURE, TIERS
+
+# Some machines (this project's among them) set PYTHONDONTWRITEBYTECODE: then every run compiles and
+# assertion-rewrites every test module and vrimit module again, which was half of collecting the suite. The
+# suite caches them as Python normally does, in the gitignored __pycache__ folders; the processes it starts
+# read those caches too.
+sys.dont_write_bytecode = False
+
+FAST_LIMIT_S = 2.0
+"""A fast test that runs longer than this belongs in another tier: the end of the run lists any (no failure:
+a busy machine stretches every test, and timing is not a test's verdict)."""
+_too_slow_for_fast: list[tuple[str, float]] = []
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
@@ -31,9 +43,18 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]):
     outcome = yield
     report = outcome.get_result()
+    if report.when == "call" and report.duration > FAST_LIMIT_S and item.get_closest_marker("fast"):
+        _too_slow_for_fast.append((item.nodeid, report.duration))
     if os.environ.get("CI") == "true" and report.skipped and not hasattr(report, "wasxfail"):
         reason = report.longrepr[2] if isinstance(report.longrepr, tuple) else str(report.longrepr)
         reason = reason.removeprefix("Skipped: ")
         report.outcome = "failed"
         report.longrepr = (f"skipped in CI ({reason}); CI runs every test: install what it needs in .ci/run, "
                            f"or make it not need it")
+
+
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    if _too_slow_for_fast:
+        terminalreporter.section(f"fast tests over {FAST_LIMIT_S:g} s: give each its tier (tests/tiers.py or a mark)")
+        for nodeid, seconds in sorted(_too_slow_for_fast, key=lambda t: -t[1]):
+            terminalreporter.write_line(f"{seconds:6.1f} s  {nodeid}")

@@ -230,6 +230,7 @@ def test_the_zarr_export_reads_as_diffusion_policy_reads_it_in_the_order_given(s
         np.testing.assert_array_equal(window[sample_start:sample_end], eps[k].action[local])
 
 
+@pytest.mark.slow
 def test_existing_destinations_are_refused_unless_overwriting_an_export_of_that_format(
     store_path: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str],
 ) -> None:

@@ -35,6 +35,7 @@ def _toy_pairs(n_demos: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
 
 @pytest.mark.parametrize("members", [1, 3])
 @pytest.mark.parametrize("loss", ["mse", "nll"])
+@pytest.mark.slow
 def test_hand_written_backward_matches_autograd(members: int, loss: str) -> None:
     net = StackedMLP(5, 4, MLPConfig((16, 8), members), torch.Generator().manual_seed(1))
     x = torch.randn(members, 7, 5, generator=torch.Generator().manual_seed(2))
@@ -56,6 +57,7 @@ def test_hand_written_backward_matches_autograd(members: int, loss: str) -> None
 
 
 @pytest.mark.parametrize("unfused", [False, True])
+@pytest.mark.slow
 def test_flat_adam_matches_torch_adam(unfused: bool) -> None:
     gen = torch.Generator().manual_seed(0)
     start = torch.randn(50, generator=gen)
@@ -77,6 +79,7 @@ def test_flat_adam_matches_torch_adam(unfused: bool) -> None:
     torch.testing.assert_close(ours, ref.detach(), rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.slow
 def test_bc_fits_a_known_smooth_mapping() -> None:
     rng = np.random.default_rng(0)
     w = rng.normal(size=(9, 7))
@@ -90,6 +93,7 @@ def test_bc_fits_a_known_smooth_mapping() -> None:
     assert trainer.epoch == 150
 
 
+@pytest.mark.slow
 def test_ibc_mean_restores_held_out_states_with_a_positive_finite_std() -> None:
     demos = TOY.demos(8, seed=11)
     states, actions = np.vstack([d[0] for d in demos]), np.vstack([d[1] for d in demos])
@@ -217,6 +221,7 @@ def test_a_policy_refuses_a_task_with_another_state_layout(tmp_path) -> None:
         load_checkpoint_policy(path, OtherTask())
 
 
+@pytest.mark.slow
 def test_toy_reach_policy_beats_a_random_one() -> None:
     states, actions = _toy_pairs(10, seed=71)
     config = TrainConfig(epochs=120, seed=0, state_noise_rad=0.02)
@@ -310,6 +315,7 @@ def test_a_chunked_policy_executes_part_of_a_chunk_before_predicting_again(tmp_p
     np.testing.assert_array_equal(reloaded.predict_chunk(states), policy.predict_chunk(states))
 
 
+@pytest.mark.slow
 def test_a_sampled_gripper_opens_as_often_as_the_demos_did_in_an_undecided_state() -> None:
     rng = np.random.default_rng(0)
     states = np.zeros((400, 9))

@@ -294,6 +294,7 @@ def _mutations(seed_datagrams: list[bytes], rng: random.Random, n: int):
         yield mutate(rng.choice(seed_datagrams), rng.choice(MUTATIONS), rng, seed_datagrams)
 
 
+@pytest.mark.slow
 def test_fuzz_decode_raises_only_decode_error() -> None:
     rng = random.Random(20240601)
     frame = synthetic_frame()

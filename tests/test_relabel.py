@@ -113,6 +113,7 @@ def _final_tcp(predict, goals: np.ndarray) -> np.ndarray:
     return TOY.fk(q)
 
 
+@pytest.mark.slow
 def test_a_policy_trained_with_hindsight_stops_at_a_point_on_the_way_instead_of_going_on() -> None:
     """One demo: asked for a point its reach passed through, plain BC goes on to the demo's own target
     (the only one it saw); with the hindsight episodes the policy reaches the point and stays there."""

@@ -86,6 +86,7 @@ def test_the_cli_checks_every_file_before_running_any(tmp_path: Path) -> None:
     assert f"{bad}: steps[0].wait:" in proc.stderr and "Traceback" not in proc.stderr
 
 
+@pytest.mark.app
 def test_a_wait_that_times_out_fails_with_what_it_last_saw(tmp_path: Path) -> None:
     from vrimit_tui.scenario.report import write_junit
     from vrimit_tui.ui.scenario import run_scenario

@@ -78,6 +78,7 @@ def test_a_disabled_gate_fuses_the_jump_the_default_gate_rejects() -> None:
 
 # -- the Kalman smoother ----------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_tracks_a_constant_velocity_line_without_lag_at_every_tick() -> None:
     """Frames at 90 Hz, ticks at 1 kHz with stalls: after settling, every tick (between frames too)
     is on the line at that tick's time, so the lag is ~0."""
@@ -332,6 +333,7 @@ def test_min_jerk_path_holds_outside_its_span() -> None:
 
 # -- bench ----------------------------------------------------------------------------------------
 
+@pytest.mark.slow
 def test_bench_filter_prints_the_comparison() -> None:
     buf = io.StringIO()
     with redirect_stdout(buf):

@@ -148,6 +148,7 @@ def test_labels_discards_and_success_survive_reopen(tmp_path: Path) -> None:
             store.info("ep-00099")
 
 
+@pytest.mark.slow
 def test_compact_drops_discarded_episodes_and_keeps_every_other_one(tmp_path: Path) -> None:
     path = tmp_path / "s.zarr"
     ids = fill(path, [1, 2, 3, 4, 5])
@@ -171,6 +172,7 @@ def test_compact_drops_discarded_episodes_and_keeps_every_other_one(tmp_path: Pa
     assert root["data/state"].shape[0] == 48
 
 
+@pytest.mark.slow
 def test_export_writes_a_new_store_with_the_selection(tmp_path: Path) -> None:
     path = tmp_path / "s.zarr"
     with DemoStore.create(path) as store:
@@ -201,6 +203,7 @@ def _tree_digest(path: Path) -> str:
     return h.hexdigest()
 
 
+@pytest.mark.slow
 def test_missing_foreign_and_corrupt_directories_are_refused_and_never_touched(tmp_path: Path) -> None:
     with pytest.raises(StoreError, match="does not exist"):
         DemoStore.open(tmp_path / "nope.zarr")
@@ -259,6 +262,7 @@ def test_missing_foreign_and_corrupt_directories_are_refused_and_never_touched(t
             chunk.write_bytes(saved)
 
 
+@pytest.mark.slow
 def test_one_writer_at_a_time_and_readers_need_no_lock(tmp_path: Path) -> None:
     path = tmp_path / "s.zarr"
     fill(path, [1])

@@ -211,6 +211,7 @@ def test_a_megabyte_line_and_a_client_that_never_sends_a_newline_are_bounded() -
     assert most_held <= 2 * READ_CAP_BYTES
 
 
+@pytest.mark.slow
 def test_a_thousand_connections_are_refused_beyond_the_limit_and_the_headset_keeps_streaming() -> None:
     with tcp_receiver(max_connections=4) as rx, connect(rx) as headset:
         headset.sendall(sample("right", 0))  # its slot is earned by valid samples
