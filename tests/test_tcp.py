@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -24,6 +25,9 @@ from vrimit_tui.hand.sender import HandSender, SenderConfig
 from vrimit_tui.hand.synthetic import DEFAULT_CENTER_M, NATURAL_WRIST_QUAT_XYZW, SyntheticHand
 from vrimit_tui.hand.tcp import IDLE_EVICT_S, READ_CAP_BYTES, TcpReceiver
 from vrimit_tui.types import HandFrame
+
+SOMAXCONN = int(Path("/proc/sys/net/core/somaxconn").read_text())
+"""The kernel's cap on a listen queue."""
 
 T0 = 1_700_000_000.0
 
@@ -212,6 +216,8 @@ def test_a_megabyte_line_and_a_client_that_never_sends_a_newline_are_bounded() -
 
 
 def test_a_thousand_connections_are_refused_beyond_the_limit_and_the_headset_keeps_streaming() -> None:
+    if SOMAXCONN < 1000:
+        pytest.skip(f"net.core.somaxconn is {SOMAXCONN}: the kernel caps the listen queue below the burst")
     with tcp_receiver(max_connections=4) as rx, connect(rx) as headset:
         headset.sendall(sample("right", 0))  # its slot is earned by valid samples
         drain_until(rx, lambda: rx.stats.accepted >= 1)
@@ -228,8 +234,6 @@ def test_a_thousand_connections_are_refused_beyond_the_limit_and_the_headset_kee
                     rx.drain()
                     most_open = max(most_open, rx.stats.connections)
                     headset.sendall(sample("right", k))
-            # A connect the full accept queue turned away is retried by the kernel after 1, 3, 7, 15 s: the
-            # last few of the flood may still be waiting for a retry when the wait ends.
             drain_until(rx, lambda: refused(rx) >= 997, timeout_s=12.0)
             # A tick busy accepting leaves its lines to the next; a sample handed over as two halves counts once.
             drain_until(rx, lambda: rx.stats.accepted - rx.stats.partial["landmarks_only"] >= 126)
@@ -239,11 +243,10 @@ def test_a_thousand_connections_are_refused_beyond_the_limit_and_the_headset_kee
             for client in clients:
                 client.close()
     assert stats.connections == most_open == 4  # the headset and three of the flood
-    # Never one more than the flood beyond the limit: the flood's connections, earning nothing, replace each other.
-    # Replacing costs more than refusing (close, unregister, register), so on a loaded machine more of the burst
-    # overflows the listen backlog and waits for the kernel's SYN retries (up to a minute): how many are counted
-    # by now depends on the machine (498 at load 20 on 2 cores); the bound that matters is the upper one.
-    assert 300 <= refused_now <= 997
+    # Every one of the flood beyond the limit is counted, never one more: its connections, earning nothing,
+    # replace each other. (With a listen queue shorter than the burst, SYN cookies complete the handshake of the
+    # overflow on the client while the kernel drops its last ACK: a client that sends nothing is never seen.)
+    assert refused_now == 997
     # Every sample the headset sent during the flood was decoded. A tick that came later than the pairing
     # wait (a busy machine) hands a sample over as its two halves, each used: count those as one.
     halves = stats.partial

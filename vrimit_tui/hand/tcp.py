@@ -36,16 +36,30 @@ from vrimit_tui.hand.receiver import Intake, ReceiveBatch, ReceiverConfig, bind_
 from vrimit_tui.types import HandFrame
 
 READ_CAP_BYTES: Final = 64 * 1024
-"""A connection's unprocessed bytes are read from the kernel only while fewer than this are held."""
+"""A connection's unprocessed bytes are read from the kernel only while fewer than this are held, and one
+that earned its slot is read at most this much per drain."""
+UNEARNED_READ_BYTES: Final = MAX_DATAGRAM_BYTES
+"""A connection that has not earned its slot (no valid sample within ``IDLE_EVICT_S``) is read at most this
+much per drain: a sample's worth, so a new headset's first sample gets in on its first tick, while the rest of
+a flood waits in the kernel, where TCP flow control stops its sender."""
 PAIR_WAIT_S: Final = 0.005
 """A wrist line whose landmarks line has not come this long after it is taken as a wrist-only sample [s]
 (HTS writes both lines in one write, so they normally arrive together)."""
 IDLE_EVICT_S: Final = 1.0
 """With every slot taken, a connection that sent no valid sample this long [s] gives its slot to a new one."""
-ACCEPT_BACKLOG: Final = 16
+ACCEPT_BACKLOG: Final = 1024
+"""The listen queue (the kernel may cap it at ``net.core.somaxconn``). A burst of connects beyond it is not
+refused but lost in the kernel: with SYN cookies the client's handshake completes while the listener drops
+its last ACK, and a client that then sends nothing is never seen. Deep enough for a burst of a thousand, so
+every connect is counted (accepted, ``evicted`` or ``connection_limit``) and a headset connecting during a
+flood is queued rather than left to its retransmits; drains still accept at most 16 each."""
 _ACCEPTS_PER_DRAIN = 16
 _PAIR_LABEL = re.compile(rb"\s*(Right|Left) (wrist|landmarks)(?: \| f = (\d+) \| t = \d+)?:")
 _NOT_BLANK = re.compile(rb"[^ \t\r\n\x0b\x0c]")
+_BLANK_SCAN = 64
+"""Bytes the regular expression looks through for the end of a blank run; past them a translation table
+(C speed, about ten times faster per byte) finds it."""
+_BLANK_TABLE = bytes(0 if b in b" \t\r\n\x0b\x0c" else 1 for b in range(256))
 
 
 @dataclass(slots=True)
@@ -104,6 +118,9 @@ class TcpReceiver(Intake):
         self.last_drain_work = 0
         """Lines (and runs of blank lines) the last ``drain()`` examined: never more than
         ``max_datagrams_per_drain``, whatever the clients send."""
+        self.last_drain_bytes = 0
+        """Bytes the last ``drain()`` read from its connections: at most ``READ_CAP_BYTES`` from each that
+        earned its slot and ``UNEARNED_READ_BYTES`` from each other, whatever the clients send."""
 
     @property
     def address(self) -> tuple[str, int]:
@@ -139,10 +156,13 @@ class TcpReceiver(Intake):
                 readable.append(key.data)
         now_ns = time.time_ns()
         self._turn += 1
+        read = 0
         for conn in self._served_order(readable, now_ns):
-            if time.perf_counter_ns() > give_up_ns and not self._earned(conn, now_ns):
+            earned = self._earned(conn, now_ns)
+            if time.perf_counter_ns() > give_up_ns and not earned:
                 continue  # over budget: its bytes wait in the kernel for the next tick (select is level-triggered)
-            self._read(conn)
+            read += self._read(conn, READ_CAP_BYTES if earned else UNEARNED_READ_BYTES)
+        self.last_drain_bytes = read
         conns = self._served_order(list(self._conns.values()), now_ns)
         remaining = self.config.max_datagrams_per_drain
         for conn in conns:
@@ -207,22 +227,26 @@ class TcpReceiver(Intake):
         self.drop("evicted")
         return True
 
-    def _read(self, conn: _Connection) -> None:
-        if len(conn.buf) >= READ_CAP_BYTES or conn.closed or conn.sock.fileno() < 0:
+    def _read(self, conn: _Connection, cap: int) -> int:
+        """Read at most ``cap`` bytes of ``conn`` (fewer if that would hold over ``READ_CAP_BYTES``); the
+        rest waits in the kernel, whose buffer filling up stops the sender. Returns the bytes read."""
+        size = min(cap, READ_CAP_BYTES - len(conn.buf))
+        if size <= 0 or conn.closed or conn.sock.fileno() < 0:
             # (a negative descriptor: evicted by an accept earlier in this drain, after select reported it)
-            return  # still processing what we hold; the kernel buffer and TCP flow control wait
+            return 0  # still processing what we hold; the kernel buffer and TCP flow control wait
         try:
-            data = conn.sock.recv(READ_CAP_BYTES)
+            data = conn.sock.recv(size)
         except (BlockingIOError, InterruptedError):
-            return
+            return 0
         except OSError:
             data = b""
         if not data:
             conn.closed = True
             self._selector.unregister(conn.sock)  # a closed socket stays readable: stop polling it
-            return
+            return 0
         conn.t_read_ns = conn.last_active_ns = time.time_ns()
         conn.buf += data
+        return len(data)
 
     def _process(self, conn: _Connection, latest: dict[str, HandFrame], raw: list[tuple[int, bytes]],
                  limit: int, give_up_ns: int) -> int:
@@ -264,8 +288,8 @@ class TcpReceiver(Intake):
         """Drop the complete blank lines at the front of ``conn.buf`` in one step, counting each beyond the
         first of a run ``blank_line``: HTS's landmarks-only message starts with one empty line; more is junk."""
         buf = conn.buf
-        first = _NOT_BLANK.search(buf)
-        cut = buf.rfind(b"\n", 0, len(buf) if first is None else first.start())
+        first = _first_not_blank(buf)
+        cut = buf.rfind(b"\n", 0, first)
         if cut < 0:
             return
         lines = buf.count(b"\n", 0, cut + 1)
@@ -273,8 +297,8 @@ class TcpReceiver(Intake):
         if extra:
             self._received += extra
             self._dropped["blank_line"] += extra
+        conn.in_blank_run = first == len(buf)
         del buf[:cut + 1]
-        conn.in_blank_run = first is None
 
     def _line(self, conn: _Connection, line: bytes, latest: dict[str, HandFrame],
               raw: list[tuple[int, bytes]]) -> int:
@@ -329,7 +353,7 @@ class TcpReceiver(Intake):
             conn.pending.clear()
             conn.skipping = False
             while not conn.closed:
-                self._read(conn)
+                self._read(conn, READ_CAP_BYTES)
                 if not conn.buf:
                     break
                 lines += conn.buf.count(b"\n")
@@ -356,3 +380,15 @@ class TcpReceiver(Intake):
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _first_not_blank(buf: bytearray) -> int:
+    """The index of the first byte of ``buf`` that is not white space (``len(buf)`` if none): a regular
+    expression over the first ``_BLANK_SCAN`` bytes (a line normally starts there), a translation past them."""
+    found = _NOT_BLANK.search(buf, 0, _BLANK_SCAN)
+    if found is not None:
+        return found.start()
+    if len(buf) <= _BLANK_SCAN:
+        return len(buf)
+    k = buf.translate(_BLANK_TABLE).find(1, _BLANK_SCAN)
+    return len(buf) if k < 0 else k
