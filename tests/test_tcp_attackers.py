@@ -1,9 +1,10 @@
 """TCP clients that attack the control loop's drain: blank lines, slow senders holding slots, and a
 hypothesis-drawn mix of blank, overlong, junk and valid lines, checking counts and the work each
-``drain()`` does (lines examined, a bound that does not depend on the machine's speed)."""
+``drain()`` does (lines examined and bytes read, bounds that do not depend on the machine's speed)."""
 
 from __future__ import annotations
 
+import contextlib
 import socket
 import time
 
@@ -13,7 +14,7 @@ from test_tcp import T0, connect, drain_until, sample, tcp_receiver
 
 from vrimit_tui.hand.protocol import encode_json
 from vrimit_tui.hand.synthetic import DEFAULT_CENTER_M, NATURAL_WRIST_QUAT_XYZW, SyntheticHand
-from vrimit_tui.hand.tcp import READ_CAP_BYTES, TcpReceiver
+from vrimit_tui.hand.tcp import READ_CAP_BYTES, UNEARNED_READ_BYTES, TcpReceiver
 
 _HAND = SyntheticHand("right", "openxr26")
 
@@ -24,13 +25,28 @@ def json_line(seq: int) -> bytes:
     return encode_json(frame) + b"\n"
 
 
+def read_bound(rx: TcpReceiver) -> int:
+    """The most bytes the next ``drain()`` may read: ``READ_CAP_BYTES`` from each connection that earned its slot,
+    ``UNEARNED_READ_BYTES`` from each other (one earned now may lose it by the drain, never the reverse)."""
+    now_ns = time.time_ns()
+    return sum(READ_CAP_BYTES if rx._earned(c, now_ns) else UNEARNED_READ_BYTES for c in rx._conns.values())
+
+
+def checked_drain(rx: TcpReceiver, limit: int) -> int:
+    """One ``drain()``, asserting its bounds on lines examined and bytes read; returns the bytes read."""
+    bound = read_bound(rx)
+    rx.drain()
+    assert rx.last_drain_work <= limit
+    assert rx.last_drain_bytes <= bound
+    return rx.last_drain_bytes
+
+
 def drain_all(rx: TcpReceiver, done: object, limit: int, timeout_s: float = 10.0) -> int:
-    """Drain until ``done()``; asserts every drain's work bound; returns the most lines one drain examined."""
+    """Drain until ``done()``; asserts every drain's bounds; returns the most lines one drain examined."""
     most = 0
     deadline = time.monotonic() + timeout_s
     while not done() and time.monotonic() < deadline:  # type: ignore[operator]
-        rx.drain()
-        assert rx.last_drain_work <= limit
+        checked_drain(rx, limit)
         assert all(len(c.buf) <= 2 * READ_CAP_BYTES for c in rx._conns.values())  # docs/protocol.md
         most = max(most, rx.last_drain_work)
         time.sleep(0.001)
@@ -51,6 +67,28 @@ def test_a_client_sending_only_blank_lines_is_counted_and_costs_one_step_per_rea
     assert stats.accepted - stats.partial["landmarks_only"] == 20
     assert stats.received == stats.accepted + sum(stats.dropped.values())
     assert most <= 256
+
+
+def test_a_blank_line_flood_is_read_a_sample_s_worth_per_drain_while_the_headset_is_read_in_full() -> None:
+    # A time budget that never runs out: the bound on bytes read is what holds the flood back.
+    with tcp_receiver(drain_budget_s=10.0) as rx, connect(rx) as attacker, connect(rx) as headset:
+        headset.sendall(sample("right", 0))
+        drain_all(rx, lambda: rx.stats.accepted >= 1, limit=256)  # the headset earns its slot
+        attacker.setblocking(False)
+        flooded = 0
+        with contextlib.suppress(BlockingIOError):
+            while True:  # until the kernel's buffers are full
+                flooded += attacker.send(b"\n" * 65536)
+        headset.sendall(b"".join(sample("right", seq) for seq in range(1, 201)))  # 120 KB: read 64 KiB a drain
+        time.sleep(0.05)
+        for _ in range(20):
+            checked_drain(rx, 256)
+        stats = rx.stats
+    assert flooded > 20 * UNEARNED_READ_BYTES
+    # A sample's worth of the flood per drain, all of it counted (its first line is framing); today 64 KiB.
+    assert stats.dropped["blank_line"] == 20 * UNEARNED_READ_BYTES - 1
+    assert stats.accepted - stats.partial["landmarks_only"] == 201
+    assert stats.received == stats.accepted + stats.dropped["blank_line"]
 
 
 def test_slow_senders_holding_every_slot_give_way_to_a_headset() -> None:
@@ -123,19 +161,20 @@ def test_framing_of_blank_long_junk_and_valid_lines_counts_everything_with_bound
     with tcp_receiver(max_datagrams_per_drain=limit) as rx:
         with connect(rx) as client:
             client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            at = 0
+            at = read = 0
             for cut in cuts:  # written in pieces that split lines anywhere
                 if at >= len(stream):
                     break
                 client.sendall(bytes(stream[at:at + cut]))
                 at += cut
-                rx.drain()
-                assert rx.last_drain_work <= limit
+                read += checked_drain(rx, limit)
             client.sendall(bytes(stream[at:]))
-            drain_all(rx, lambda: rx.stats.accepted + rx.stats.dropped_total >= valid + long + junk
-                      + expected_blank, limit=limit)
-        drain_all(rx, lambda: rx.stats.connections == 0, limit=limit)
+            while rx.stats.accepted + rx.stats.dropped_total < valid + long + junk + expected_blank:
+                read += checked_drain(rx, limit)
+        while rx.stats.connections:
+            read += checked_drain(rx, limit)
         stats = rx.stats
+    assert read == len(stream)  # every byte was read, none twice, within the bounds
     assert stats.accepted == valid
     assert stats.dropped["oversized"] == long
     assert stats.dropped["blank_line"] == expected_blank
