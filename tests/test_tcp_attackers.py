@@ -14,7 +14,7 @@ from test_tcp import T0, connect, drain_until, sample, tcp_receiver
 
 from vrimit_tui.hand.protocol import encode_json
 from vrimit_tui.hand.synthetic import DEFAULT_CENTER_M, NATURAL_WRIST_QUAT_XYZW, SyntheticHand
-from vrimit_tui.hand.tcp import READ_CAP_BYTES, UNEARNED_READ_BYTES, TcpReceiver
+from vrimit_tui.hand.tcp import READ_CAP_BYTES, UNEARNED_READ_BYTES, UNEARNED_READ_EVERY_S, TcpReceiver
 
 _HAND = SyntheticHand("right", "openxr26")
 
@@ -81,13 +81,17 @@ def test_a_blank_line_flood_is_read_a_sample_s_worth_per_drain_while_the_headset
                 flooded += attacker.send(b"\n" * 65536)
         headset.sendall(b"".join(sample("right", seq) for seq in range(1, 201)))  # 120 KB: read 64 KiB a drain
         time.sleep(0.05)
-        for _ in range(20):
+        t0 = time.monotonic()
+        for _ in range(50):
             checked_drain(rx, 256)
+            time.sleep(0.001)
+        elapsed_s = time.monotonic() - t0
         stats = rx.stats
-    assert flooded > 20 * UNEARNED_READ_BYTES
-    # A sample's worth of the flood per drain, all of it counted (its first line is framing); today 64 KiB.
-    assert stats.dropped["blank_line"] == 20 * UNEARNED_READ_BYTES - 1
-    assert stats.accepted - stats.partial["landmarks_only"] == 201
+    reads = (stats.dropped["blank_line"] + 1) / UNEARNED_READ_BYTES  # its first line is framing
+    assert flooded > 50 * UNEARNED_READ_BYTES
+    # The flood: a sample's worth at a time, at most once per 10 ms, all of it counted; today 64 KiB a drain.
+    assert reads == int(reads) and 1 <= reads <= 1 + elapsed_s / UNEARNED_READ_EVERY_S
+    assert stats.accepted - stats.partial["landmarks_only"] == 201  # the headset's burst, in full
     assert stats.received == stats.accepted + stats.dropped["blank_line"]
 
 
@@ -171,7 +175,8 @@ def test_framing_of_blank_long_junk_and_valid_lines_counts_everything_with_bound
             client.sendall(bytes(stream[at:]))
             while rx.stats.accepted + rx.stats.dropped_total < valid + long + junk + expected_blank:
                 read += checked_drain(rx, limit)
-        while rx.stats.connections:
+        deadline = time.monotonic() + 10.0
+        while (read < len(stream) or rx.stats.connections) and time.monotonic() < deadline:
             read += checked_drain(rx, limit)
         stats = rx.stats
     assert read == len(stream)  # every byte was read, none twice, within the bounds

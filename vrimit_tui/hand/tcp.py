@@ -11,12 +11,15 @@ Bounded and non-blocking: one ``select(0)`` per drain; at most ``max_connections
 slot is held by valid samples only: with every slot taken, a newcomer replaces (``evicted``) the
 connection that sent no valid sample for ``IDLE_EVICT_S`` (one that never sent one first, the oldest
 first), else it is refused (``connection_limit``); so neither a half-open connection a headset left
-behind nor clients trickling bytes keep a reconnecting headset out. A line longer than
-``MAX_DATAGRAM_BYTES`` is discarded as it arrives (``oversized``), so no connection buffers more
+behind nor clients trickling bytes keep a reconnecting headset out. Each drain reads a connection at
+most once: ``READ_CAP_BYTES`` if it earned its slot (a valid sample within ``IDLE_EVICT_S``), else
+``UNEARNED_READ_BYTES`` (a sample's worth) and that at most once per ``UNEARNED_READ_EVERY_S``, so a
+flood waits in the kernel, whose full buffers stop its sender (``last_drain_bytes``). A line longer
+than ``MAX_DATAGRAM_BYTES`` is discarded as it arrives (``oversized``), so no connection buffers more
 than ``READ_CAP_BYTES``; a run of blank lines is skipped in one step, each beyond the first counted
-``blank_line``. Every line examined, blank runs and overlong tails included, counts against the
-per-drain limit (``max_datagrams_per_drain``, ``last_drain_work``), as does the time budget;
-the rest waits for the next tick.
+``blank_line``. Every line examined, blank runs and overlong
+tails included, counts against the per-drain limit (``max_datagrams_per_drain``, ``last_drain_work``),
+as does the time budget; the rest waits for the next tick.
 """
 
 from __future__ import annotations
@@ -40,8 +43,10 @@ READ_CAP_BYTES: Final = 64 * 1024
 that earned its slot is read at most this much per drain."""
 UNEARNED_READ_BYTES: Final = MAX_DATAGRAM_BYTES
 """A connection that has not earned its slot (no valid sample within ``IDLE_EVICT_S``) is read at most this
-much per drain: a sample's worth, so a new headset's first sample gets in on its first tick, while the rest of
-a flood waits in the kernel, where TCP flow control stops its sender."""
+much at a time: a sample's worth, so a new headset's first sample gets in on its first read."""
+UNEARNED_READ_EVERY_S: Final = 0.01
+"""... and at most once this often [s] (400 KB/s, more than any headset's stream needs at 100 Hz): the rest
+of a flood waits in the kernel, whose full buffers stop its sender (TCP flow control), whatever the tick rate."""
 PAIR_WAIT_S: Final = 0.005
 """A wrist line whose landmarks line has not come this long after it is taken as a wrist-only sample [s]
 (HTS writes both lines in one write, so they normally arrive together)."""
@@ -86,6 +91,8 @@ class _Connection:
     """Samples from it that were accepted."""
     in_blank_run: bool = False
     """The blank lines skipped last reached the end of the buffer: the run may go on in the next read."""
+    next_read_ns: int = 0
+    """While it has not earned its slot: not read again before this (``time.time_ns()``)."""
 
 
 class TcpReceiver(Intake):
@@ -113,6 +120,7 @@ class TcpReceiver(Intake):
         self._conns: dict[int, _Connection] = {}
         self._pair_wait_ns = round(PAIR_WAIT_S * 1e9)
         self._idle_evict_ns = round(IDLE_EVICT_S * 1e9)
+        self._unearned_every_ns = round(UNEARNED_READ_EVERY_S * 1e9)
         self._turn = 0
         """Counts drains: which connection of each group goes first."""
         self.last_drain_work = 0
@@ -120,7 +128,8 @@ class TcpReceiver(Intake):
         ``max_datagrams_per_drain``, whatever the clients send."""
         self.last_drain_bytes = 0
         """Bytes the last ``drain()`` read from its connections: at most ``READ_CAP_BYTES`` from each that
-        earned its slot and ``UNEARNED_READ_BYTES`` from each other, whatever the clients send."""
+        earned its slot and ``UNEARNED_READ_BYTES`` from each other (that one at most once per
+        ``UNEARNED_READ_EVERY_S``), whatever the clients send."""
 
     @property
     def address(self) -> tuple[str, int]:
@@ -158,10 +167,14 @@ class TcpReceiver(Intake):
         self._turn += 1
         read = 0
         for conn in self._served_order(readable, now_ns):
-            earned = self._earned(conn, now_ns)
-            if time.perf_counter_ns() > give_up_ns and not earned:
-                continue  # over budget: its bytes wait in the kernel for the next tick (select is level-triggered)
-            read += self._read(conn, READ_CAP_BYTES if earned else UNEARNED_READ_BYTES)
+            if self._earned(conn, now_ns):
+                read += self._read(conn, READ_CAP_BYTES)
+            elif now_ns >= conn.next_read_ns and time.perf_counter_ns() <= give_up_ns:
+                # (else its bytes wait in the kernel for a later tick: select is level-triggered)
+                n = self._read(conn, UNEARNED_READ_BYTES)
+                if n:
+                    conn.next_read_ns = now_ns + self._unearned_every_ns
+                read += n
         self.last_drain_bytes = read
         conns = self._served_order(list(self._conns.values()), now_ns)
         remaining = self.config.max_datagrams_per_drain
