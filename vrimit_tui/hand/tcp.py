@@ -176,7 +176,8 @@ class TcpReceiver(Intake):
                     conn.next_read_ns = now_ns + self._unearned_every_ns
                 read += n
         self.last_drain_bytes = read
-        conns = self._served_order(list(self._conns.values()), now_ns)
+        # Only connections holding something have work: idle ones cost a drain nothing.
+        conns = self._served_order([c for c in self._conns.values() if c.buf or c.pending or c.closed], now_ns)
         remaining = self.config.max_datagrams_per_drain
         for conn in conns:
             if remaining > 0 and time.perf_counter_ns() <= give_up_ns:
