@@ -17,9 +17,9 @@ most once: ``READ_CAP_BYTES`` if it earned its slot (a valid sample within ``IDL
 flood waits in the kernel, whose full buffers stop its sender (``last_drain_bytes``). A line longer
 than ``MAX_DATAGRAM_BYTES`` is discarded as it arrives (``oversized``), so no connection buffers more
 than ``READ_CAP_BYTES``; a run of blank lines is skipped in one step, each beyond the first counted
-``blank_line``. Every line examined, blank runs and overlong
-tails included, counts against the per-drain limit (``max_datagrams_per_drain``, ``last_drain_work``),
-as does the time budget; the rest waits for the next tick.
+``blank_line``. Every line examined, blank runs and overlong tails included, counts against the
+per-drain limit (``max_datagrams_per_drain``, ``last_drain_work``), as does the time budget; the rest
+waits for the next tick.
 """
 
 from __future__ import annotations
