@@ -95,6 +95,29 @@ def test_a_blank_line_flood_is_read_a_sample_s_worth_per_drain_while_the_headset
     assert stats.received == stats.accepted + stats.dropped["blank_line"]
 
 
+def test_a_new_headset_s_first_sample_is_taken_on_its_first_read_beside_seven_floods() -> None:
+    with tcp_receiver(max_connections=8, drain_budget_s=10.0) as rx:
+        floods = [connect(rx) for _ in range(7)]
+        try:
+            drain_until(rx, lambda: rx.stats.connections == 7)
+            for f in floods:
+                f.sendall(b"\n" * 200_000)
+            time.sleep(0.05)
+            checked_drain(rx, 256)  # each flood read once: now throttled for 10 ms
+            with connect(rx) as headset:
+                headset.sendall(sample("right", 0))
+                drain_until(rx, lambda: rx.stats.connections == 8, timeout_s=5.0)  # accepted, not yet read
+                time.sleep(0.02)
+                before = rx.stats.accepted
+                bound = read_bound(rx)
+                rx.drain()
+                assert rx.stats.accepted - before >= 1  # its first sample, on its first read
+                assert rx.last_drain_bytes <= bound
+        finally:
+            for f in floods:
+                f.close()
+
+
 def test_slow_senders_holding_every_slot_give_way_to_a_headset() -> None:
     with tcp_receiver(max_connections=8) as rx:
         slow = [connect(rx) for _ in range(8)]
