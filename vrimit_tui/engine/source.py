@@ -89,6 +89,10 @@ class SyntheticSource:
         """The sender streamed its (finite) path to the end and exited cleanly."""
         return self._proc is not None and self._proc.poll() == 0
 
+    def running(self) -> bool:
+        """Whether the sender process is still running."""
+        return self._proc is not None and self._proc.poll() is None
+
     def check(self) -> str | None:
         """None while the sender runs (or ended cleanly); its error text if it failed."""
         if self._proc is None or self._proc.poll() is None or self._proc.returncode == 0:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import select
 import signal
 import sys
 import threading
@@ -24,7 +25,8 @@ PATHS = ("line", "circle", "reach", "pick", "still")
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_engine_options(parser)
     parser.add_argument("--headless", action="store_true", help="no live display; print a summary at the end")
-    parser.add_argument("--duration", type=float_in(0.1, None, "duration"), help="stop after S seconds")
+    parser.add_argument("--duration", type=float_in(0.1, None, "duration"),
+                        help="stop after S seconds (with --synthetic, counted from the sender's first datagram)")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     parser.add_argument("--synthetic", choices=PATHS, help="feed the built-in synthetic hand along this path")
     parser.add_argument("--synthetic-format", choices=FORMAT_NAMES,
@@ -88,6 +90,8 @@ def _run_headless(args: argparse.Namespace, config) -> int:
             source.start()
         _say(engine.enter_realtime())  # after the sender started: it must not inherit the pinned CPU
         try:
+            if source is not None:
+                _wait_for_stream(engine.receiver, source)
             engine.run(duration_s=args.duration)
         except KeyboardInterrupt:
             pass
@@ -106,6 +110,19 @@ def _run_headless(args: argparse.Namespace, config) -> int:
     else:
         _print_summary(summary)
     return 0
+
+
+SENDER_START_TIMEOUT_S = 30.0
+"""How long a headless run waits for its synthetic sender's first datagram before it starts anyway."""
+
+
+def _wait_for_stream(receiver, source) -> None:
+    """Block until the synthetic sender's first datagram (or connection) is waiting, so ``--duration S`` is S
+    seconds of streamed hand, not S seconds minus the sender's start (about 2 s on a busy machine)."""
+    deadline = time.monotonic() + SENDER_START_TIMEOUT_S
+    while time.monotonic() < deadline and source.running():
+        if select.select([receiver.fileno()], [], [], 0.1)[0]:
+            return
 
 
 def _say(scheduling) -> None:
