@@ -4,6 +4,7 @@ is not the job's. Training jobs, cancel and resume are driven from the jobs scre
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -90,7 +91,32 @@ def test_the_progress_reader_never_takes_half_a_line(tmp_path: Path) -> None:
     with path.open("a") as f:
         f.write('0, "total": 100, "loss": 0.25}\n')
     assert reader.update() and reader.latest.done == 50 and reader.losses == [(25, 0.5), (50, 0.25)]
-    assert reader.eta_s() is None, "two chunks a moment apart say nothing of the evaluations to come"
+
+
+def test_a_training_has_an_eta_from_its_first_chunk_and_adds_its_evaluations_once_one_is_timed(
+        tmp_path: Path) -> None:
+    path = tmp_path / "progress.jsonl"
+    lines = [{"t": 100.0, "phase": "train", "done": 0, "total": 100, "eval_every": 50, "episodes": 10,
+              "test_episodes": 20}]
+    lines.append({"t": 102.0, "phase": "train", "done": 25, "total": 100, "loss": 0.5})
+    path.write_text("".join(json.dumps(line) + "\n" for line in lines))
+    reader = ProgressReader(path)
+    reader.update()
+    eta = reader.eta()
+    assert eta is not None and eta.partial, "after the first chunk: the training part, evaluations not timed"
+    assert eta.seconds == pytest.approx(75 * 2 / 25)
+    later = [{"t": 104.0, "phase": "train", "done": 50, "total": 100, "loss": 0.4}]
+    later += [{"t": 104.0 + 0.5 * k, "phase": "eval", "done": k, "total": 10, "epoch": 50} for k in range(1, 11)]
+    later.append({"t": 111.0, "phase": "train", "done": 75, "total": 100, "loss": 0.3})
+    with path.open("a") as f:
+        f.write("".join(json.dumps(line) + "\n" for line in later))
+    reader.update()
+    eta = reader.eta()
+    assert eta is not None and not eta.partial
+    # 25 epochs at 2 s per 25 (the chunk after the evaluation counts from its end), then the evaluation at
+    # epoch 100 and the 20 held-out rollouts at 0.5 s each.
+    assert eta.seconds == pytest.approx(2.0 + 30 * 0.5)
+    assert reader.eta(now_unix_s=112.0).seconds == pytest.approx(eta.seconds - 1.0)
 
 
 def test_augmentation_and_evaluation_jobs_say_what_they_produced(demos: Path, tmp_path: Path) -> None:

@@ -111,3 +111,40 @@ def test_a_job_outlives_its_app_and_a_new_app_reattaches_cancels_and_resumes(tmp
 
     asyncio.run(reattach())
     load_checkpoint(record.run_dir / TRAIN_CHECKPOINT, kind="train")
+
+
+async def test_a_training_shows_an_eta_from_its_first_chunk_and_the_header_counts_it_finished(
+        tmp_path: Path, runs: Path) -> None:
+    import json
+    import time
+
+    from vrimit_tui.jobs.process import process_start_ticks
+    from vrimit_tui.jobs.record import EXIT_JSON, PROGRESS_JSONL, JobRecord, write_record
+
+    proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(120)"])  # the job's process
+    try:
+        folder = jobs_dir(runs) / "train-reach-eta"
+        now = time.time()
+        write_record(JobRecord(id="train-reach-eta", kind="train", task="reach", argv=("train",), folder=folder,
+                               created_unix_s=now - 30, describe="5 demos", pid=proc.pid,
+                               pid_start_ticks=process_start_ticks(proc.pid)))
+        (folder / PROGRESS_JSONL).write_text(  # what `vrimit train --progress-file` writes: its plan, one chunk
+            json.dumps({"t": now - 20, "phase": "train", "done": 0, "total": 1000, "eval_every": 500,
+                        "episodes": 20, "test_episodes": 100}) + "\n"
+            + json.dumps({"t": now - 10, "phase": "train", "done": 100, "total": 1000, "loss": 0.5}) + "\n")
+        app = replay_app(demo_store(tmp_path / "demos.zarr"))
+        async with app.run_test(size=(80, 24)) as pilot:
+            screen = await open_screen(pilot, "j", JobsScreen)
+            header = screen.query_one("#jobs-engine")
+            await wait_until(pilot, lambda: "1 running (nice 19), 0 finished" in header.text, 10, "the header")
+            detail = screen.query_one("#job-detail")
+            await wait_until(pilot, lambda: "ETA ≥1:" in detail.text, 10, "the ETA after one chunk")
+            assert "+ evaluations" in detail.text, "the evaluations to come are not timed yet: at least that long"
+            table = screen.query_one("#jobs-table")
+            assert str(table.get_row_at(0)[3]).startswith("≥1:"), "900 epochs at 10 s per 100, less 10 s"
+            (folder / EXIT_JSON).write_text(json.dumps({"returncode": 0, "ended_unix_s": time.time()}))
+            await wait_until(pilot, lambda: "0 running, 1 finished" in header.text, 10, "the job counted finished")
+            assert str(table.get_row_at(0)[3]) == "–"
+    finally:
+        proc.kill()
+        proc.wait()

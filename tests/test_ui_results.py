@@ -33,7 +33,7 @@ async def test_growing_broken_and_published_results_side_by_side(tmp_path: Path,
     (broken / "fig4.json").write_text("{not json")
     monkeypatch.setenv("VRIMIT_RUNS", str(runs))
     app = replay_app(demo_store(tmp_path / "demos.zarr"))
-    async with app.run_test(size=(120, 40)) as pilot:
+    async with app.run_test(size=(200, 40)) as pilot:  # wide enough for every column
         screen = await open_screen(pilot, "g", ResultsScreen)
         await wait_until(pilot, lambda: any(r[0] == "train-reach-growing" for r in table_rows(screen)), 10, "rows")
         rows = {r[0]: r for r in table_rows(screen)}
@@ -59,3 +59,35 @@ async def test_growing_broken_and_published_results_side_by_side(tmp_path: Path,
         assert "gradient steps" in plot.text and "unavailable" not in plot.text
         table.move_cursor(row=table.get_row_index("problem:" + str(broken)))
         await wait_until(pilot, lambda: "could not be read" in plot.text, 5, "the problem")
+
+
+def headers(screen: ResultsScreen) -> list[str]:
+    return [str(c.label) for c in screen.query_one(DataTable).columns.values()]
+
+
+async def test_the_table_keeps_whole_columns_by_priority_at_80x24_and_shows_more_when_wider(
+        tmp_path: Path, monkeypatch) -> None:
+    runs = tmp_path / "runs"
+    shutil.copytree(PUBLISHED_RESULTS / "train-strong-reach25", runs / "train-reach-20260101-120000")
+    shutil.copytree(PUBLISHED_RESULTS / "fig4-reach-sweep", runs / "fig4-reach-sweep")
+    monkeypatch.setenv("VRIMIT_RUNS", str(runs))
+    app = replay_app(demo_store(tmp_path / "demos.zarr"))
+    async with app.run_test(size=(80, 24)) as pilot:
+        screen = await open_screen(pilot, "g", ResultsScreen)
+        name = "train-reach-20260101-120000"
+        await wait_until(pilot, lambda: any(r[0] == name for r in table_rows(screen)), 10, "rows")
+        await pilot.pause(0.3)
+        assert headers(screen) == ["result", "task", "demos", "held-out", "final"]
+        run = {r[0]: r for r in table_rows(screen)}[name]
+        assert run[1:] == ["reach", "25", "1.00 [0.96–1.00]", "0.93"], "the held-out test with its interval, whole"
+        table = screen.query_one(DataTable)
+        assert sum(c.get_render_width(table) for c in table.columns.values()) <= table.size.width
+        assert table.max_scroll_x == 0, "nothing to scroll sideways: the columns that do not fit are left out"
+        table.move_cursor(row=table.get_row_index(str(runs / name)))
+        facts = screen.query_one("#result-facts")
+        await wait_until(pilot, lambda: "kind train · final 0.93 [0.86–0.97] · best* 1.00 [0.96–1.00] @500"
+                         in facts.text, 5, "the columns left out, and the interval of the shortened final")
+        await pilot.resize_terminal(160, 40)
+        await wait_until(pilot, lambda: len(headers(screen)) == 9, 5, "every column at 160 wide")
+        assert headers(screen) == ["result", "kind", "task", "demos", "preset", "held-out", "final", "best*", "note"]
+        await wait_until(pilot, lambda: "kind train" not in facts.text, 5, "nothing left out")

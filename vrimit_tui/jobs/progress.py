@@ -19,8 +19,8 @@ from typing import IO, Any
 PHASES: tuple[str, ...] = ("train", "stage1", "eval", "test", "augment")
 TRAINING_PHASES: tuple[str, ...] = ("train", "stage1")
 """Phases whose ``done`` counts epochs (an ETA is taken over them)."""
-ETA_WINDOW_S = 10.0
-"""The shortest stretch of training an ETA is estimated from [s]."""
+PLAN_KEYS: tuple[str, ...] = ("eval_every", "episodes", "test_episodes")
+"""What a training's first line announces of the evaluations to come (for its ETA)."""
 
 
 class ProgressLog:
@@ -65,8 +65,22 @@ class Step:
     figures: dict[str, Any]
 
 
+@dataclass(frozen=True, slots=True)
+class Eta:
+    """Seconds left of a job; ``partial``: the evaluations to come are not in it (none has been timed yet)."""
+
+    seconds: float
+    partial: bool
+
+
 class ProgressReader:
-    """Follows a progress file: ``update`` reads the lines appended since the last call."""
+    """Follows a progress file: ``update`` reads the lines appended since the last call.
+
+    The ETA of a training adds its two parts: the epochs left at the rate of the chunks trained so far
+    (the time between two training lines with no evaluation between them), and the rollouts left (of the
+    evaluations its plan line announces: ``eval_every``, ``episodes``, ``test_episodes``) at the rate of
+    the evaluations seen. So it shows after the first chunk, before any evaluation has run.
+    """
 
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
@@ -74,14 +88,19 @@ class ProgressReader:
         self._partial = b""
         self.latest: Step | None = None
         """The newest line."""
-        self.first_training: Step | None = None
-        """The first line of the newest training phase (where its ETA starts counting)."""
         self.last_training: Step | None = None
         """The newest line of a training phase (evaluations come between them)."""
         self.losses: list[tuple[int, float]] = []
         """(epoch, loss) of every training line that carried a loss, in order."""
         self.stage1_ibc_losses: list[tuple[int, float]] = []
         """(epoch, IBC loss) of augmentation's stage 1."""
+        self.plan: dict[str, int] = {}
+        """What the training announced: eval_every, episodes, test_episodes (absent: no evaluations)."""
+        self._train_s = 0.0
+        self._train_epochs = 0
+        self._rollout_s = 0.0
+        self._rollouts = 0
+        self._eval_start: Step | None = None
 
     def update(self) -> bool:
         """Read what was appended; True if anything new arrived. A vanished file reads as nothing new."""
@@ -105,9 +124,16 @@ class ProgressReader:
         return new
 
     def _take(self, step: Step) -> None:
+        previous = self.latest
         if step.phase in TRAINING_PHASES:
-            if self.first_training is None or self.first_training.phase != step.phase:
-                self.first_training = step
+            plan = {k: int(v) for k, v in step.figures.items() if k in PLAN_KEYS and isinstance(v, int)}
+            if plan or (previous is not None and previous.phase != step.phase and previous.phase in TRAINING_PHASES):
+                self.plan = plan  # a new phase (augmentation's stage 1 has no evaluations) or a new plan
+            chunk_from = self.last_training
+            if previous is not None and chunk_from is not None and chunk_from.phase == step.phase \
+                    and step.done > chunk_from.done:  # the chunk began at the line before it (an evaluation's end)
+                self._train_s += step.t_unix_s - previous.t_unix_s
+                self._train_epochs += step.done - chunk_from.done
             self.last_training = step
             loss = step.figures.get("loss")
             if isinstance(loss, int | float):
@@ -115,21 +141,41 @@ class ProgressReader:
             ibc = step.figures.get("ibc_loss")
             if isinstance(ibc, int | float):
                 self.stage1_ibc_losses.append((step.done, float(ibc)))
+        elif step.phase in ("eval", "test"):
+            if previous is not None and previous.phase not in ("eval", "test"):
+                self._eval_start = previous  # the evaluation began when the chunk before it ended
+            start = self._eval_start
+            if step.done >= step.total and start is not None:
+                self._rollout_s += step.t_unix_s - start.t_unix_s
+                self._rollouts += step.total
+                self._eval_start = None
         self.latest = step
 
+    def eta(self, now_unix_s: float | None = None) -> Eta | None:
+        """The time left of the newest training phase (see the class docstring), less the time since its last
+        line; None before a chunk has been timed, once its training is done, or outside training."""
+        last = self.last_training
+        if last is None or self._train_epochs <= 0 or last.done >= last.total or self._train_s <= 0:
+            return None
+        seconds = (last.total - last.done) * self._train_s / self._train_epochs
+        rollouts = self._rollouts_left(last)
+        partial = rollouts > 0 and self._rollouts == 0
+        if rollouts and self._rollouts:
+            seconds += rollouts * self._rollout_s / self._rollouts
+        since_last = 0.0 if now_unix_s is None else max(0.0, now_unix_s - self.latest.t_unix_s)
+        return Eta(max(0.0, seconds - since_last), partial)
+
+    def _rollouts_left(self, last: Step) -> int:
+        every, episodes = self.plan.get("eval_every", 0), self.plan.get("episodes", 0)
+        evals = 0 if every <= 0 else last.total // every - last.done // every
+        latest = self.latest
+        current = 0 if latest is None or latest.phase != "eval" else latest.total - latest.done
+        return evals * episodes + current + self.plan.get("test_episodes", 0)
+
     def eta_s(self, now_unix_s: float | None = None) -> float | None:
-        """Seconds left of the newest training phase at its rate since its first line (the evaluations in
-        between included, on average), less the time since its last line. None until that rate spans
-        ``ETA_WINDOW_S`` (a few chunks of fast epochs say nothing of the evaluations to come) or once done."""
-        first, last = self.first_training, self.last_training
-        if first is None or last is None or last.done <= first.done or last.done >= last.total:
-            return None
-        window_s = last.t_unix_s - first.t_unix_s
-        if window_s < ETA_WINDOW_S:
-            return None
-        rate = (last.done - first.done) / window_s
-        since_last = 0.0 if now_unix_s is None else max(0.0, now_unix_s - last.t_unix_s)
-        return max(0.0, (last.total - last.done) / rate - since_last)
+        """``eta``'s seconds."""
+        eta = self.eta(now_unix_s)
+        return None if eta is None else eta.seconds
 
 
 def _parse(line: bytes) -> Step | None:

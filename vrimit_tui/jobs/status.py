@@ -50,6 +50,8 @@ class JobStatus:
     epoch: tuple[int, int] | None
     """(epochs done, epochs planned) of its training phase."""
     eta_s: float | None
+    eta_partial: bool
+    """The ETA leaves out the evaluations to come (none has been timed yet): at least that long."""
     elapsed_s: float
     outcome: str
     """One line: the evaluation's result, the augmentation's report, the run's best, or why it failed."""
@@ -111,9 +113,11 @@ class JobWatcher:
         ended = self._exit.ended_unix_s if self._exit is not None else None
         elapsed = (ended if ended is not None else now) - r.created_unix_s
         losses, success, problem = self._series() if curves else ((), None, None)
+        eta = self.progress.eta(now) if state in ACTIVE_STATES else None
         status = JobStatus(
             record=r, state=state, step=step, epoch=epoch,
-            eta_s=self.progress.eta_s(now) if state in ACTIVE_STATES else None, elapsed_s=max(0.0, elapsed),
+            eta_s=None if eta is None else eta.seconds, eta_partial=eta is not None and eta.partial,
+            elapsed_s=max(0.0, elapsed),
             outcome=self._outcome(state, success), resumable=state in ("cancelled", "died") and self._checkpoint(),
             losses=losses, success=success, problem=problem,
         )

@@ -153,6 +153,8 @@ def run(args: argparse.Namespace) -> int:
         bar = progress.add_task(f"train {args.task}", total=session.epochs, completed=session.trainer.epoch,
                                 loss="–", success="–")
         evaluating = progress.add_task("evaluate", total=args.episodes, visible=False, loss="", success="")
+        log("train", session.trainer.epoch, session.epochs, eval_every=args.eval_every, episodes=args.episodes,
+            test_episodes=args.test_episodes)  # where the ETA starts counting, and the evaluations it adds
 
         def on_event(record: dict) -> None:
             if record["event"] == "train":

@@ -25,6 +25,7 @@ from vrimit_tui.jobs.specs import AUGMENTED_STORE, Checkpoint, JobSpec, find_che
 from vrimit_tui.jobs.status import JobStatus
 from vrimit_tui.learning.data import DemoCounts
 from vrimit_tui.paths import runs_root
+from vrimit_tui.ui.columns import CELL_PADDING
 from vrimit_tui.ui.format import duration
 from vrimit_tui.ui.modals import ChoiceDialog
 from vrimit_tui.ui.screens.base import ROW_KEYS, Key, OperatorScreen, bindings, cut
@@ -39,8 +40,10 @@ ENGINE_LINE_S = 1.0
 STATE_STYLES = {"starting": "yellow", "running": "bold cyan", "cancelling": "yellow", "done": "green",
                 "cancelled": "yellow", "failed": "bold red", "died": "red"}
 BAR_CELLS = 20
+COLUMNS = ("job", "state", "progress", "ETA", "what")
 WHAT_WIDTH = 48
-"""The table's last column is cut to this; the box under the table has it whole."""
+"""The table's last column is cut to this, or to the room the terminal leaves (the box below has it whole)."""
+MIN_WHAT_WIDTH = 12
 SUCCESS_THRESHOLD = 0.9
 """Drawn on the success plot: the success rate the Figure 4 bench counts as solving the task."""
 Collected = tuple[list[JobStatus], JobStatus | None, dict[Path, str]]
@@ -59,6 +62,22 @@ def progress_text(s: JobStatus) -> str:
     if step.phase == "augment":
         return "stage 2"
     return f"{step.done}/{step.total}"
+
+
+def eta_text(s: JobStatus) -> str:
+    """``4:10``, ``≥4:10`` while the evaluations to come are not timed yet, ``–`` without an estimate."""
+    if s.eta_s is None:
+        return "–"
+    return ("≥" if s.eta_partial else "") + duration(s.eta_s)
+
+
+def count_text(statuses: list[JobStatus]) -> str:
+    """``1 running (nice 19), 2 finished (1 failed)``: an ended job counts as finished, whatever its end."""
+    running = sum(1 for s in statuses if s.active)
+    failed = sum(1 for s in statuses if s.state in ("failed", "died"))
+    finished = len(statuses) - running
+    text = f"{running} running" + (" (nice 19)" if running else "") + f", {finished} finished"
+    return text + (f" ({failed} failed)" if failed else "")
 
 
 def bar(done: int, total: int, cells: int = BAR_CELLS) -> str:
@@ -83,7 +102,7 @@ def detail_text(s: JobStatus) -> Text:
         what = {"eval": "evaluating", "test": "held-out test", "augment": "stage 2: drawing pairs"}[step.phase]
         line.append(f"  {what} {step.done}/{step.total}" if step.phase != "augment" else f"  {what}")
     if s.eta_s is not None:
-        line.append(f"  ETA {duration(s.eta_s)}")
+        line.append(f"  ETA {eta_text(s)}" + (" + evaluations" if s.eta_partial else ""))
     line.append(f"  {duration(s.elapsed_s)} {'so far' if s.active else 'in all'}", style="dim")
     out.append_text(line)
     if s.outcome:
@@ -128,13 +147,16 @@ class JobsScreen(OperatorScreen):
         yield FittingFooter()
 
     def on_mount(self) -> None:
-        self.query_one(DataTable).add_columns("job", "state", "progress", "ETA", "what")
+        self.query_one(DataTable).add_columns(*COLUMNS)
         self.query_one("#jobs-engine", TextBox).set(Text(f"jobs under {self.board.root}", style="dim"))
         self.query_one("#job-detail", TextBox).set(Text("no job yet: t trains, a augments, v evaluates", style="dim"))
         self.set_interval(REFRESH_S, self.refresh_jobs)
         self.refresh_jobs()
 
     def on_screen_resume(self) -> None:
+        self.refresh_jobs()
+
+    def on_resize(self) -> None:
         self.refresh_jobs()
 
     # -- reading -------------------------------------------------------------------------------
@@ -161,9 +183,13 @@ class JobsScreen(OperatorScreen):
                 self._told.add(folder)
                 self.notify(f"{folder}: {reason}", title="A job folder cannot be read", severity="warning")
         table = self.query_one(DataTable)
-        rows = [(s.record.id, s.state, progress_text(s),
-                 "–" if s.eta_s is None else duration(s.eta_s), cut(s.outcome or s.record.describe, WHAT_WIDTH))
+        rows = [(s.record.id, s.state, progress_text(s), eta_text(s))
                 for s in self.statuses]
+        widths = [max([len(h), *(len(r[i]) for r in rows)]) + CELL_PADDING for i, h in enumerate(COLUMNS[:-1])]
+        room = table.size.width - table.styles.scrollbar_size_vertical - sum(widths) - CELL_PADDING
+        what_width = max(MIN_WHAT_WIDTH, min(WHAT_WIDTH, room))
+        rows = [(*row, cut(s.outcome or s.record.describe, what_width)) for s, row in zip(self.statuses, rows,
+                                                                                          strict=True)]
         if rows != self._rows_key:
             self._rows_key = rows
             current = self.selected_id()
@@ -205,8 +231,7 @@ class JobsScreen(OperatorScreen):
         if not self.is_mounted or now - self._engine_shown < ENGINE_LINE_S:
             return
         self._engine_shown = now
-        running = sum(1 for s in self.statuses if s.active)
-        line = Text(f"jobs under {self.board.root} · {running} running at nice 19 · engine loop ", style="dim")
+        line = Text(f"{self.board.root}: {count_text(self.statuses)} · engine loop ", style="dim")
         on_time = t.on_time_fraction
         line.append("–" if on_time != on_time else f"{100 * on_time:.1f}% on time",
                     style="green" if on_time >= 0.99 else "yellow")

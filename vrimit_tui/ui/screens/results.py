@@ -32,7 +32,8 @@ from vrimit_tui.learning.results import (
     scan,
 )
 from vrimit_tui.paths import runs_root
-from vrimit_tui.ui.screens.base import ROW_KEYS, Key, OperatorScreen, bindings
+from vrimit_tui.ui.columns import Cell, Column, fit, left_out, pick
+from vrimit_tui.ui.screens.base import ROW_KEYS, Key, OperatorScreen, bindings, cut
 from vrimit_tui.ui.widgets.footer import FittingFooter
 from vrimit_tui.ui.widgets.plot import PlotPanel, Series, success_series
 from vrimit_tui.ui.widgets.textbox import TextBox
@@ -44,6 +45,12 @@ GROWING_S = 120.0
 """A result folder written to this recently [s] is shown as growing."""
 CONDITION_COLORS = {"bc": "yellow", "bc_aug": "cyan", "bc_equal_steps": "magenta"}
 X_AXES = ("epoch", "gradient steps")
+COLUMNS = (Column("result", 0, widen=4.5), Column("kind", 6), Column("task", 1), Column("demos", 2),
+           Column("preset", 7), Column("held-out", 3), Column("final", 4), Column("best*", 8),
+           Column("note", 5, widen=9))
+"""The results table's columns in table order; at 80 columns result, task, demos, held-out and final fit."""
+NOTE_WIDTH = 24
+"""A problem's reason is cut to this in the table where it does not fit (the box below has it whole)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,30 +87,30 @@ def demos_of(label: str) -> int | None:
     return None
 
 
-def _interval(curve: Curve, i: int) -> str:
-    if curve.low and curve.high:
+def _interval(curve: Curve, i: int, interval: bool = True) -> str:
+    if interval and curve.low and curve.high:
         return f"{curve.success[i]:.2f} [{curve.low[i]:.2f}–{curve.high[i]:.2f}]"
     return f"{curve.success[i]:.2f}"
 
 
-def best_text(curve: Curve | None) -> str:
+def best_text(curve: Curve | None, interval: bool = True) -> str:
     if curve is None or curve.best is None:
         return "–"
     x, _ = curve.best
-    return f"{_interval(curve, curve.x.index(x))} @{x}"
+    return f"{_interval(curve, curve.x.index(x), interval)} @{x}"
 
 
-def final_text(curve: Curve | None) -> str:
+def final_text(curve: Curve | None, interval: bool = True) -> str:
     if curve is None or not curve.success:
         return "–"
-    return _interval(curve, len(curve.success) - 1)
+    return _interval(curve, len(curve.success) - 1, interval)
 
 
-def held_out_text(result: Result, curve: Curve | None) -> str:
+def held_out_text(result: Result, curve: Curve | None, interval: bool = True) -> str:
     test = result.facts.get("held_out_test")
     if isinstance(test, dict):
         lo, hi = test["wilson_95"]
-        return f"{test['success_rate']:.2f} [{lo:.2f}–{hi:.2f}]"
+        return f"{test['success_rate']:.2f}" + (f" [{lo:.2f}–{hi:.2f}]" if interval else "")
     held = None if curve is None else curve.held_out  # Figure 4: the mean over seeds of each run's test
     return "–" if held is None else f"{held:.2f}"
 
@@ -148,6 +155,9 @@ class ResultsScreen(OperatorScreen):
         super().__init__()
         self.roots = roots
         self.rows: list[Row] = []
+        self.cells: list[list[Cell]] = []
+        self.shown: list[tuple[int, bool]] = []
+        """The columns (index, short form?) the table shows at its width."""
         self.x_axis = 0
         self.per_seed = False
         self._rows_key: tuple | None = None
@@ -161,13 +171,14 @@ class ResultsScreen(OperatorScreen):
         yield FittingFooter()
 
     def on_mount(self) -> None:
-        self.query_one(DataTable).add_columns("result", "kind", "task", "demos", "preset", "held-out", "final",
-                                              "best*", "note")
         self.set_interval(REFRESH_S, self.refresh_results)
         self.refresh_results()
 
     def on_screen_resume(self) -> None:
         self.refresh_results()
+
+    def on_resize(self) -> None:
+        self._fill_table()
 
     def refresh_results(self) -> None:
         if not self.is_current:
@@ -179,38 +190,50 @@ class ResultsScreen(OperatorScreen):
         results, problems = found
         self.rows = build_rows(results, problems)
         now = time.time()
+        self.cells = [self._cells(row, now) for row in self.rows]
+        self._fill_table()
+
+    def _fill_table(self) -> None:
+        """Rebuild the table when its rows or the columns that fit its width changed."""
         table = self.query_one(DataTable)
-        cells = [self._cells(row, now) for row in self.rows]
-        key = tuple(tuple(c.plain for c in row) for row in cells)
+        width = table.size.width - table.styles.scrollbar_size_vertical
+        self.shown = fit(COLUMNS, self.cells, width) if self.cells else [(i, False) for i in range(len(COLUMNS))]
+        key = (tuple(self.shown), tuple(tuple(c.plain for c, _s in row) for row in self.cells))
         if key != self._rows_key:
             self._rows_key = key
             current = self.selected_key()
-            table.clear()
-            for row, row_cells in zip(self.rows, cells, strict=True):
-                table.add_row(*row_cells, key=row.key)
+            table.clear(columns=True)
+            table.add_columns(*(COLUMNS[i].label for i, _short in self.shown))
+            for row, row_cells in zip(self.rows, self.cells, strict=True):
+                table.add_row(*pick(row_cells, self.shown), key=row.key)
             if current is not None and any(r.key == current for r in self.rows):
                 table.move_cursor(row=table.get_row_index(current))
             self._seed_curves.clear()
         self._show_selected()
 
-    def _cells(self, row: Row, now: float) -> list[Text]:
+    def _cells(self, row: Row, now: float) -> list[Cell]:
         if row.problem is not None:
-            return [Text(row.problem.path.name), Text("problem", style="red"), *(Text("–") for _ in range(6)),
-                    Text(row.problem.reason, style="red")]
+            return [(Text(row.problem.path.name), None), (Text("problem", style="red"), None),
+                    *((Text("–"), None) for _ in range(6)),
+                    (Text(row.problem.reason, style="red"), Text(cut(row.problem.reason, NOTE_WIDTH), style="red"))]
         r = row.result
         assert r is not None
-        if r.kind == "fig4" and row.curve is not None:
-            c = row.curve
+        c = row.curve
+        rates = [(Text(held_out_text(r, c)), Text(held_out_text(r, c, interval=False))),
+                 (Text(final_text(c)), Text(final_text(c, interval=False))),
+                 (Text(best_text(c)), Text(best_text(c, interval=False)))]
+        if r.kind == "fig4" and c is not None:
             name = FIG4_LABELS.get(condition_of(c.label), c.label)
-            return [Text(f" └ {name}" + (" (steps)" if c.x_name != "epoch" else ""), style="dim"), Text(""),
-                    Text(""), Text(str(row.demos or "")), Text(""), Text(held_out_text(r, c)), Text(final_text(c)),
-                    Text(best_text(c)), Text(f"mean of {len(r.facts.get('seeds', ()))} seed(s)", style="dim")]
+            steps = " (steps)" if c.x_name != "epoch" else ""
+            return [(Text(f" └ {name}{steps}", style="dim"), Text(f" └ {name}", style="dim")),
+                    (Text(""), None), (Text(""), None), (Text(str(row.demos or "")), None), (Text(""), None),
+                    *rates, (Text(f"mean of {len(r.facts.get('seeds', ()))} seed(s)", style="dim"), None)]
         demos = r.facts.get("demos", "–")
         demos_text = ",".join(str(d) for d in demos) if isinstance(demos, list) else str(demos)
         note = growing_note(r, now)
-        return [Text(r.name, style="bold"), Text(r.kind), Text(r.task or "–"), Text(demos_text),
-                Text(str(r.facts.get("preset", "–"))), Text(held_out_text(r, row.curve)), Text(final_text(row.curve)),
-                Text(best_text(row.curve)), Text(note, style="yellow" if note.startswith("growing") else "dim")]
+        return [(Text(r.name, style="bold"), None), (Text(r.kind), None), (Text(r.task or "–"), None),
+                (Text(demos_text), None), (Text(str(r.facts.get("preset", "–"))), None), *rates,
+                (Text(note, style="yellow" if note.startswith("growing") else "dim"), None)]
 
     def selected_key(self) -> str | None:
         table = self.query_one(DataTable)
@@ -252,6 +275,9 @@ class ResultsScreen(OperatorScreen):
         text = Text()
         text.append(f"{r.title}  ", style="bold")
         text.append(str(r.path), style="dim")
+        hidden = left_out(COLUMNS, self.cells[self.rows.index(row)], self.shown)
+        if hidden:
+            text.append(f"\n{hidden}", style="cyan")
         text.append("\n" + ", ".join(f"{k} {v}" for k, v in shown.items()))
         text.append(f"\n* {BEST_NOTE}", style="dim")
         facts.set(text)
