@@ -68,6 +68,27 @@ async def test_record_then_save_puts_the_episode_with_its_label_in_the_store(tmp
     assert info.n_pairs >= 8 and info.status == "kept"
 
 
+async def test_the_save_prompt_the_panel_and_the_store_agree_on_the_pair_count(tmp_path: Path) -> None:
+    import re
+
+    store = tmp_path / "demos.zarr"
+    app = make_app(app_config(store))
+    async with app.run_test(size=(80, 24)) as pilot:
+        await wait_engaged(pilot)
+        await pilot.press("r")
+        await wait_until(pilot, lambda: app.telemetry.pair_count >= 8, 20, "eight pairs recorded")
+        await pilot.press("s")  # while recording: the prompt waits for the stop and states the stopped count
+        dialog = await wait_screen(pilot, SaveDialog, 10, "the label prompt")
+        prompt = int(re.search(r"(\d+) pairs", dialog.summary).group(1))
+        panel = app.screen_stack[-2].query_one(RecordingPanel)
+        assert "■ stopped" in panel.text and f"{prompt} pairs" in panel.text, (dialog.summary, panel.text)
+        assert app.telemetry.pair_count == prompt and not app.telemetry.recording
+        await pilot.press("enter")
+        await wait_until(pilot, lambda: episodes(store), 20, "the saved episode")
+    [info] = episodes(store)
+    assert info.n_pairs == prompt, "the pairs the prompt stated are the pairs saved"
+
+
 async def test_discard_leaves_the_store_unchanged_and_keeps_the_scene(tmp_path: Path) -> None:
     store = tmp_path / "demos.zarr"
     with DemoStore.open(store, writable=True, create=True):

@@ -331,6 +331,14 @@ class TeleopSession:
         self.engine.request(p.RecordStart(operator=self.config.operator, source=source, store=str(self.store_path)))
         return True
 
+    def stopped(self) -> Telemetry:
+        """Stop the recording (if one runs) and return the first snapshot that shows it stopped: the pair
+        count a save prompt states is the one the engine will save."""
+        if self.snapshot().recording:
+            self.engine.request(p.RecordStop())
+            self._published(lambda t: not t.recording)
+        return self.snapshot()
+
     def save(self, label: str = "", success: bool | None = None) -> int:
         """Hand the episode in memory (stopping it if recording) to the engine's writer with ``label``,
         then set the next scene; the loop never waits for the store. Returns the save's ticket: its

@@ -329,8 +329,15 @@ class VrimitApp(App[None]):
         if t is None or not t.has_episode:
             self.notify("nothing recorded to save: r starts a recording", severity="warning")
             return
-        if t.recording:
-            self.call_session("stopping the recording", self.session.toggle_recording)
+        self.call_session("stopping the recording", self.session.stopped, done=self._ask_label)
+
+    def _ask_label(self, t: Telemetry) -> None:
+        """The save prompt states the stopped episode's count, the one the panel shows under it and the engine
+        saves (read from the same snapshot, after the stop)."""
+        self.telemetry = t
+        teleop = self._teleop()
+        if teleop is not None:
+            teleop.show(t, force=True)
         summary = f"{t.pair_count} pairs, {duration(t.recording_s)}, seed {t.episode_seed}"
         self.push_screen(SaveDialog(summary), self._save_with_label)
 

@@ -125,17 +125,18 @@ class TeleopScreen(Screen[None]):
     def action_zoom(self) -> None:
         self.query_one(ArmView).toggle_zoom()
 
-    def show(self, t: Telemetry) -> None:
-        """Hand a snapshot to every panel on screen (hidden ones wait until they are shown)."""
+    def show(self, t: Telemetry, force: bool = False) -> None:
+        """Hand a snapshot to every panel on screen (hidden ones wait until they are shown); ``force``
+        repaints now (a dialog about to state the same numbers)."""
         if not self._mounted:
             return
         for panel in self._always:
-            panel.show(t)
+            panel.show(t, force)
         if self.wide:
             for panel in self._wide_panels:
-                panel.show(t)
+                panel.show(t, force)
         else:
-            self._side[self._switcher.current or _CYCLE[0]].show(t)
+            self._side[self._switcher.current or _CYCLE[0]].show(t, force)
 
     def show_store(self, summary: StoreSummary, t: Telemetry | None) -> None:
         """Take the store's summary (kept for the recording panel until the screen is mounted)."""
