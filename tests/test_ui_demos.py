@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from store_helpers.episodes import make_episode, same_data
 from store_helpers.writer import hold_lock
+from textual.content import Content
 from textual.widgets import DataTable
 from ui_helpers import wait_screen, wait_until
 from ui_screens_helpers import demo_store, notifications, open_screen, replay_app, type_into
@@ -162,5 +163,7 @@ async def test_details_plot_the_joints_and_replay_the_scene_at_real_speed(tmp_pa
         assert details.playing
         await wait_until(pilot, lambda: not details.playing, WAIT_S, "the replay to end")
         assert details.frame == len(details.frames) - 1
+        verdict = f"reach {'succeeded' if details.info.success else 'failed'}"
+        assert Content.from_markup(arm.border_subtitle).plain.endswith(f" · {verdict}"), arm.border_subtitle
         await pilot.press("b")
         await wait_screen(pilot, DemosScreen, 5, "the demos again")

@@ -19,6 +19,7 @@ import numpy as np
 from rich.text import Text
 from textual.app import ComposeResult
 from textual.containers import Horizontal
+from textual.markup import escape
 from textual.widgets import Header
 
 from vrimit_tui.engine.telemetry import Telemetry
@@ -39,6 +40,14 @@ if TYPE_CHECKING:
     from vrimit_tui.viewer.replay import ReplayViewer
 
 JOINT_COLORS = ("cyan", "yellow", "magenta", "green", "red", "blue")
+
+
+def verdict_text(info: EpisodeInfo, frames: ReplayFrames) -> tuple[str, str]:
+    """The task's verdict on the demo, and its style: the one it was saved with, or (not judged at saving)
+    the replay's at its end."""
+    success = info.success if info.success is not None else bool(frames.success[-1])
+    judged = "" if info.success is not None else " (replay)"
+    return (f"{info.task} succeeded{judged}", "bold green") if success else (f"{info.task} failed{judged}", "bold red")
 
 
 def describe(info: EpisodeInfo) -> Text:
@@ -146,7 +155,7 @@ class DemoDetailsScreen(OperatorScreen):
             self.result, self.frames = await asyncio.wrap_future(future)
         except Exception as exc:  # a replay that fails is said in its panel; the screen stays usable
             self.replay_error = f"{type(exc).__name__}: {getattr(exc, 'message', exc)}"
-            self._set_replay_title(f"replay failed: {self.replay_error}")
+            self._set_replay_title(f"replay failed: {escape(self.replay_error)}")
             return
         finally:
             self._pool.shutdown(wait=False)
@@ -185,10 +194,15 @@ class DemoDetailsScreen(OperatorScreen):
             return
         k = self.frame
         state = "▶ playing" if self.playing else ("■ ended" if k >= len(frames) - 1 else "⏸ paused")
-        success = " · success" if frames.success[k] else ""
+        success = " · success now" if frames.success[k] else ""
         scene = self.result.scene if self.result is not None and self.result.scene else "robot only (no scene)"
-        self._set_replay_title(f"{state} {duration(float(frames.t_s[k]))} / {duration(float(frames.t_s[-1]))} · "
-                               f"{scene}{success} · p plays")
+        parts = [f"{state} {duration(float(frames.t_s[k]))} / {duration(float(frames.t_s[-1]))}", f"{scene}{success}",
+                 "p plays"]
+        verdict, style = verdict_text(self.info, frames)
+        arm = self.query_one("#replay-arm", ArmView)
+        if len(" · ".join(parts)) + len(verdict) + 3 > arm.size.width - 6:
+            parts.pop()  # the footer has p; the verdict stays whole
+        self._set_replay_title(escape(" · ".join(parts)) + f" · [{style}]{escape(verdict)}[/]")
         self.query_one("#replay-arm", ArmView).show(frame_telemetry(frames, k), force=True)
 
     def _set_replay_title(self, text: str) -> None:
