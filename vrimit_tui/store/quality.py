@@ -8,12 +8,18 @@ not dominate the jerk. Episodes without a trajectory (synthetic, augmented) use 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
 
 from vrimit_tui.errors import ConfigError
-from vrimit_tui.store.episode import Episode, Quality
+from vrimit_tui.store.episode import Episode, EpisodeInfo, Quality
+
+JERK_WORDS: tuple[tuple[float, str], ...] = ((0.7, "smooth"), (1.5, "typical"), (3.0, "jerky"))
+"""A demo's RMS jerk against its store's median (same task, kept): up to each ratio, this word; above, "very jerky".
+Joint-space jerk in rad/s³ is in the thousands for any hand (tremor differentiated three times), which no
+one can judge; against the demos beside it, one jerkier than the rest shows."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -79,3 +85,28 @@ def compute_quality(ep: Episode, config: QualityConfig | None = None) -> Quality
         jerk = float(np.sqrt(np.mean(np.sum(d3 * d3, axis=1))))
     return Quality(path_length_rad=path, jerk_rms_rad_s3=jerk, idle_fraction=idle, lost_s=lost_s,
                    lost_pairs=lost_pairs)
+
+
+def median_jerk(infos: Iterable[EpisodeInfo], task: str) -> float | None:
+    """The median RMS jerk of the kept demos of ``task`` that have one (None: none has)."""
+    values = sorted(i.quality.jerk_rms_rad_s3 for i in infos
+                    if i.task == task and i.status == "kept" and i.quality.jerk_rms_rad_s3 is not None)
+    return float(np.median(values)) if values else None
+
+
+def jerk_ratio(jerk: float | None, median: float | None) -> float | None:
+    """``jerk`` as a multiple of ``median`` (None when either is missing or the median is zero)."""
+    if jerk is None or median is None or median <= 0:
+        return None
+    return jerk / median
+
+
+def jerk_word(ratio: float) -> str:
+    """``smooth``, ``typical``, ``jerky`` or ``very jerky`` (see ``JERK_WORDS``)."""
+    return next((word for limit, word in JERK_WORDS if ratio <= limit), "very jerky")
+
+
+def jerk_text(jerk: float | None, median: float | None) -> str:
+    """``1.3× median, typical`` (or ``–`` without a figure): how a person reads a demo's jerk."""
+    ratio = jerk_ratio(jerk, median)
+    return "–" if ratio is None else f"{ratio:.1f}× median, {jerk_word(ratio)}"

@@ -150,17 +150,20 @@ def _notices(store: Any) -> None:
         print(f"vrimit: note: {notice}", file=sys.stderr)
 
 
-def _row(info: Any) -> list[str]:
+def _row(info: Any, medians: dict[str, float | None]) -> list[str]:
+    from vrimit_tui.store.quality import jerk_ratio
+
     q = info.quality
     ok = {True: "yes", False: "no", None: "-"}[info.success]
-    jerk = "-" if q.jerk_rms_rad_s3 is None else f"{q.jerk_rms_rad_s3:.3g}"
+    ratio = jerk_ratio(q.jerk_rms_rad_s3, medians.get(info.task))
+    jerk = "-" if ratio is None else f"{ratio:.1f}x"
     return [info.id, info.task, info.status, ok, info.label or "-", info.source, info.created[:19].replace("T", " "),
             f"{info.duration_s:.1f}", str(info.n_pairs), f"{q.path_length_rad:.2f}", jerk,
             f"{100 * q.idle_fraction:.0f}%", f"{q.lost_s:.2f}"]
 
 
 _HEADER = ["ID", "TASK", "STATUS", "OK", "LABEL", "SOURCE", "CREATED (UTC)", "DUR_S", "PAIRS", "PATH_RAD",
-           "JERK", "IDLE", "LOST_S"]
+           "JERK_X_MEDIAN", "IDLE", "LOST_S"]
 
 
 def _table(rows: list[list[str]]) -> str:
@@ -169,6 +172,7 @@ def _table(rows: list[list[str]]) -> str:
 
 
 def _list(args: argparse.Namespace) -> int:
+    from vrimit_tui.store.quality import median_jerk
     from vrimit_tui.store.store import DemoStore
 
     with DemoStore.open(args.store) as store:
@@ -185,12 +189,15 @@ def _list(args: argparse.Namespace) -> int:
         print(json.dumps({"store": str(args.store), "episodes": [i.to_json() for i in infos], "total": len(every),
                           "kept": kept, "writer": writer.to_json() if writer else None}))
     else:
-        print(_table([_row(i) for i in infos]) if infos else "no episodes match")
+        medians = {task: median_jerk(every, task) for task in {i.task for i in every}}
+        print(_table([_row(i, medians) for i in infos]) if infos else "no episodes match")
         print(summary)
     return 0
 
 
-def _describe(info: Any, schema: Any) -> str:
+def _describe(info: Any, schema: Any, median: float | None = None) -> str:
+    from vrimit_tui.store.quality import jerk_text
+
     q = info.quality
     lines = [
         f"episode   {info.id} (index {info.index})", f"task      {info.task}", f"status    {info.status}",
@@ -201,7 +208,8 @@ def _describe(info: Any, schema: Any) -> str:
         f"raw       {info.n_packets} datagrams, {info.n_raw_bytes} bytes",
         f"state     {', '.join(schema.state_names)}", f"action    {', '.join(schema.action_names)}",
         f"quality   path {q.path_length_rad:.3f} rad, jerk "
-        + ("-" if q.jerk_rms_rad_s3 is None else f"{q.jerk_rms_rad_s3:.3g} rad/s³")
+        + ("-" if q.jerk_rms_rad_s3 is None else f"{jerk_text(q.jerk_rms_rad_s3, median)} of the store "
+           f"({q.jerk_rms_rad_s3:.3g} rad/s³ RMS)")
         + f", idle {100 * q.idle_fraction:.1f}%, hand lost {q.lost_s:.2f} s ({q.lost_pairs} pairs flagged)",
     ]
     return "\n".join(lines)
@@ -209,6 +217,7 @@ def _describe(info: Any, schema: Any) -> str:
 
 def _show(args: argparse.Namespace) -> int:
     from vrimit_tui.store.plot import plot_joints
+    from vrimit_tui.store.quality import median_jerk
     from vrimit_tui.store.store import DemoStore
 
     with DemoStore.open(args.store) as store:
@@ -218,7 +227,7 @@ def _show(args: argparse.Namespace) -> int:
         if args.json:
             print(json.dumps({**info.to_json(), **schema.to_json()}))
             return 0
-        print(_describe(info, schema))
+        print(_describe(info, schema, median_jerk(store.episodes(), info.task)))
         if not args.no_plot:
             episode = store.get_episode(args.id, with_raw=False)
             print()

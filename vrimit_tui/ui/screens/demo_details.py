@@ -26,6 +26,7 @@ from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.jobs.process import quiet_background_worker
 from vrimit_tui.store.episode import Episode, EpisodeInfo
 from vrimit_tui.store.plot import joint_curves
+from vrimit_tui.store.quality import jerk_text
 from vrimit_tui.store.replay import DEFAULT_FRAME_HZ, ReplayFrames, ReplayResult, replay_stored
 from vrimit_tui.store.store import DemoStore
 from vrimit_tui.teleop.retarget import RetargetConfig
@@ -50,8 +51,9 @@ def verdict_text(info: EpisodeInfo, frames: ReplayFrames) -> tuple[str, str]:
     return (f"{info.task} succeeded{judged}", "bold green") if success else (f"{info.task} failed{judged}", "bold red")
 
 
-def describe(info: EpisodeInfo) -> Text:
-    """The metadata and quality figures of an episode, in a few short lines."""
+def describe(info: EpisodeInfo, median_jerk_s3: float | None = None) -> Text:
+    """The metadata and quality figures of an episode, in a few short lines; its jerk against the median of
+    its store's kept demos of the task (``median_jerk_s3``)."""
     q = info.quality
     ok = {True: "yes", False: "no", None: "–"}[info.success]
     out = Text()
@@ -62,8 +64,8 @@ def describe(info: EpisodeInfo) -> Text:
     out.append(f"\ncreated {info.created[:19].replace('T', ' ')} UTC", style="dim")
     out.append(f"\n{duration(info.duration_s)} · {info.n_pairs} pairs at {info.demo_rate_hz:g} Hz · "
                f"{info.n_ticks} ticks")
-    jerk = "–" if q.jerk_rms_rad_s3 is None else f"{q.jerk_rms_rad_s3:.3g} rad/s³"
-    out.append(f"\npath {q.path_length_rad:.3f} rad · jerk {jerk} RMS")
+    jerk = "–" if q.jerk_rms_rad_s3 is None else f"{jerk_text(q.jerk_rms_rad_s3, median_jerk_s3)} of the store"
+    out.append(f"\npath {q.path_length_rad:.3f} rad · jerk {jerk}")
     out.append(f"\nidle {100 * q.idle_fraction:.1f} % · hand lost {q.lost_s:.2f} s ({q.lost_pairs} pairs)")
     return out
 
@@ -96,10 +98,11 @@ class DemoDetailsScreen(OperatorScreen):
     )
     BINDINGS: ClassVar = bindings(KEYS)
 
-    def __init__(self, store: Path, info: EpisodeInfo) -> None:
+    def __init__(self, store: Path, info: EpisodeInfo, median_jerk_s3: float | None = None) -> None:
         super().__init__()
         self.store = store
         self.info = info
+        self.median_jerk_s3 = median_jerk_s3
         self.episode: Episode | None = None
         self.frames: ReplayFrames | None = None
         self.result: ReplayResult | None = None
@@ -120,7 +123,7 @@ class DemoDetailsScreen(OperatorScreen):
         yield FittingFooter()
 
     def on_mount(self) -> None:
-        self.query_one("#episode-meta", TextBox).set(describe(self.info))
+        self.query_one("#episode-meta", TextBox).set(describe(self.info, self.median_jerk_s3))
         self.query_one("#joint-plot", PlotPanel).message("reading the episode…")
         self._set_replay_title("replaying in the simulator…")
         self.app.call_session("reading the episode", self._read, done=self._got_episode)

@@ -9,8 +9,8 @@ work runs on the app's session thread, in order, never on the event loop.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, replace
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, ClassVar
 
@@ -22,6 +22,7 @@ from vrimit_tui.errors import StoreError
 from vrimit_tui.paths import runs_root
 from vrimit_tui.store.episode import EpisodeInfo
 from vrimit_tui.store.maintenance import reclaimable_bytes, writing
+from vrimit_tui.store.quality import jerk_ratio, median_jerk
 from vrimit_tui.store.store import DemoStore
 from vrimit_tui.ui.modals import ChoiceDialog, label_problem
 from vrimit_tui.ui.screens.base import ROW_KEYS, Key, OperatorScreen, bindings, cut
@@ -38,7 +39,7 @@ class Column:
     """A table column: its header, how a cell reads, and the key it sorts by."""
 
     name: str
-    cell: Callable[[EpisodeInfo], str]
+    cell: Callable[[EpisodeInfo, Mapping[str, float | None]], str]
     sort: Callable[[EpisodeInfo], Any]
 
 
@@ -47,21 +48,23 @@ def _num(value: float | None, fmt: str) -> str:
 
 
 COLUMNS: tuple[Column, ...] = (
-    Column("id", lambda i: i.id, lambda i: i.id),
-    Column("status", lambda i: i.status, lambda i: i.status),
-    Column("ok", lambda i: {True: "yes", False: "no", None: "–"}[i.success], lambda i: (i.success is None, i.success)),
-    Column("task", lambda i: i.task, lambda i: i.task),
-    Column("pairs", lambda i: str(i.n_pairs), lambda i: i.n_pairs),
-    Column("dur s", lambda i: f"{i.duration_s:.1f}", lambda i: i.duration_s),
-    Column("label", lambda i: cut(i.label, 16) or "–", lambda i: i.label),
-    Column("operator", lambda i: cut(i.operator, 10) or "–", lambda i: i.operator),
-    Column("path rad", lambda i: f"{i.quality.path_length_rad:.2f}", lambda i: i.quality.path_length_rad),
-    Column("jerk", lambda i: _num(i.quality.jerk_rms_rad_s3, "{:.3g}"),
+    Column("id", lambda i, _m: i.id, lambda i: i.id),
+    Column("status", lambda i, _m: i.status, lambda i: i.status),
+    Column("ok", lambda i, _m: {True: "yes", False: "no", None: "–"}[i.success],
+           lambda i: (i.success is None, i.success)),
+    Column("task", lambda i, _m: i.task, lambda i: i.task),
+    Column("pairs", lambda i, _m: str(i.n_pairs), lambda i: i.n_pairs),
+    Column("dur s", lambda i, _m: f"{i.duration_s:.1f}", lambda i: i.duration_s),
+    Column("label", lambda i, _m: cut(i.label, 16) or "–", lambda i: i.label),
+    Column("operator", lambda i, _m: cut(i.operator, 10) or "–", lambda i: i.operator),
+    Column("path rad", lambda i, _m: f"{i.quality.path_length_rad:.2f}", lambda i: i.quality.path_length_rad),
+    Column("jerk", lambda i, m: _num(jerk_ratio(i.quality.jerk_rms_rad_s3, m.get(i.task)), "{:.1f}×"),
            lambda i: (i.quality.jerk_rms_rad_s3 is None, i.quality.jerk_rms_rad_s3 or 0.0)),
-    Column("idle", lambda i: f"{100 * i.quality.idle_fraction:.0f}%", lambda i: i.quality.idle_fraction),
-    Column("lost s", lambda i: f"{i.quality.lost_s:.2f}", lambda i: i.quality.lost_s),
+    Column("idle", lambda i, _m: f"{100 * i.quality.idle_fraction:.0f}%", lambda i: i.quality.idle_fraction),
+    Column("lost s", lambda i, _m: f"{i.quality.lost_s:.2f}", lambda i: i.quality.lost_s),
 )
-"""The table's columns (quality figures: joint path length, RMS jerk, idle share, time the hand was lost)."""
+"""The table's columns (quality figures: joint path length, RMS jerk as a multiple of the median of the store's
+kept demos of its task, idle share, time the hand was lost). A cell reads the episode and those medians."""
 STATUS_COLUMN = 1
 
 
@@ -74,6 +77,8 @@ class StoreView:
     shown: tuple[EpisodeInfo, ...]
     writer: str | None
     error: str | None = None
+    median_jerk: Mapping[str, float | None] = field(default_factory=dict)
+    """Each task's median RMS jerk over the store's kept demos (what the jerk column is a multiple of)."""
 
 
 def read_store(path: Path, flt: DemoFilter) -> StoreView:
@@ -87,7 +92,8 @@ def read_store(path: Path, flt: DemoFilter) -> StoreView:
             writer = store.writer()
     except StoreError as exc:
         return StoreView(path, (), (), None, exc.message)
-    return StoreView(path, every, shown, writer.describe() if writer is not None else None)
+    medians = {task: median_jerk(every, task) for task in {i.task for i in every}}
+    return StoreView(path, every, shown, writer.describe() if writer is not None else None, median_jerk=medians)
 
 
 class DemosScreen(OperatorScreen):
@@ -167,7 +173,7 @@ class DemosScreen(OperatorScreen):
         table.clear()
         for info in rows:
             style = "dim strike" if info.status == "discarded" else ""
-            cells = [Text(c.cell(info), style=style) for c in COLUMNS]
+            cells = [Text(c.cell(info, view.median_jerk), style=style) for c in COLUMNS]
             cells[STATUS_COLUMN] = Text(info.status, style="red" if info.status == "discarded" else "green")
             table.add_row(*cells, key=info.id)
         if selected is not None and any(i.id == selected for i in rows):
@@ -302,7 +308,8 @@ class DemosScreen(OperatorScreen):
 
         info = self._need_selected()
         if info is not None:
-            self.app.push_screen(DemoDetailsScreen(self.store_path, info))
+            medians = {} if self.view is None else self.view.median_jerk
+            self.app.push_screen(DemoDetailsScreen(self.store_path, info, medians.get(info.task)))
 
     def action_filter(self) -> None:
         self.app.push_screen(FilterDialog(self.filter), self._filtered)

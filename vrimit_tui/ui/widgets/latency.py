@@ -17,6 +17,8 @@ _SHORT = {"receive": "recv", "smooth": "kf", "retarget": "map", "ik": "ik", "sim
           "publish": "pub", "total": "all"}
 LATENCY_WARN_MS = 5.0
 """A receive→command p99 above this reads as a warning (the paper's loop runs at 2 ms)."""
+MISSED_HINT = "missed: ticks not run, the loop a period late"
+"""What ``missed ticks`` counts (the schedule's skipped slots), where the panel has a line for it."""
 
 
 class LatencyPanel(Panel):
@@ -36,7 +38,9 @@ class LatencyPanel(Panel):
         on_time = 100 * t.on_time_fraction
         out = Text(f"loop {number(rate)}/{t.rate_hz:.0f} Hz on time ")
         out.append(f"{number(on_time, '{:.1f}')}%", style="green" if on_time >= 99.0 else "bold yellow")
-        out.append(f"\noverruns {t.overruns} skipped {t.slots_skipped} IK {t.ik_faults}")
+        out.append(f"\noverruns {t.overruns} missed ticks {t.slots_skipped} IK {t.ik_faults}")
+        if roomy:
+            out.append(f"\n{MISSED_HINT}", style="dim")
         lat_ms = t.latency_us / 1000.0
         p50, p99 = pct(lat_ms, 50), pct(lat_ms, 99)
         out.append(f"\nrecv→cmd p50 {number(p50, '{:.2f}')} p99 ")

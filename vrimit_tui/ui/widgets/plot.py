@@ -31,13 +31,42 @@ class Series:
     y: Sequence[float]
     color: str = "cyan"
     marker: str = "braille"
+    high: Sequence[float] | None = None
+    """A band: the area from ``y`` up to ``high`` is shaded with ``marker`` (a lone point is a short bar)."""
+
+
+BAND_MARKER = "░"
+"""Shading, not a line: a band drawn as two dotted bounds read as grid lines."""
+BAND_LABEL = "95% Wilson"
 
 
 def success_series(x: Sequence[float], success: Sequence[float], low: Sequence[float], high: Sequence[float],
                    color: str = "cyan") -> list[Series]:
-    """A success curve with its 95 % Wilson band drawn as its two bounds (dotted, grey) under it."""
-    band = [Series("", x, low, "gray", "dot"), Series("", x, high, "gray", "dot")] if len(low) and len(high) else []
+    """A success curve over its 95 % Wilson band, shaded (grey ``░``, in the legend) under the line."""
+    band = [Series(BAND_LABEL, x, low, "gray", BAND_MARKER, high)] if len(low) and len(high) else []
     return [*band, Series("success", x, success, color)]
+
+
+def band_points(x: Sequence[float], low: Sequence[float], high: Sequence[float], width: int, height: int,
+                y_span: float) -> tuple[np.ndarray, np.ndarray]:
+    """Points that fill the band between ``low`` and ``high`` at the plot's resolution: about one per
+    column along x (linearly between the given points) and one per row up each column."""
+    xa, lo, hi = (np.asarray(v, dtype=np.float64) for v in (x, low, high))
+    keep = np.isfinite(xa) & np.isfinite(lo) & np.isfinite(hi)
+    xa, lo, hi = xa[keep], lo[keep], hi[keep]
+    if not xa.size:
+        return xa, xa
+    order = np.argsort(xa)
+    xa, lo, hi = xa[order], lo[order], hi[order]
+    cols = xa if xa.size == 1 else np.linspace(xa[0], xa[-1], max(2, width))
+    lows, highs = np.interp(cols, xa, lo), np.interp(cols, xa, hi)
+    step = max(y_span, 1e-9) / max(1, height)
+    out_x, out_y = [], []
+    for c, a, b in zip(cols, lows, highs, strict=True):
+        ys = np.arange(min(a, b), max(a, b) + step / 2, step)
+        out_x.append(np.full(ys.size, c))
+        out_y.append(ys)
+    return np.concatenate(out_x), np.concatenate(out_y)
 
 
 def downsample(x: Sequence[float], y: Sequence[float], buckets: int) -> tuple[np.ndarray, np.ndarray]:
@@ -115,7 +144,9 @@ def _render(series: Sequence[Series], width: int, height: int, x_label: str, y_r
 
     if width < 20 or height < 5:
         return Text("(too small for a plot)", style="dim")
-    cut = [(s, *downsample(s.x, s.y, max(1, width * POINTS_PER_COLUMN // 2))) for s in series]
+    span = (y_range[1] - y_range[0]) if y_range is not None else 1.0
+    cut = [(s, *(band_points(s.x, s.y, s.high, width, height, span) if s.high is not None
+                 else downsample(s.x, s.y, max(1, width * POINTS_PER_COLUMN // 2)))) for s in series]
     if y_log:  # a log axis has no room for zero or below
         cut = [(s, x[y > 0], y[y > 0]) for s, x, y in cut]
     cut = [(s, x, y) for s, x, y in cut if x.size]
@@ -125,7 +156,8 @@ def _render(series: Sequence[Series], width: int, height: int, x_label: str, y_r
     plt.plotsize(width, height)
     plt.theme("clear")
     for s, x, y in cut:
-        plt.plot(x.tolist(), y.tolist(), label=s.label or None, color=s.color, marker=s.marker)
+        draw = plt.scatter if s.high is not None else plt.plot
+        draw(x.tolist(), y.tolist(), label=s.label or None, color=s.color, marker=s.marker)
     for y_value, color in hlines:
         plt.hline(y_value, color)
     if y_range is not None:
