@@ -83,14 +83,20 @@ def test_jerk_reads_as_a_multiple_of_the_store_median_with_a_word(tmp_path: Path
 async def test_the_demos_table_and_the_details_give_jerk_against_the_median(tmp_path: Path) -> None:
     store = demo_store(tmp_path / "demos.zarr", seeds=range(1, 6))
     app = replay_app(store)
-    async with app.run_test(size=(120, 40)) as pilot:
+    async with app.run_test(size=(80, 24)) as pilot:
         screen = await open_screen(pilot, "d", DemosScreen)
         table = screen.query_one(DataTable)
         await wait_until(pilot, lambda: table.row_count == 5, 10, "the episodes")
+        await pilot.pause(0.3)
         headers = [str(c.label) for c in table.columns.values()]
+        assert headers[:3] == ["id", "status", "ok"] and "jerk" in headers and "lost s" not in headers, headers
+        assert table.max_scroll_x == 0, "the columns fit 80 wide: the rest are left out, not cut"
         jerk = [str(table.get_row_at(r)[headers.index("jerk")]) for r in range(5)]
         assert all(j.endswith("×") for j in jerk) and "1.0×" in jerk, jerk  # the median demo is 1.0×
+        await pilot.press(*"s" * 11)  # sorting by "lost s" brings that column in
+        await wait_until(pilot, lambda: "lost s" in [str(c.label) for c in table.columns.values()], 5, "lost s")
+        assert table.max_scroll_x == 0
         await pilot.press("i")
         details = await wait_screen(pilot, DemoDetailsScreen, 10, "the details")
         meta = details.query_one("#episode-meta").text
-        assert "× median, " in meta and "of the store" in meta and "rad/s³" not in meta, meta
+        assert "× median, typical" in meta and "rad/s³" not in meta, meta

@@ -64,7 +64,7 @@ def describe(info: EpisodeInfo, median_jerk_s3: float | None = None) -> Text:
     out.append(f"\ncreated {info.created[:19].replace('T', ' ')} UTC", style="dim")
     out.append(f"\n{duration(info.duration_s)} · {info.n_pairs} pairs at {info.demo_rate_hz:g} Hz · "
                f"{info.n_ticks} ticks")
-    jerk = "–" if q.jerk_rms_rad_s3 is None else f"{jerk_text(q.jerk_rms_rad_s3, median_jerk_s3)} of the store"
+    jerk = jerk_text(q.jerk_rms_rad_s3, median_jerk_s3)
     out.append(f"\npath {q.path_length_rad:.3f} rad · jerk {jerk}")
     out.append(f"\nidle {100 * q.idle_fraction:.1f} % · hand lost {q.lost_s:.2f} s ({q.lost_pairs} pairs)")
     return out

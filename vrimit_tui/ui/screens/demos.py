@@ -24,6 +24,8 @@ from vrimit_tui.store.episode import EpisodeInfo
 from vrimit_tui.store.maintenance import reclaimable_bytes, writing
 from vrimit_tui.store.quality import jerk_ratio, median_jerk
 from vrimit_tui.store.store import DemoStore
+from vrimit_tui.ui.columns import Column as FitColumn
+from vrimit_tui.ui.columns import fit, pick
 from vrimit_tui.ui.modals import ChoiceDialog, label_problem
 from vrimit_tui.ui.screens.base import ROW_KEYS, Key, OperatorScreen, bindings, cut
 from vrimit_tui.ui.screens.dialogs import DemoFilter, FilterDialog, LineDialog
@@ -39,6 +41,8 @@ class Column:
     """A table column: its header, how a cell reads, and the key it sorts by."""
 
     name: str
+    priority: int
+    """Kept at a narrow width before the higher numbers (the column sorted by is always kept)."""
     cell: Callable[[EpisodeInfo, Mapping[str, float | None]], str]
     sort: Callable[[EpisodeInfo], Any]
 
@@ -48,20 +52,20 @@ def _num(value: float | None, fmt: str) -> str:
 
 
 COLUMNS: tuple[Column, ...] = (
-    Column("id", lambda i, _m: i.id, lambda i: i.id),
-    Column("status", lambda i, _m: i.status, lambda i: i.status),
-    Column("ok", lambda i, _m: {True: "yes", False: "no", None: "–"}[i.success],
+    Column("id", 0, lambda i, _m: i.id, lambda i: i.id),
+    Column("status", 1, lambda i, _m: i.status, lambda i: i.status),
+    Column("ok", 2, lambda i, _m: {True: "yes", False: "no", None: "–"}[i.success],
            lambda i: (i.success is None, i.success)),
-    Column("task", lambda i, _m: i.task, lambda i: i.task),
-    Column("pairs", lambda i, _m: str(i.n_pairs), lambda i: i.n_pairs),
-    Column("dur s", lambda i, _m: f"{i.duration_s:.1f}", lambda i: i.duration_s),
-    Column("label", lambda i, _m: cut(i.label, 16) or "–", lambda i: i.label),
-    Column("operator", lambda i, _m: cut(i.operator, 10) or "–", lambda i: i.operator),
-    Column("path rad", lambda i, _m: f"{i.quality.path_length_rad:.2f}", lambda i: i.quality.path_length_rad),
-    Column("jerk", lambda i, m: _num(jerk_ratio(i.quality.jerk_rms_rad_s3, m.get(i.task)), "{:.1f}×"),
+    Column("task", 5, lambda i, _m: i.task, lambda i: i.task),
+    Column("pairs", 4, lambda i, _m: str(i.n_pairs), lambda i: i.n_pairs),
+    Column("dur s", 3, lambda i, _m: f"{i.duration_s:.1f}", lambda i: i.duration_s),
+    Column("label", 6, lambda i, _m: cut(i.label, 16) or "–", lambda i: i.label),
+    Column("operator", 10, lambda i, _m: cut(i.operator, 10) or "–", lambda i: i.operator),
+    Column("path rad", 9, lambda i, _m: f"{i.quality.path_length_rad:.2f}", lambda i: i.quality.path_length_rad),
+    Column("jerk", 7, lambda i, m: _num(jerk_ratio(i.quality.jerk_rms_rad_s3, m.get(i.task)), "{:.1f}×"),
            lambda i: (i.quality.jerk_rms_rad_s3 is None, i.quality.jerk_rms_rad_s3 or 0.0)),
-    Column("idle", lambda i, _m: f"{100 * i.quality.idle_fraction:.0f}%", lambda i: i.quality.idle_fraction),
-    Column("lost s", lambda i, _m: f"{i.quality.lost_s:.2f}", lambda i: i.quality.lost_s),
+    Column("idle", 8, lambda i, _m: f"{100 * i.quality.idle_fraction:.0f}%", lambda i: i.quality.idle_fraction),
+    Column("lost s", 11, lambda i, _m: f"{i.quality.lost_s:.2f}", lambda i: i.quality.lost_s),
 )
 """The table's columns (quality figures: joint path length, RMS jerk as a multiple of the median of the store's
 kept demos of its task, idle share, time the hand was lost). A cell reads the episode and those medians."""
@@ -121,6 +125,8 @@ class DemosScreen(OperatorScreen):
         self.descending = False
         self.view: StoreView | None = None
         self._shown_key: tuple | None = None
+        self.shown_columns: list[str] = []
+        """The columns the table has room for (by priority; ``?``'s details has every figure)."""
 
     def compose(self) -> ComposeResult:
         yield Header()
@@ -130,12 +136,16 @@ class DemosScreen(OperatorScreen):
         yield FittingFooter()
 
     def on_mount(self) -> None:
-        self.query_one(DataTable).add_columns(*(c.name for c in COLUMNS))
         self.set_interval(REFRESH_S, self.refresh_store)
         self.refresh_store()
 
     def on_screen_resume(self) -> None:
         self.refresh_store()
+
+    def on_resize(self) -> None:
+        if self.view is not None:
+            self._shown_key = None
+            self._show(self.view)
 
     # -- reading -------------------------------------------------------------------------------
     @property
@@ -170,12 +180,20 @@ class DemosScreen(OperatorScreen):
         self._shown_key = key
         table = self.query_one(DataTable)
         selected = self.selected_id()
-        table.clear()
+        cells = []
         for info in rows:
             style = "dim strike" if info.status == "discarded" else ""
-            cells = [Text(c.cell(info, view.median_jerk), style=style) for c in COLUMNS]
-            cells[STATUS_COLUMN] = Text(info.status, style="red" if info.status == "discarded" else "green")
-            table.add_row(*cells, key=info.id)
+            row = [Text(c.cell(info, view.median_jerk), style=style) for c in COLUMNS]
+            row[STATUS_COLUMN] = Text(info.status, style="red" if info.status == "discarded" else "green")
+            cells.append([(c, None) for c in row])
+        fitted = [FitColumn(c.name, -1 if k == self.sort_column else c.priority) for k, c in enumerate(COLUMNS)]
+        width = table.size.width - table.styles.scrollbar_size_vertical
+        shown = fit(fitted, cells, width) if width > 0 else [(k, False) for k in range(len(COLUMNS))]
+        table.clear(columns=True)
+        table.add_columns(*(COLUMNS[k].name for k, _short in shown))
+        for info, row_cells in zip(rows, cells, strict=True):
+            table.add_row(*pick(row_cells, shown), key=info.id)
+        self.shown_columns = [COLUMNS[k].name for k, _short in shown]
         if selected is not None and any(i.id == selected for i in rows):
             table.move_cursor(row=table.get_row_index(selected))
 
