@@ -114,3 +114,38 @@ def test_a_dropped_terminal_leaves_the_demo_in_progress_saved(tmp_path: Path) ->
         infos = s.episodes()
     assert [i.label for i in infos] == [INTERRUPTED_LABEL]
     assert infos[0].n_pairs >= 5
+
+
+def test_the_save_prompt_states_the_pairs_saved_and_the_replay_ends_with_the_verdict(tmp_path: Path) -> None:
+    import re
+
+    pane, rc = launch(tmp_path, "vrimit-save-verdict")
+    store = tmp_path / "demos-reach.zarr"
+    try:
+        show_hand_panel(pane)
+        pane.wait_for("tracked", "ENGAGED", timeout_s=START_TIMEOUT_S)
+        pane.keys("r")
+        pane.wait_for("REC", timeout_s=20)
+        time.sleep(5.0)  # the synthetic operator reaches within about 5 s, then holds still
+        pane.keys("s")  # while recording: the prompt comes once the recording has stopped
+        text = pane.wait_for("Save ", " pairs, ", timeout_s=20)
+        prompt = int(re.search(r"Save (\d+) pairs", text).group(1))
+        pane.keys("Enter")
+        pane.wait_for("saved ep-00001", timeout_s=30)
+        with DemoStore.open(store) as s:
+            [info] = s.episodes()
+        assert info.n_pairs == prompt, f"the prompt said {prompt} pairs, the store holds {info.n_pairs}"
+        pane.keys("d")
+        pane.wait_for("ep-00001", "jerk", timeout_s=20)
+        pane.keys("i")
+        verdict = f"reach {'succeeded' if info.success else 'failed'}"
+        text = pane.wait_for(verdict, "paused", timeout_s=60)
+        border = next(line for line in text.splitlines() if "paused" in line)
+        assert border.rstrip().rstrip("─╯").rstrip().endswith(verdict), border
+        pane.keys("q")
+        deadline = time.monotonic() + 30
+        while not rc.exists() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert rc.read_text().strip() == "0"
+    finally:
+        pane.kill()
