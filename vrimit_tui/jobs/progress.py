@@ -3,8 +3,10 @@
 ``vrimit train|augment|eval --progress-file PATH`` appends one line per step it already reports
 on stderr: ``{"t": unix_s, "phase": "train", "done": 250, "total": 2000, "loss": 0.01}``. Phases:
 ``train`` (epochs), ``stage1`` (augmentation's BC + IBC epochs), ``eval`` (rollouts of one
-evaluation, with its ``epoch``), ``test`` (held-out rollouts), ``augment`` (stage 2). A reader
-follows the file incrementally and never trusts a line that is not complete yet.
+evaluation, with its ``epoch``), ``test`` (held-out rollouts), ``augment`` (stage 2). A training's
+first line, at its starting epoch, announces its evaluations (``eval_every``, ``episodes``,
+``test_episodes``) for the ETA. A reader follows the file incrementally and never trusts a line that
+is not complete yet.
 """
 
 from __future__ import annotations
