@@ -91,3 +91,19 @@ async def test_the_table_keeps_whole_columns_by_priority_at_80x24_and_shows_more
         await wait_until(pilot, lambda: len(headers(screen)) == 9, 5, "every column at 160 wide")
         assert headers(screen) == ["result", "kind", "task", "demos", "preset", "held-out", "final", "best*", "note"]
         await wait_until(pilot, lambda: "kind train" not in facts.text, 5, "nothing left out")
+
+
+async def test_the_scenario_reads_the_held_out_success_whatever_columns_fit(tmp_path: Path, monkeypatch) -> None:
+    from vrimit_tui.ui.scenario import _results_facts
+
+    runs = tmp_path / "runs"
+    shutil.copytree(PUBLISHED_RESULTS / "train-strong-reach25", runs / "train-reach-20260101-120000")
+    monkeypatch.setenv("VRIMIT_RUNS", str(runs))
+    app = replay_app(demo_store(tmp_path / "demos.zarr"))
+    async with app.run_test(size=(80, 24)) as pilot:
+        screen = await open_screen(pilot, "g", ResultsScreen)
+        await wait_until(pilot, lambda: any(r[0] == "train-reach-20260101-120000" for r in table_rows(screen)), 10,
+                         "rows")
+        facts = _results_facts(app)
+        assert facts["held_out_success"] == 1.0, facts
+        assert "train-reach-20260101-120000  reach  25  1.00 [0.96–1.00]  0.93" in facts["results_rows"]

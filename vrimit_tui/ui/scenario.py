@@ -153,7 +153,7 @@ def _store_facts(path: Path, with_lost: bool) -> dict[str, Any]:
 def _results_facts(app: VrimitApp) -> dict[str, Any]:
     """The results screen's table as it is drawn, and the held-out cell of the newest run of this runs folder."""
     from vrimit_tui.paths import runs_root
-    from vrimit_tui.ui.screens.results import ResultsScreen
+    from vrimit_tui.ui.screens.results import HELD_OUT_COLUMN, ResultsScreen
 
     screen = next((s for s in app.screen_stack if isinstance(s, ResultsScreen)), None)
     if screen is None:
@@ -164,8 +164,8 @@ def _results_facts(app: VrimitApp) -> dict[str, Any]:
     root = runs_root().resolve()
     ours = [(r.result.path.name, i) for i, r in enumerate(screen.rows)
             if r.result is not None and r.result.kind == "train" and r.result.path.resolve().is_relative_to(root)]
-    if ours and len(rows) == len(screen.rows):
-        cell = rows[max(ours)[1]][5].split()
+    if ours and len(screen.cells) == len(screen.rows):  # every column's cell, shown or left out at this width
+        cell = screen.cells[max(ours)[1]][HELD_OUT_COLUMN][0].plain.split()
         with contextlib.suppress(ValueError, IndexError):
             held = float(cell[0])
     return {"results_rows": " | ".join("  ".join(r) for r in rows), "held_out_success": held}

@@ -49,6 +49,7 @@ COLUMNS = (Column("result", 0, widen=4.5), Column("kind", 6), Column("task", 1),
            Column("preset", 7), Column("held-out", 3), Column("final", 4), Column("best*", 8),
            Column("note", 5, widen=9))
 """The results table's columns in table order; at 80 columns result, task, demos, held-out and final fit."""
+HELD_OUT_COLUMN = next(i for i, c in enumerate(COLUMNS) if c.label == "held-out")
 NOTE_WIDTH = 24
 """A problem's reason is cut to this in the table where it does not fit (the box below has it whole)."""
 
