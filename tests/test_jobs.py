@@ -117,6 +117,16 @@ def test_a_training_has_an_eta_from_its_first_chunk_and_adds_its_evaluations_onc
     # epoch 100 and the 20 held-out rollouts at 0.5 s each.
     assert eta.seconds == pytest.approx(2.0 + 30 * 0.5)
     assert reader.eta(now_unix_s=112.0).seconds == pytest.approx(eta.seconds - 1.0)
+    with path.open("a") as f:  # the last chunk: its evaluation and the held-out test are still to come
+        f.write(json.dumps({"t": 113.0, "phase": "train", "done": 100, "total": 100, "loss": 0.2}) + "\n")
+    reader.update()
+    assert reader.eta().seconds == pytest.approx(30 * 0.5), "the evaluation at epoch 100, then the test"
+    with path.open("a") as f:
+        f.write("".join(json.dumps({"t": 113.0 + 0.5 * k, "phase": "eval", "done": k, "total": 10, "epoch": 100})
+                        + "\n" for k in range(1, 11)))
+        f.write(json.dumps({"t": 118.5, "phase": "test", "done": 1, "total": 20, "epoch": 100}) + "\n")
+    reader.update()
+    assert reader.eta().seconds == pytest.approx(19 * 0.5), "the test's rollouts left"
 
 
 def test_augmentation_and_evaluation_jobs_say_what_they_produced(demos: Path, tmp_path: Path) -> None:

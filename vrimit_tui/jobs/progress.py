@@ -103,6 +103,7 @@ class ProgressReader:
         self._rollout_s = 0.0
         self._rollouts = 0
         self._eval_start: Step | None = None
+        self._test_seen = False
 
     def update(self) -> bool:
         """Read what was appended; True if anything new arrived. A vanished file reads as nothing new."""
@@ -144,6 +145,7 @@ class ProgressReader:
             if isinstance(ibc, int | float):
                 self.stage1_ibc_losses.append((step.done, float(ibc)))
         elif step.phase in ("eval", "test"):
+            self._test_seen = self._test_seen or step.phase == "test"
             if previous is not None and previous.phase not in ("eval", "test"):
                 self._eval_start = previous  # the evaluation began when the chunk before it ended
             start = self._eval_start
@@ -154,13 +156,16 @@ class ProgressReader:
         self.latest = step
 
     def eta(self, now_unix_s: float | None = None) -> Eta | None:
-        """The time left of the newest training phase (see the class docstring), less the time since its last
-        line; None before a chunk has been timed, once its training is done, or outside training."""
+        """The time left of the newest training phase and the evaluations it announced (see the class
+        docstring), less the time since the last line; None before a chunk has been timed or once nothing
+        is left."""
         last = self.last_training
-        if last is None or self._train_epochs <= 0 or last.done >= last.total or self._train_s <= 0:
+        if last is None or self._train_epochs <= 0 or self._train_s <= 0:
             return None
-        seconds = (last.total - last.done) * self._train_s / self._train_epochs
+        seconds = max(0, last.total - last.done) * self._train_s / self._train_epochs
         rollouts = self._rollouts_left(last)
+        if last.done >= last.total and rollouts == 0:
+            return None
         partial = rollouts > 0 and self._rollouts == 0
         if rollouts and self._rollouts:
             seconds += rollouts * self._rollout_s / self._rollouts
@@ -168,11 +173,17 @@ class ProgressReader:
         return Eta(max(0.0, seconds - since_last), partial)
 
     def _rollouts_left(self, last: Step) -> int:
+        """Rollouts still to come: of the evaluation under way, of those due at the epochs ahead (and at the
+        epoch just trained, when its evaluation has not begun), and of the held-out test."""
         every, episodes = self.plan.get("eval_every", 0), self.plan.get("episodes", 0)
-        evals = 0 if every <= 0 else last.total // every - last.done // every
         latest = self.latest
-        current = 0 if latest is None or latest.phase != "eval" else latest.total - latest.done
-        return evals * episodes + current + self.plan.get("test_episodes", 0)
+        evaluating = latest is not None and latest.phase in ("eval", "test")
+        evals = 0 if every <= 0 else last.total // every - last.done // every
+        if every > 0 and not evaluating and last.done > 0 and last.done % every == 0:
+            evals += 1  # due at the epoch just trained: it starts next
+        current = latest.total - latest.done if evaluating else 0
+        test_begun = self._test_seen or (latest is not None and latest.phase == "test")
+        return evals * episodes + current + (0 if test_begun else self.plan.get("test_episodes", 0))
 
     def eta_s(self, now_unix_s: float | None = None) -> float | None:
         """``eta``'s seconds."""
