@@ -15,6 +15,7 @@ from ui_screens_helpers import demo_store, on_teleop, open_screen, replay_app
 
 from vrimit_tui.store.quality import jerk_text, jerk_word, median_jerk
 from vrimit_tui.store.store import DemoStore
+from vrimit_tui.ui.keys import press_keys
 from vrimit_tui.ui.screens.demo_details import DemoDetailsScreen
 from vrimit_tui.ui.screens.demos import DemosScreen
 from vrimit_tui.ui.screens.results import ResultsScreen
@@ -32,7 +33,7 @@ async def test_the_loop_panel_names_missed_ticks_and_explains_them_where_it_has_
     app = replay_app(demo_store(tmp_path / "demos.zarr"))
     async with app.run_test(size=(80, 24)) as pilot:
         await on_teleop(pilot)
-        await pilot.press("l", "l")  # guidance → hand → latency
+        await press_keys(pilot, "l", "l")  # guidance → hand → latency
         panel = app.screen.query_one("#latency", LatencyPanel)
         await wait_until(pilot, lambda: "missed ticks" in panel.text, 10, "the latency panel")
         assert " skipped " not in panel.text
@@ -93,10 +94,10 @@ async def test_the_demos_table_and_the_details_give_jerk_against_the_median(tmp_
         assert table.max_scroll_x == 0, "the columns fit 80 wide: the rest are left out, not cut"
         jerk = [str(table.get_row_at(r)[headers.index("jerk")]) for r in range(5)]
         assert all(j.endswith("×") for j in jerk) and "1.0×" in jerk, jerk  # the median demo is 1.0×
-        await pilot.press(*"s" * 11)  # sorting by "lost s" brings that column in
+        await press_keys(pilot, *"s" * 11)  # sorting by "lost s" brings that column in
         await wait_until(pilot, lambda: "lost s" in [str(c.label) for c in table.columns.values()], 5, "lost s")
         assert table.max_scroll_x == 0
-        await pilot.press("i")
+        await press_keys(pilot, "i")
         details = await wait_screen(pilot, DemoDetailsScreen, 10, "the details")
         meta = details.query_one("#episode-meta").text
         assert "× median, typical" in meta and "rad/s³" not in meta, meta
