@@ -19,12 +19,14 @@ import numpy as np
 from rich.text import Text
 from textual.app import ComposeResult
 from textual.containers import Horizontal
+from textual.markup import escape
 from textual.widgets import Header
 
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.jobs.process import quiet_background_worker
 from vrimit_tui.store.episode import Episode, EpisodeInfo
 from vrimit_tui.store.plot import joint_curves
+from vrimit_tui.store.quality import jerk_text
 from vrimit_tui.store.replay import DEFAULT_FRAME_HZ, ReplayFrames, ReplayResult, replay_stored
 from vrimit_tui.store.store import DemoStore
 from vrimit_tui.teleop.retarget import RetargetConfig
@@ -41,8 +43,17 @@ if TYPE_CHECKING:
 JOINT_COLORS = ("cyan", "yellow", "magenta", "green", "red", "blue")
 
 
-def describe(info: EpisodeInfo) -> Text:
-    """The metadata and quality figures of an episode, in a few short lines."""
+def verdict_text(info: EpisodeInfo, frames: ReplayFrames) -> tuple[str, str]:
+    """The task's verdict on the demo, and its style: the one it was saved with, or (not judged at saving)
+    the replay's at its end."""
+    success = info.success if info.success is not None else bool(frames.success[-1])
+    judged = "" if info.success is not None else " (replay)"
+    return (f"{info.task} succeeded{judged}", "bold green") if success else (f"{info.task} failed{judged}", "bold red")
+
+
+def describe(info: EpisodeInfo, median_jerk_s3: float | None = None) -> Text:
+    """The metadata and quality figures of an episode, in a few short lines; its jerk against the median of
+    its store's kept demos of the task (``median_jerk_s3``)."""
     q = info.quality
     ok = {True: "yes", False: "no", None: "–"}[info.success]
     out = Text()
@@ -53,8 +64,8 @@ def describe(info: EpisodeInfo) -> Text:
     out.append(f"\ncreated {info.created[:19].replace('T', ' ')} UTC", style="dim")
     out.append(f"\n{duration(info.duration_s)} · {info.n_pairs} pairs at {info.demo_rate_hz:g} Hz · "
                f"{info.n_ticks} ticks")
-    jerk = "–" if q.jerk_rms_rad_s3 is None else f"{q.jerk_rms_rad_s3:.3g} rad/s³"
-    out.append(f"\npath {q.path_length_rad:.3f} rad · jerk {jerk} RMS")
+    jerk = jerk_text(q.jerk_rms_rad_s3, median_jerk_s3)
+    out.append(f"\npath {q.path_length_rad:.3f} rad · jerk {jerk}")
     out.append(f"\nidle {100 * q.idle_fraction:.1f} % · hand lost {q.lost_s:.2f} s ({q.lost_pairs} pairs)")
     return out
 
@@ -87,10 +98,11 @@ class DemoDetailsScreen(OperatorScreen):
     )
     BINDINGS: ClassVar = bindings(KEYS)
 
-    def __init__(self, store: Path, info: EpisodeInfo) -> None:
+    def __init__(self, store: Path, info: EpisodeInfo, median_jerk_s3: float | None = None) -> None:
         super().__init__()
         self.store = store
         self.info = info
+        self.median_jerk_s3 = median_jerk_s3
         self.episode: Episode | None = None
         self.frames: ReplayFrames | None = None
         self.result: ReplayResult | None = None
@@ -111,7 +123,7 @@ class DemoDetailsScreen(OperatorScreen):
         yield FittingFooter()
 
     def on_mount(self) -> None:
-        self.query_one("#episode-meta", TextBox).set(describe(self.info))
+        self.query_one("#episode-meta", TextBox).set(describe(self.info, self.median_jerk_s3))
         self.query_one("#joint-plot", PlotPanel).message("reading the episode…")
         self._set_replay_title("replaying in the simulator…")
         self.app.call_session("reading the episode", self._read, done=self._got_episode)
@@ -146,7 +158,7 @@ class DemoDetailsScreen(OperatorScreen):
             self.result, self.frames = await asyncio.wrap_future(future)
         except Exception as exc:  # a replay that fails is said in its panel; the screen stays usable
             self.replay_error = f"{type(exc).__name__}: {getattr(exc, 'message', exc)}"
-            self._set_replay_title(f"replay failed: {self.replay_error}")
+            self._set_replay_title(f"replay failed: {escape(self.replay_error)}")
             return
         finally:
             self._pool.shutdown(wait=False)
@@ -185,10 +197,15 @@ class DemoDetailsScreen(OperatorScreen):
             return
         k = self.frame
         state = "▶ playing" if self.playing else ("■ ended" if k >= len(frames) - 1 else "⏸ paused")
-        success = " · success" if frames.success[k] else ""
+        success = " · success now" if frames.success[k] else ""
         scene = self.result.scene if self.result is not None and self.result.scene else "robot only (no scene)"
-        self._set_replay_title(f"{state} {duration(float(frames.t_s[k]))} / {duration(float(frames.t_s[-1]))} · "
-                               f"{scene}{success} · p plays")
+        parts = [f"{state} {duration(float(frames.t_s[k]))} / {duration(float(frames.t_s[-1]))}", f"{scene}{success}",
+                 "p plays"]
+        verdict, style = verdict_text(self.info, frames)
+        arm = self.query_one("#replay-arm", ArmView)
+        if len(" · ".join(parts)) + len(verdict) + 3 > arm.size.width - 6:
+            parts.pop()  # the footer has p; the verdict stays whole
+        self._set_replay_title(escape(" · ".join(parts)) + f" · [{style}]{escape(verdict)}[/]")
         self.query_one("#replay-arm", ArmView).show(frame_telemetry(frames, k), force=True)
 
     def _set_replay_title(self, text: str) -> None:
