@@ -22,8 +22,6 @@ from vrimit_tui.ui.screens.results import ResultsScreen
 from vrimit_tui.ui.widgets.latency import MISSED_HINT, LatencyPanel
 from vrimit_tui.ui.widgets.plot import BAND_LABEL, BAND_MARKER, PlotPanel
 
-pytestmark = pytest.mark.app  # tests/tiers.py does not name this file: the app tier by its own mark
-
 
 @pytest.fixture(autouse=True)
 def runs(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:

@@ -52,6 +52,7 @@ MARKS_BY_FILE: dict[str, tuple[str, ...]] = {
     "test_telemetry_segments.py": ("engine", "subprocess"),
     "test_training_demos.py": ("app",),
     "test_ui_demos.py": ("app",),
+    "test_ui_figures.py": ("app",),
     "test_ui_guidance.py": ("app",),
     "test_ui_jobs.py": ("app", "subprocess", "slow"),
     "test_ui_keys_80x24.py": ("app",),
