@@ -104,7 +104,11 @@ def test_a_job_outlives_its_app_and_a_new_app_reattaches_cancels_and_resumes(tmp
                              and screen.selected.state == "running", 30, "the resumed job")
             resumed = screen.selected.record
             await wait_until(pilot, lambda: screen.selected.epoch, JOB_TIMEOUT_S, "the resumed job's epochs")
-            assert screen.selected.epoch[0] > saved_epoch, "it went on from the checkpoint, not from scratch"
+            # Its first progress line (the plan, at the epoch it starts from) is the checkpoint's, not 0 ...
+            assert screen.selected.epoch[0] >= saved_epoch, "it went on from the checkpoint, not from scratch"
+            # ... and it trains on from there.
+            await wait_until(pilot, lambda: screen.selected.epoch[0] > saved_epoch, JOB_TIMEOUT_S,
+                             "the resumed job to train beyond its checkpoint")
             await press_keys(pilot, "c")
             await wait_screen(pilot, ChoiceDialog, 5, "the question")
             await press_keys(pilot, "k")
