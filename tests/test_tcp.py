@@ -187,6 +187,7 @@ def held_bytes(rx: TcpReceiver) -> int:
     return sum(len(c.buf) for c in rx._conns.values())
 
 
+@pytest.mark.slow
 def test_a_megabyte_line_and_a_client_that_never_sends_a_newline_are_bounded() -> None:
     with tcp_receiver() as rx, connect(rx) as flood, connect(rx) as endless, connect(rx) as headset:
         flood.setblocking(False)
