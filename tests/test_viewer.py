@@ -117,7 +117,8 @@ async def test_the_app_starts_the_viewer_and_its_header_shows_the_url() -> None:
         while (app.viewer is None or not app.viewer.ready.is_set() or not isinstance(app.screen, TeleopScreen)
                or "3D" not in app.sub_title) and time.monotonic() < deadline:
             await pilot.pause(0.1)
-        assert app.viewer.url and f"3D {app.viewer.url}" in app.sub_title
+        # At 80 columns the header drops the URL's http:// rather than cut the address.
+        assert app.viewer.url and f"3D {app.viewer.url.removeprefix('http://')}" in app.sub_title
         assert b"<html" in urllib.request.urlopen(app.viewer.url, timeout=10).read()
     assert app.viewer.server is None  # the app's end stops the viewer
 

@@ -35,7 +35,7 @@ from vrimit_tui.session.session import EngineLike, StoreSummary, TeleopSession
 from vrimit_tui.store.fsio import atomic_write_bytes
 from vrimit_tui.tasks.registry import TASK_NAMES
 from vrimit_tui.ui.config import AppConfig
-from vrimit_tui.ui.format import duration
+from vrimit_tui.ui.format import HEADER_FRAME_COLUMNS, duration, subtitle
 from vrimit_tui.ui.modals import ChoiceDialog, HelpDialog, SaveDialog, TaskDialog
 from vrimit_tui.ui.screens.base import NAV_KEYS, OperatorScreen
 from vrimit_tui.ui.screens.demos import DemosScreen
@@ -190,6 +190,7 @@ class VrimitApp(App[None]):
     def on_resize(self, event: Resize) -> None:
         """Below 80×24 the screens do not fit: say so, once each time the terminal shrinks below it."""
         width, height = event.size
+        self._set_subtitle()
         if width >= MIN_COLUMNS and height >= MIN_ROWS:
             self._told_small = False
             return
@@ -211,10 +212,10 @@ class VrimitApp(App[None]):
 
     def _set_subtitle(self) -> None:
         host, port = self.session.listen
-        phase = getattr(self.session.source, "phase", None)
-        operator = f" · synthetic operator: {phase}" if phase else ""
-        view = f" · 3D {self.viewer.url}" if self.viewer is not None and self.viewer.url else ""
-        self.sub_title = f"{self.session.task} · {self.session.transport.upper()} {host}:{port}{view}{operator}"
+        url = self.viewer.url if self.viewer is not None and self.viewer.url else None
+        room = self.size.width - HEADER_FRAME_COLUMNS - len(f"{self.title} — ")
+        self.sub_title = subtitle(self.session.task, self.session.transport.upper(), host, port, url,
+                                  getattr(self.session.source, "phase", None), room)
 
     def call_session(self, what: str, fn: Callable[..., Any], *args: Any,
                      done: Callable[[Any], None] | None = None,

@@ -19,6 +19,31 @@ DANGER_FRACTION = 0.03
 """… and within this fraction in the danger colour."""
 
 
+HEADER_FRAME_COLUMNS = 18
+"""Columns of the app's header that the title cannot use: the icon on the left, the clock's room on the right."""
+LOOPBACK_HOSTS = ("127.0.0.1", "::1", "localhost")
+
+
+def subtitle(task: str, transport: str, host: str, port: int, viewer_url: str | None, operator_phase: str | None,
+             room: int) -> str:
+    """The header's subtitle, shortened step by step until it fits ``room`` columns, so that the task, the
+    port and the 3D view's address stay whole and the synthetic operator's phase is what a narrow terminal
+    cuts: first the URL's ``http://``, then a loopback listen address's host, then the operator's label
+    (``synthetic operator: waiting for r`` → ``operator: …`` → ``waiting for r``)."""
+    listen = f"{transport} {host}:{port}"
+    short_listen = f"{transport} :{port}" if host in LOOPBACK_HOSTS else listen
+    short_url = viewer_url.removeprefix("http://") if viewer_url else None
+    variants = ((listen, viewer_url, "synthetic operator: "), (listen, short_url, "synthetic operator: "),
+                (short_listen, short_url, "synthetic operator: "), (short_listen, short_url, "operator: "),
+                (short_listen, short_url, ""))
+    for shown, url, label in variants:
+        text = (f"{task} · {shown}" + (f" · 3D {url}" if url else "")
+                + (f" · {label}{operator_phase}" if operator_phase else ""))
+        if len(text) <= room:
+            break
+    return text
+
+
 def duration(seconds: float | None) -> str:
     """``m:ss.s`` (``h:mm:ss`` past an hour); "–" for None or NaN."""
     if seconds is None or not math.isfinite(seconds):
