@@ -38,6 +38,9 @@ SLOW_EVERY_S: Final = 0.5
 HEADSET_DELAY_S: Final = 0.3
 """The headset connects this long after the attackers (all slots are taken by then)."""
 SETTLE_S: Final = 1.0
+DRAIN_QUIET: Final = 20
+"""Drains in a row that take nothing before the end-of-run counts are read: more than UDP's, as a throttled
+connection is read only once per ``UNEARNED_READ_EVERY_S``."""
 TCP_EVERY_TICKS: Final = 5
 
 
@@ -173,7 +176,7 @@ def _run(args: argparse.Namespace, blank: int, slow: int, elsewhere: bool = Fals
             except Exception as exc:  # the figure this bench exists for: report it, never hide it
                 error = f"{type(exc).__name__}: {exc}"
             cpu_s = time.process_time() - cpu0_s
-            _drain(engine)
+            rel.drain_until_quiet(engine, DRAIN_QUIET)
             stats = engine.receiver.stats
         finally:
             rel.stop_child(proc, conn)
@@ -183,23 +186,6 @@ def _run(args: argparse.Namespace, blank: int, slow: int, elsewhere: bool = Fals
                 "loop": engine.log.summary(round(1e9 / args.engine_rate))}
 
 
-def _drain(engine) -> None:
-    """Take what the headset sent that is still queued (the attackers have closed), so its count is whole."""
-    idle = 0
-    while idle < 20:
-        before = engine.receiver.stats.received
-        engine.receiver.drain()
-        idle = idle + 1 if engine.receiver.stats.received == before else 0
-        time.sleep(0.002)
-
-
-def _path_time(run: dict) -> tuple[np.ndarray, np.ndarray]:
-    s = run["samples"]
-    t = s[:, 0] - run["t0_wall"] - rel.HOLD_S
-    keep = (t >= SETTLE_S) & (t <= run["sent"]["stream_s"] - rel.HOLD_S)
-    return t[keep], s[keep, 1:]
-
-
 def run(args: argparse.Namespace) -> dict:
     load_before = rel.loadavg()
     reference = _run(args, 0, 0)
@@ -207,8 +193,8 @@ def run(args: argparse.Namespace) -> dict:
     control = _run(args, args.blank_attackers, args.slow_attackers, elsewhere=True) if args.control else None
     if any(r is not None and r["sent"] is None for r in (reference, attacked, control)):
         raise RuntimeError("the bench's sender did not report: did it run?")
-    t_ref, tcp_ref = _path_time(reference)
-    t_att, tcp_att = _path_time(attacked)
+    t_ref, tcp_ref = rel.path_time(reference, SETTLE_S)
+    t_att, tcp_att = rel.path_time(attacked, SETTLE_S)
     if t_ref.size < 10 or t_att.size < 10:
         raise RuntimeError("the bench collected too few TCP samples")
     expected = rel.periodic_reference(t_ref, tcp_ref, rel.CIRCLE_PERIOD_S)

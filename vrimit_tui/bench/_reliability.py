@@ -3,6 +3,7 @@ under test, and a streaming child process that shares no GIL with the engine's l
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
 import time
 from collections.abc import Callable
@@ -98,6 +99,27 @@ def sleep_until(t_perf_s: float) -> None:
     dt = t_perf_s - time.perf_counter()
     if dt > 0:
         time.sleep(dt)
+
+
+def drain_until_quiet(engine: Any, quiet_drains: int) -> None:
+    """Drain ``engine``'s receiver until ``quiet_drains`` drains in a row take nothing more, so a run's counts
+    cover everything that was sent (what is still queued once the senders stopped)."""
+    idle = 0
+    while idle < quiet_drains:
+        before = engine.receiver.stats.received
+        engine.receiver.drain()
+        idle = idle + 1 if engine.receiver.stats.received == before else 0
+        time.sleep(0.002)
+
+
+def path_time(run: dict, settle_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """Circle time [s] (0 when the circle starts) and TCP [m] of a run's samples from ``settle_s`` after the
+    circle starts to the end of its stream."""
+    s = run["samples"]
+    t = s[:, 0] - run["t0_wall"] - HOLD_S
+    stream_s = run["sent"]["stream_s"] - HOLD_S if run["sent"] else math.inf
+    keep = (t >= settle_s) & (t <= stream_s)
+    return t[keep], s[keep, 1:]
 
 
 def periodic_reference(t_s: np.ndarray, xyz: np.ndarray, period_s: float) -> Callable[[np.ndarray], np.ndarray]:

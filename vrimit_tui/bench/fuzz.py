@@ -45,6 +45,8 @@ TAIL_S = 1.0
 overflow count of the last burst)."""
 SETTLE_S = 1.0
 """TCP errors are measured from this long after the circle starts (the arm has caught up)."""
+DRAIN_QUIET = 5
+"""Drains in a row that take nothing before the end-of-run counts are read (datagrams queue whole)."""
 REFERENCE_PERIODS = 1
 """Periods of the motion the clean reference run records (the TCP is compared at the same phase)."""
 TCP_EVERY_TICKS = 5
@@ -162,7 +164,7 @@ def _run(args: argparse.Namespace, n_bad: int, duration_s: float) -> dict:
                 engine.run(duration_s=0.2)  # still ticking after everything was thrown at it
             except Exception as exc:
                 error = error or f"{type(exc).__name__}: {exc}"
-            _drain(engine)
+            rel.drain_until_quiet(engine, DRAIN_QUIET)
             stats = engine.receiver.stats
         finally:
             rel.stop_child(proc, conn)
@@ -174,25 +176,6 @@ def _run(args: argparse.Namespace, n_bad: int, duration_s: float) -> dict:
         }
 
 
-def _drain(engine) -> None:
-    """Read whatever is still queued, so the counts cover every datagram sent."""
-    idle = 0
-    while idle < 5:
-        before = engine.receiver.stats.received
-        engine.receiver.drain()
-        idle = idle + 1 if engine.receiver.stats.received == before else 0
-        time.sleep(0.002)
-
-
-def _path_time(run: dict) -> tuple[np.ndarray, np.ndarray]:
-    """Circle time [s] (0 when the circle starts) and TCP [m] of the run's samples within its stream."""
-    s = run["samples"]
-    t = s[:, 0] - run["t0_wall"] - rel.HOLD_S
-    stream_s = run["sent"]["stream_s"] - rel.HOLD_S if run["sent"] else math.inf
-    keep = (t >= SETTLE_S) & (t <= stream_s)
-    return t[keep], s[keep, 1:]
-
-
 def run(args: argparse.Namespace) -> dict:
     if args.transport == "tcp":
         return fuzz_tcp.run(args)
@@ -200,8 +183,8 @@ def run(args: argparse.Namespace) -> dict:
     load_before = rel.loadavg()
     reference = _run(args, 0, ref_s)
     fuzzed = _run(args, args.datagrams, 0.0)
-    t_ref, tcp_ref = _path_time(reference)
-    t_fuz, tcp_fuz = _path_time(fuzzed)
+    t_ref, tcp_ref = rel.path_time(reference, SETTLE_S)
+    t_fuz, tcp_fuz = rel.path_time(fuzzed, SETTLE_S)
     if t_ref.size < 10 or t_fuz.size < 10 or reference["sent"] is None or fuzzed["sent"] is None:
         raise RuntimeError("the bench collected too few TCP samples: did the sender run?")
     expected = rel.periodic_reference(t_ref, tcp_ref, rel.CIRCLE_PERIOD_S)
