@@ -251,12 +251,15 @@ class Engine:
         taken = self.recorder.hand_over(success=self.judge_success(success), label=label)
         return self.writer.submit(taken, Path(store))
 
-    def take_back_failed(self) -> None:
-        """An episode whose save failed goes back in memory (unsaved) once the recorder is free."""
+    def take_back_failed(self) -> bool:
+        """An episode whose save failed goes back in memory (unsaved) once the recorder is free; True if
+        one did."""
         if self.writer.held and not self.recorder.has_episode:
             taken = self.writer.take_failed()
             if taken is not None:
                 self.recorder.take_back(taken)
+                return True
+        return False
 
     def judge_success(self, success: bool | None) -> bool | None:
         """Success as given, else as judged at a first save that failed, else as the task judges it now."""
@@ -443,6 +446,12 @@ class Engine:
             if self._target_prev is not None:
                 self.target_step_max_m = max(self.target_step_max_m, math.dist(target, self._target_prev))
             self._target_prev = target
+
+    def publish_now(self) -> None:
+        """Publish the telemetry between ticks (after a command changed the state), so a client that
+        reads it after the command's reply sees the change instead of the tick before it."""
+        self._published_at_ns = time.perf_counter_ns()
+        self._publish()
 
     def _publish(self) -> None:
         received, accepted, packet_rate_hz, last_source = self.receiver.counts()

@@ -230,6 +230,10 @@ def _child_main(config: EngineConfig, task_name: str | None, shm_name: str, conn
         engine.close(writer_wait_s=1.0)
 
 
+_READING = (p.Summary, p.SaveOutcomes)
+"""Commands that only read: their replies need no fresh telemetry (the app polls them often)."""
+
+
 class _Commands:
     """Runs inside the child between ticks: drains the command pipe every few ticks."""
 
@@ -240,6 +244,8 @@ class _Commands:
         self.store: str | None = None
         """Where an episode in memory goes if the engine has to save it by itself."""
         self._terminate = False
+        self._took_back = False
+        """Whether the last ``SaveOutcomes`` put a failed episode back in memory (the telemetry then changed)."""
         e = engine
         self._table: dict[type, Callable[[Any], Any]] = {
             p.Engage: lambda _c: e.engage(),
@@ -270,7 +276,11 @@ class _Commands:
                 cmd = self.conn.recv()
                 if isinstance(cmd, p.Stop):
                     return True
-                self.conn.send(self._handle(cmd))
+                reply = self._handle(cmd)
+                if type(cmd) not in _READING or self._took_back:
+                    self._took_back = False
+                    self.engine.publish_now()  # the reply's reader then finds its effect in the telemetry
+                self.conn.send(reply)
         except (EOFError, OSError):
             return True  # the client is gone: stop, never run unattended
         return False
@@ -303,7 +313,7 @@ class _Commands:
         """The ended saves; a failed one is back in the recorder first if it is free, so a client that
         reads the failure finds the episode in memory."""
         outcomes = self.engine.writer.outcomes()  # a failed one is held before its outcome is out
-        self.engine.take_back_failed()
+        self._took_back = self.engine.take_back_failed()
         return [p.outcome_to_wire(o) for o in outcomes]
 
     def rescue(self) -> None:
