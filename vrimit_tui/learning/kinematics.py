@@ -4,8 +4,11 @@ With ``features = "tcp"`` a network sees, besides its normalised inputs, the TCP
 joint inputs put the gripper at and, for every point in the input (``target_x/y/z``,
 ``cube_x/y/z``), that point relative to the TCP. Reaching a target to 2 cm then asks the network
 for a locally linear map of a 3-vector it is given, instead of an inverse kinematics it has to
-infer from a few demos. The chain (joint origins and axes, base to ``tcp``) is plain data stored
-in the checkpoint, so a policy needs no URDF to act.
+infer from a few demos. With ``features = "ik"`` it also sees, for every point, the joint step that
+damped least squares on the TCP position Jacobian gives toward it (``IK_DAMPING_M``): the direction
+in joint space to the point, which holds anywhere in the scene, where the demos show ten targets.
+The chain (joint origins and axes, base to ``tcp``) is plain data stored in the checkpoint, so a
+policy needs no URDF to act.
 """
 
 from __future__ import annotations
@@ -20,7 +23,12 @@ import torch
 
 from vrimit_tui.errors import ConfigError
 
-FEATURES: tuple[str, ...] = ("none", "tcp")
+FEATURES: tuple[str, ...] = ("none", "tcp", "ik")
+"""``none``: the named inputs only; ``tcp``: + the TCP and each point relative to it; ``ik``: + the
+joint step toward each point as well."""
+IK_DAMPING_M = 0.05
+"""Damping λ of the least-squares joint step J^T (J J^T + λ² I)^-1 e [m]: it bounds the step where the
+arm is near a singularity; the network sees the step normalised, so its scale matters little."""
 TIP_LINK = "tcp"
 _NEXT = "_next"
 _AXES = ("_x", "_y", "_z")
@@ -78,34 +86,58 @@ class Chain:
                                   "only revolute and fixed joints are supported")
         return cls(tuple(rotations), tuple(translations), tuple(axes), tuple(names))
 
-    def _constants(self, dtype: torch.dtype) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor | None]]:
+    def _constants(self, dtype: torch.dtype) -> list[tuple[torch.Tensor, torch.Tensor, torch.Tensor | None,
+                                                            torch.Tensor | None]]:
         cache = self.__dict__.setdefault("_cache", {})
         if dtype not in cache:
             rows = []
             for r0, t0, axis in zip(self.rotations, self.translations, self.axes, strict=True):
-                skew = None
+                skew = vec = None
                 if axis is not None:
                     x, y, z = axis
                     skew = torch.tensor([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]], dtype=dtype)
-                rows.append((torch.tensor(r0, dtype=dtype).view(3, 3), torch.tensor(t0, dtype=dtype), skew))
+                    vec = torch.tensor(axis, dtype=dtype)
+                rows.append((torch.tensor(r0, dtype=dtype).view(3, 3), torch.tensor(t0, dtype=dtype), skew, vec))
             cache[dtype] = rows
         return cache[dtype]
 
-    def tcp_position(self, q: torch.Tensor) -> torch.Tensor:
-        """TCP positions ``(..., 3)`` [m] for joint angles ``(..., n_joints)`` in chain order."""
+    def _walk(self, q: torch.Tensor) -> tuple[torch.Tensor, list[tuple[torch.Tensor, torch.Tensor]]]:
+        """The TCP position ``(..., 3)`` and, per revolute joint, its position and axis in the base frame."""
         rot: torch.Tensor | None = None
         pos = torch.zeros(*q.shape[:-1], 3, dtype=q.dtype)
         eye = torch.eye(3, dtype=q.dtype)
+        joints = []
         k = 0
-        for r0, t0, skew in self._constants(q.dtype):
+        for r0, t0, skew, vec in self._constants(q.dtype):
             pos = pos + (t0 if rot is None else (rot @ t0.unsqueeze(-1)).squeeze(-1))
             rot = r0 if rot is None else rot @ r0
             if skew is not None:
+                joints.append((pos, (rot @ vec.unsqueeze(-1)).squeeze(-1)))
                 # Rodrigues: R = I + sin θ K + (1 − cos θ) K².
                 angle = q[..., k, None, None]
                 rot = rot @ (eye + torch.sin(angle) * skew + (1.0 - torch.cos(angle)) * (skew @ skew))
                 k += 1
-        return pos
+        return pos, joints
+
+    def tcp_position(self, q: torch.Tensor) -> torch.Tensor:
+        """TCP positions ``(..., 3)`` [m] for joint angles ``(..., n_joints)`` in chain order."""
+        return self._walk(q)[0]
+
+    def tcp_jacobian(self, q: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """TCP positions ``(..., 3)`` and their Jacobian ``(..., 3, n_joints)`` [m/rad]: column k is
+        axis_k × (tcp − joint_k), the TCP's velocity per unit speed of revolute joint k."""
+        tcp, joints = self._walk(q)
+        columns = [torch.linalg.cross(axis.expand_as(tcp), tcp - origin, dim=-1) for origin, axis in joints]
+        return tcp, torch.stack(columns, dim=-1)
+
+    def ik_step(self, q: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+        """Damped least-squares joint steps ``(..., P, n_joints)`` toward ``points`` ``(..., P, 3)`` from ``q``:
+        J^T (J J^T + λ² I)^-1 (point − tcp), λ = ``IK_DAMPING_M``."""
+        tcp, jac = self.tcp_jacobian(q)
+        gram = jac @ jac.transpose(-1, -2) + IK_DAMPING_M**2 * torch.eye(3, dtype=q.dtype)
+        error = points - tcp.unsqueeze(-2)
+        solved = torch.linalg.solve(gram.unsqueeze(-3), error.unsqueeze(-1)).squeeze(-1)
+        return (jac.unsqueeze(-3).transpose(-1, -2) @ solved.unsqueeze(-1)).squeeze(-1)
 
     def to_dict(self) -> dict:
         return {"rotations": [list(r) for r in self.rotations], "translations": [list(t) for t in self.translations],
@@ -127,9 +159,11 @@ class TcpFeatures:
     joint_cols: tuple[int, ...]
     point_cols: tuple[tuple[int, int, int], ...]
     point_names: tuple[str, ...]
+    ik_steps: bool = False
+    """Also the damped least-squares joint step toward each point (``features = "ik"``)."""
 
     @classmethod
-    def for_inputs(cls, in_names: tuple[str, ...], chain: Chain) -> TcpFeatures:
+    def for_inputs(cls, in_names: tuple[str, ...], chain: Chain, ik_steps: bool = False) -> TcpFeatures:
         """Find the joints (``qK`` or ``qK_next``) and the points (``P_x, P_y, P_z``) among ``in_names``."""
         index = {name: k for k, name in enumerate(in_names)}
         joint_cols = []
@@ -148,27 +182,39 @@ class TcpFeatures:
                 if all(c is not None for c in cols):
                     points.append(tuple(cols))
                     names.append(stem)
-        return cls(chain, tuple(joint_cols), tuple(points), tuple(names))
+        if ik_steps and not points:
+            raise ConfigError(f"IK features need a point (P_x, P_y, P_z) among the inputs {list(in_names)}")
+        return cls(chain, tuple(joint_cols), tuple(points), tuple(names), ik_steps)
 
     @property
     def names(self) -> tuple[str, ...]:
         tcp = tuple(f"tcp{a}" for a in _AXES)
-        return tcp + tuple(f"{p}_minus_tcp{a}" for p in self.point_names for a in _AXES)
+        relative = tuple(f"{p}_minus_tcp{a}" for p in self.point_names for a in _AXES)
+        n = len(self.chain.joint_names)
+        steps = tuple(f"{p}_ik_q{k + 1}" for p in self.point_names for k in range(n)) if self.ik_steps else ()
+        return tcp + relative + steps
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
-        """Features ``(..., 3 + 3·points)`` of physical inputs ``(..., in)``."""
-        tcp = self.chain.tcp_position(x[..., list(self.joint_cols)])
+        """Features ``(..., 3 + 3·points [+ joints·points])`` of physical inputs ``(..., in)``."""
+        q = x[..., list(self.joint_cols)]
+        tcp = self.chain.tcp_position(q)
         parts = [tcp] + [x[..., list(cols)] - tcp for cols in self.point_cols]
+        if self.ik_steps:
+            points = torch.stack([x[..., list(cols)] for cols in self.point_cols], dim=-2)
+            parts.append(self.chain.ik_step(q, points).flatten(-2))
         return torch.cat(parts, dim=-1)
 
     def to_dict(self) -> dict:
         return {"chain": self.chain.to_dict(), "joint_cols": list(self.joint_cols),
-                "point_cols": [list(c) for c in self.point_cols], "point_names": list(self.point_names)}
+                "point_cols": [list(c) for c in self.point_cols], "point_names": list(self.point_names),
+                "ik_steps": self.ik_steps}
 
     @classmethod
     def from_dict(cls, d: dict) -> TcpFeatures:
+        """Inverse of ``to_dict``; a checkpoint from before IK features (no ``ik_steps``) has none."""
         return cls(Chain.from_dict(d["chain"]), tuple(int(c) for c in d["joint_cols"]),
-                   tuple(tuple(int(v) for v in c) for c in d["point_cols"]), tuple(d["point_names"]))
+                   tuple(tuple(int(v) for v in c) for c in d["point_cols"]), tuple(d["point_names"]),
+                   bool(d.get("ik_steps", False)))
 
 
 def robot_chain() -> Chain:

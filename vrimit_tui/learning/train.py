@@ -349,8 +349,9 @@ class ModelTrainer:
             outputs[:, cols] = (outputs[:, cols] > 0.5).astype(np.float64)
         if mapping is None:
             features = None
-            if config.features == "tcp":
-                features = TcpFeatures.for_inputs(tuple(in_names), chain or robot_chain())
+            if config.features in ("tcp", "ik"):
+                features = TcpFeatures.for_inputs(tuple(in_names), chain or robot_chain(),
+                                                  ik_steps=config.features == "ik")
             mapping = Mapping.fit(inputs, outputs, in_names, out_names, config.parametrisation, out_lo, out_hi,
                                   features)
         generator = torch.Generator().manual_seed(config.seed + _SEED_OFFSET[kind])
