@@ -23,7 +23,7 @@ import torch
 
 from vrimit_tui.errors import ConfigError
 
-FEATURES: tuple[str, ...] = ("none", "tcp", "ik")
+FEATURES: tuple[str, ...] = ("none", "tcp", "ik", "ik2")
 """``none``: the named inputs only; ``tcp``: + the TCP and each point relative to it; ``ik``: + the
 joint step toward each point as well."""
 IK_DAMPING_M = 0.05
@@ -130,12 +130,15 @@ class Chain:
         columns = [torch.linalg.cross(axis.expand_as(tcp), tcp - origin, dim=-1) for origin, axis in joints]
         return tcp, torch.stack(columns, dim=-1)
 
-    def ik_step(self, q: torch.Tensor, points: torch.Tensor) -> torch.Tensor:
+    def ik_step(self, q: torch.Tensor, points: torch.Tensor, clip_m: float | None = None) -> torch.Tensor:
         """Damped least-squares joint steps ``(..., P, n_joints)`` toward ``points`` ``(..., P, 3)`` from ``q``:
-        J^T (J J^T + λ² I)^-1 (point − tcp), λ = ``IK_DAMPING_M``."""
+        J^T (J J^T + λ² I)^-1 (point − tcp), λ = ``IK_DAMPING_M``; ``clip_m`` shortens longer errors to it."""
         tcp, jac = self.tcp_jacobian(q)
         gram = jac @ jac.transpose(-1, -2) + IK_DAMPING_M**2 * torch.eye(3, dtype=q.dtype)
         error = points - tcp.unsqueeze(-2)
+        if clip_m is not None:
+            length = torch.linalg.norm(error, dim=-1, keepdim=True)
+            error = error * torch.clamp(clip_m / length.clamp_min(1e-9), max=1.0)
         solved = torch.linalg.solve(gram.unsqueeze(-3), error.unsqueeze(-1)).squeeze(-1)
         return (jac.unsqueeze(-3).transpose(-1, -2) @ solved.unsqueeze(-1)).squeeze(-1)
 
@@ -161,9 +164,12 @@ class TcpFeatures:
     point_names: tuple[str, ...]
     ik_steps: bool = False
     """Also the damped least-squares joint step toward each point (``features = "ik"``)."""
+    ik_clip_m: float | None = None
+    """And the step toward each point with the error shortened to this length [m], None: not."""
 
     @classmethod
-    def for_inputs(cls, in_names: tuple[str, ...], chain: Chain, ik_steps: bool = False) -> TcpFeatures:
+    def for_inputs(cls, in_names: tuple[str, ...], chain: Chain, ik_steps: bool = False,
+                   ik_clip_m: float | None = None) -> TcpFeatures:
         """Find the joints (``qK`` or ``qK_next``) and the points (``P_x, P_y, P_z``) among ``in_names``."""
         index = {name: k for k, name in enumerate(in_names)}
         joint_cols = []
@@ -184,7 +190,7 @@ class TcpFeatures:
                     names.append(stem)
         if ik_steps and not points:
             raise ConfigError(f"IK features need a point (P_x, P_y, P_z) among the inputs {list(in_names)}")
-        return cls(chain, tuple(joint_cols), tuple(points), tuple(names), ik_steps)
+        return cls(chain, tuple(joint_cols), tuple(points), tuple(names), ik_steps, ik_clip_m)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -192,7 +198,8 @@ class TcpFeatures:
         relative = tuple(f"{p}_minus_tcp{a}" for p in self.point_names for a in _AXES)
         n = len(self.chain.joint_names)
         steps = tuple(f"{p}_ik_q{k + 1}" for p in self.point_names for k in range(n)) if self.ik_steps else ()
-        return tcp + relative + steps
+        near = tuple(f"{p}_ik_near_q{k + 1}" for p in self.point_names for k in range(n)) if self.ik_clip_m else ()
+        return tcp + relative + steps + near
 
     def __call__(self, x: torch.Tensor) -> torch.Tensor:
         """Features ``(..., 3 + 3·points [+ joints·points])`` of physical inputs ``(..., in)``."""
@@ -202,19 +209,21 @@ class TcpFeatures:
         if self.ik_steps:
             points = torch.stack([x[..., list(cols)] for cols in self.point_cols], dim=-2)
             parts.append(self.chain.ik_step(q, points).flatten(-2))
+            if self.ik_clip_m:
+                parts.append(self.chain.ik_step(q, points, self.ik_clip_m).flatten(-2))
         return torch.cat(parts, dim=-1)
 
     def to_dict(self) -> dict:
         return {"chain": self.chain.to_dict(), "joint_cols": list(self.joint_cols),
                 "point_cols": [list(c) for c in self.point_cols], "point_names": list(self.point_names),
-                "ik_steps": self.ik_steps}
+                "ik_steps": self.ik_steps, "ik_clip_m": self.ik_clip_m}
 
     @classmethod
     def from_dict(cls, d: dict) -> TcpFeatures:
         """Inverse of ``to_dict``; a checkpoint from before IK features (no ``ik_steps``) has none."""
         return cls(Chain.from_dict(d["chain"]), tuple(int(c) for c in d["joint_cols"]),
                    tuple(tuple(int(v) for v in c) for c in d["point_cols"]), tuple(d["point_names"]),
-                   bool(d.get("ik_steps", False)))
+                   bool(d.get("ik_steps", False)), d.get("ik_clip_m"))
 
 
 def robot_chain() -> Chain:

@@ -349,9 +349,10 @@ class ModelTrainer:
             outputs[:, cols] = (outputs[:, cols] > 0.5).astype(np.float64)
         if mapping is None:
             features = None
-            if config.features in ("tcp", "ik"):
+            if config.features in ("tcp", "ik", "ik2"):
                 features = TcpFeatures.for_inputs(tuple(in_names), chain or robot_chain(),
-                                                  ik_steps=config.features == "ik")
+                                                  ik_steps=config.features != "tcp",
+                                                  ik_clip_m=0.03 if config.features == "ik2" else None)
             mapping = Mapping.fit(inputs, outputs, in_names, out_names, config.parametrisation, out_lo, out_hi,
                                   features)
         generator = torch.Generator().manual_seed(config.seed + _SEED_OFFSET[kind])

@@ -32,7 +32,7 @@ def add_training_arguments(parser: argparse.ArgumentParser, epochs_default: int,
                         help="ensemble members; the policy acts on their mean (paper 1, strong 5)")
     parser.add_argument("--parametrisation", choices=("delta", "absolute"), default=None,
                         help="predict joints as the change from the current ones (delta, the default) or as they are")
-    parser.add_argument("--features", choices=("none", "tcp", "ik"), default=None,
+    parser.add_argument("--features", choices=("none", "tcp", "ik", "ik2"), default=None,
                         help="tcp: the network also sees the TCP position and each target relative to it "
                              "(paper none, strong tcp)")
     parser.add_argument("--state-noise", type=float_in(0.0, 1.0, "state noise"), default=None, metavar="RAD",
