@@ -276,7 +276,7 @@ def test_fig4_takes_the_strong_options_that_single_step_bc_allows(store: Path, t
     assert main([*base, "--chunk", "1"]) == 0
     result = json.loads(capsys.readouterr().out)
     trained = result["config"]["train"]
-    assert (trained["chunk"], trained["chunk_exec"], trained["features"], trained["gripper"]) == (1, 1, "tcp", "sample")
+    assert (trained["chunk"], trained["chunk_exec"], trained["features"], trained["gripper"]) == (1, 1, "ik", "sample")
     assert result["cells"][0]["bc_aug"]["pairs"] == 3 * result["cells"][0]["bc"]["pairs"]
 
 

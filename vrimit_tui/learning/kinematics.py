@@ -6,7 +6,8 @@ joint inputs put the gripper at and, for every point in the input (``target_x/y/
 for a locally linear map of a 3-vector it is given, instead of an inverse kinematics it has to
 infer from a few demos. With ``features = "ik"`` it also sees, for every point, the joint step that
 damped least squares on the TCP position Jacobian gives toward it (``IK_DAMPING_M``): the direction
-in joint space to the point, which holds anywhere in the scene, where the demos show ten targets.
+in joint space to the point, which holds anywhere in the scene, where the demos show ten targets;
+and the same step with the error shortened to ``IK_NEAR_M``, which stays large close to the point.
 The chain (joint origins and axes, base to ``tcp``) is plain data stored in the checkpoint, so a
 policy needs no URDF to act.
 """
@@ -23,12 +24,16 @@ import torch
 
 from vrimit_tui.errors import ConfigError
 
-FEATURES: tuple[str, ...] = ("none", "tcp", "ik", "ik2")
+FEATURES: tuple[str, ...] = ("none", "tcp", "ik")
 """``none``: the named inputs only; ``tcp``: + the TCP and each point relative to it; ``ik``: + the
-joint step toward each point as well."""
+joint steps toward each point as well (``TcpFeatures.ik_steps``)."""
 IK_DAMPING_M = 0.05
 """Damping λ of the least-squares joint step J^T (J J^T + λ² I)^-1 e [m]: it bounds the step where the
 arm is near a singularity; the network sees the step normalised, so its scale matters little."""
+IK_NEAR_M = 0.03
+"""The second IK step feature shortens the error to this length [m]: normalised over a whole reach,
+the plain step of a TCP 2–3 cm short of its target is a few percent of its spread, and policies
+settled there; the shortened one is a full step until the target is within this distance."""
 TIP_LINK = "tcp"
 _NEXT = "_next"
 _AXES = ("_x", "_y", "_z")
@@ -165,12 +170,14 @@ class TcpFeatures:
     ik_steps: bool = False
     """Also the damped least-squares joint step toward each point (``features = "ik"``)."""
     ik_clip_m: float | None = None
-    """And the step toward each point with the error shortened to this length [m], None: not."""
+    """And the step toward each point with the error shortened to this length [m] (``features = "ik"``:
+    ``IK_NEAR_M``); None: not (a checkpoint from before the shortened step)."""
 
     @classmethod
     def for_inputs(cls, in_names: tuple[str, ...], chain: Chain, ik_steps: bool = False,
                    ik_clip_m: float | None = None) -> TcpFeatures:
-        """Find the joints (``qK`` or ``qK_next``) and the points (``P_x, P_y, P_z``) among ``in_names``."""
+        """Find the joints (``qK`` or ``qK_next``) and the points (``P_x, P_y, P_z``) among ``in_names``
+        (inputs without a point, such as the IBC model's actions, get no IK steps)."""
         index = {name: k for k, name in enumerate(in_names)}
         joint_cols = []
         for k in range(len(chain.joint_names)):
@@ -188,8 +195,6 @@ class TcpFeatures:
                 if all(c is not None for c in cols):
                     points.append(tuple(cols))
                     names.append(stem)
-        if ik_steps and not points:
-            raise ConfigError(f"IK features need a point (P_x, P_y, P_z) among the inputs {list(in_names)}")
         return cls(chain, tuple(joint_cols), tuple(points), tuple(names), ik_steps, ik_clip_m)
 
     @property
@@ -206,7 +211,7 @@ class TcpFeatures:
         q = x[..., list(self.joint_cols)]
         tcp = self.chain.tcp_position(q)
         parts = [tcp] + [x[..., list(cols)] - tcp for cols in self.point_cols]
-        if self.ik_steps:
+        if self.ik_steps and self.point_cols:
             points = torch.stack([x[..., list(cols)] for cols in self.point_cols], dim=-2)
             parts.append(self.chain.ik_step(q, points).flatten(-2))
             if self.ik_clip_m:

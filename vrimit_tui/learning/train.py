@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from vrimit_tui.errors import ConfigError
-from vrimit_tui.learning.kinematics import FEATURES, Chain, TcpFeatures, robot_chain
+from vrimit_tui.learning.kinematics import FEATURES, IK_NEAR_M, Chain, TcpFeatures, robot_chain
 from vrimit_tui.learning.models import MLPConfig, StackedMLP, gaussian_nll, gaussian_nll_grad_, mse_grad_, mse_loss
 from vrimit_tui.learning.policy import (
     CHUNK_SEP,
@@ -62,7 +62,8 @@ class TrainConfig:
     """``delta``: joints are predicted as the change from the paired input; ``absolute``: as they are."""
     features: str = "none"
     """``tcp``: the network also sees the TCP position of its joint inputs and every input point
-    relative to it (``kinematics``); ``none``: the named inputs only (the paper's)."""
+    relative to it (``kinematics``); ``ik``: and the joint steps toward every point from the TCP
+    Jacobian; ``none``: the named inputs only (the paper's)."""
     gripper: str = "mean"
     """``sample``: train on open/closed gripper labels (split at 0.5) and let the policy draw the
     opening from the predicted probability (``policy.BCPolicy``); ``mean``: regress the opening."""
@@ -140,12 +141,12 @@ class TrainConfig:
 
 PRESETS: dict[str, dict] = {
     "paper": {},
-    "strong": {"features": "tcp", "state_noise_rad": 0.02, "chunk": 5, "chunk_exec": 3, "gripper": "sample",
+    "strong": {"features": "ik", "state_noise_rad": 0.02, "chunk": 5, "chunk_exec": 3, "gripper": "sample",
                "members": 5},
 }
 """Named starting points for ``TrainConfig``: ``paper`` is the paper's BC (with the delta
-parametrisation); ``strong`` adds TCP features, state noise, action chunks, a sampled gripper and a
-5-member ensemble (see docs/learning.md for what each buys on reach and pick-and-place)."""
+parametrisation); ``strong`` adds TCP and IK features, state noise, action chunks, a sampled gripper
+and a 5-member ensemble (see docs/learning.md for what each buys on reach and pick-and-place)."""
 
 
 def preset_config(name: str, **overrides) -> TrainConfig:
@@ -349,10 +350,10 @@ class ModelTrainer:
             outputs[:, cols] = (outputs[:, cols] > 0.5).astype(np.float64)
         if mapping is None:
             features = None
-            if config.features in ("tcp", "ik", "ik2"):
-                features = TcpFeatures.for_inputs(tuple(in_names), chain or robot_chain(),
-                                                  ik_steps=config.features != "tcp",
-                                                  ik_clip_m=0.03 if config.features == "ik2" else None)
+            if config.features in ("tcp", "ik"):
+                ik = config.features == "ik"
+                features = TcpFeatures.for_inputs(tuple(in_names), chain or robot_chain(), ik_steps=ik,
+                                                  ik_clip_m=IK_NEAR_M if ik else None)
             mapping = Mapping.fit(inputs, outputs, in_names, out_names, config.parametrisation, out_lo, out_hi,
                                   features)
         generator = torch.Generator().manual_seed(config.seed + _SEED_OFFSET[kind])

@@ -19,7 +19,7 @@ def add_training_arguments(parser: argparse.ArgumentParser, epochs_default: int,
     ``--preset`` picks a starting point; every option given explicitly overrides it.
     """
     parser.add_argument("--preset", choices=("paper", "strong"), default="paper",
-                        help="paper: the paper's BC (delta joints); strong: + TCP features, state noise, "
+                        help="paper: the paper's BC (delta joints); strong: + TCP and IK features, state noise, "
                              "action chunks, sampled gripper, 5-member ensemble (paper)")
     parser.add_argument("--epochs", type=int_in(1, 10_000_000, "epochs"), default=None,
                         help=f"training epochs ({epochs_default}{epochs_help})")
@@ -32,9 +32,10 @@ def add_training_arguments(parser: argparse.ArgumentParser, epochs_default: int,
                         help="ensemble members; the policy acts on their mean (paper 1, strong 5)")
     parser.add_argument("--parametrisation", choices=("delta", "absolute"), default=None,
                         help="predict joints as the change from the current ones (delta, the default) or as they are")
-    parser.add_argument("--features", choices=("none", "tcp", "ik", "ik2"), default=None,
-                        help="tcp: the network also sees the TCP position and each target relative to it "
-                             "(paper none, strong tcp)")
+    parser.add_argument("--features", choices=("none", "tcp", "ik"), default=None,
+                        help="tcp: the network also sees the TCP position and each target relative to it; "
+                             "ik: and the joint steps toward each target from the TCP Jacobian (paper none, "
+                             "strong ik)")
     parser.add_argument("--state-noise", type=float_in(0.0, 1.0, "state noise"), default=None, metavar="RAD",
                         help="std of noise on the current joints with the demo's target kept [rad] "
                              "(paper 0, strong 0.02)")
