@@ -14,7 +14,11 @@ import pytest
 from store_helpers.episodes import make_episode
 from store_helpers.toy import toy_demo_store
 
+from vrimit_tui.cli.commands.engine import _print_summary
 from vrimit_tui.cli.main import main
+from vrimit_tui.engine.engine import Engine, EngineConfig
+from vrimit_tui.engine.runlog import RunLog
+from vrimit_tui.hand.receiver import ReceiverConfig
 from vrimit_tui.store.plot import plot_joints
 from vrimit_tui.store.store import DemoStore
 
@@ -185,3 +189,13 @@ def test_bench_says_when_it_starts_and_ends(capsys) -> None:
     out, err = capsys.readouterr()
     assert json.loads(out)["kalman"]
     assert err.startswith("bench filter: running") and re.search(r"bench filter: done in [\d.]+ s\n$", err)
+
+
+def test_a_headless_run_stopped_within_its_first_ticks_still_prints_its_summary(capsys) -> None:
+    """SIGTERM right after the start leaves a loop log of under two ticks, which has no rates to print."""
+    with Engine(replace(EngineConfig(), receiver=ReceiverConfig(port=0))) as engine:
+        engine.log = RunLog()  # as the headless command keeps it
+        engine.tick()
+        _print_summary(engine.summary())
+    out = capsys.readouterr().out
+    assert out.startswith("ticks 1, 0 overruns"), out

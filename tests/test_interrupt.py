@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 import pytest
-from processes import sigint_at_default
+from processes import children, descendants, sigint_at_default
 from store_helpers.toy import toy_demo_store
 
 from vrimit_tui.learning.checkpoint import load_checkpoint
@@ -41,19 +41,6 @@ def _wait_for(predicate, proc: subprocess.Popen[str], lines: list[str], timeout_
     while not predicate() and proc.poll() is None and time.monotonic() < deadline:
         time.sleep(0.05)
     assert predicate(), f"rc {proc.poll()}, stderr: {''.join(lines)}"
-
-
-def _children(pid: int) -> list[int]:
-    """The child processes of ``pid``, but multiprocessing's resource tracker, which outlives its parent
-    by design (it ends when the parent's end of its pipe closes)."""
-    found = []
-    for child in Path(f"/proc/{pid}/task/{pid}/children").read_text().split():
-        try:
-            if b"resource_tracker" not in Path(f"/proc/{child}/cmdline").read_bytes():
-                found.append(int(child))
-        except FileNotFoundError:  # it ended meanwhile
-            pass
-    return found
 
 
 def _ended(pid: int) -> bool:
@@ -84,7 +71,7 @@ def test_one_ctrl_c_ends_an_evaluation_and_its_workers_with_the_partial_result()
                          "--time-limit", "0.5", "--json")
     try:
         _wait_for(lambda: any("10/5000 episodes" in line for line in lines), proc, lines)
-        workers = _children(proc.pid)
+        workers = children(proc.pid)
         os.killpg(proc.pid, signal.SIGINT)  # what Ctrl-C in a terminal sends: to the command and its workers
     finally:
         out = _finish(proc)
@@ -130,10 +117,10 @@ def test_sigterm_ends_the_engine_as_ctrl_c_does(mode: str) -> None:
     try:
         if mode == "headless":
             _wait_for(lambda: any("listening on" in line for line in lines), proc, lines)
-        else:  # the engine's own process is up once the command has a child
-            _wait_for(lambda: bool(_children(proc.pid)), proc, lines)
+        else:  # the engine's own process is up once the forkserver has forked it
+            _wait_for(lambda: len(descendants(proc.pid)) >= 2, proc, lines)
         time.sleep(1.0)
-        children = _children(proc.pid)
+        children = descendants(proc.pid)
         proc.send_signal(signal.SIGTERM)
     finally:
         out = _finish(proc)

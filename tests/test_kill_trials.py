@@ -22,6 +22,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import pytest
+from processes import descendants
 
 from vrimit_tui.engine.engine import EngineConfig
 from vrimit_tui.engine.process import EngineProcess
@@ -204,7 +205,7 @@ def app_trial(trial: Trial, store: Path, logs: Path) -> Trial:
         wait_for(lambda: "Guide" in screen(), 90, "the teleop screen (its side panel opens on the guide at 80×24)")
         tmux(name, "send-keys", "-t", "op", "l")  # the hand panel, which shows the clutch
         wait_for(lambda: "ENGAGED" in screen(), 90, "the app to engage on its synthetic hand")
-        children = subprocess.run(["pgrep", "-P", str(app_pid)], capture_output=True, text=True).stdout.split()
+        children = descendants(app_pid)  # the forkserver, the engine it forked, the writer, the hand sender
         kill_at = time.monotonic() + trial.kill_after_s
         rng = random.Random(SEED + trial.index)
         keys = [("r", 0.3), ("s", 0.2), ("Enter", 0.2)]  # record, save, accept the empty label (docs/app.md)
@@ -217,7 +218,7 @@ def app_trial(trial: Trial, store: Path, logs: Path) -> Trial:
                 with DemoStore.open(store) as s:
                     trial.saved = [i.id for i in s.episodes()]
         os.kill(app_pid, trial.signal)
-        for pid in [app_pid, *map(int, children)]:
+        for pid in [app_pid, *children]:
             wait_for(lambda pid=pid: not alive(pid), 30, f"process {pid} to exit after {trial.signal.name}")
     finally:
         tmux(name, "kill-server")

@@ -9,6 +9,11 @@ ignores SIGINT and SIGHUP (the client decides when to stop: a dropped SSH link h
 process group), stops on SIGTERM, and exits by itself when the client goes away. However it stops,
 it lets the saves in flight finish, then saves an episode still in memory (and one whose save
 failed) into the store the client named, labelled ``interrupted``.
+
+Engines are forked from a forkserver that has imported the engine's modules once (PyBullet, placo,
+filterpy with scipy.stats): the first engine of a client starts as a spawned one would (~2 s), every
+later one (a task switch, a restart) in a fraction of that. The child takes the client's environment
+and working directory as they are at its start, as a spawned child would.
 """
 
 from __future__ import annotations
@@ -42,6 +47,9 @@ POLL_EVERY_TICKS = 10
 """Commands are picked up every N ticks (10 ms at 1 kHz): a pipe poll is a syscall."""
 RESCUE_WAIT_S = 5.0
 """How long the rescue save waits for a store another tool holds locked [s]."""
+ENGINE_MODULES = ["vrimit_tui.engine.process", "vrimit_tui.tasks", "vrimit_tui.store.store", "filterpy.kalman",
+                  "pybullet", "placo"]
+"""What the forkserver imports once for every engine it forks (the engine's own imports come with the first)."""
 DRAIN_S = 3.0
 """How long a stopping engine waits for the saves in flight [s]; then it stops its writer process (the
 save it is in is cut, which the store survives) and saves that episode and the queued ones itself."""
@@ -79,14 +87,15 @@ class EngineProcess:
             raise
 
     def _start(self, timeout_s: float) -> None:
-        ctx = mp.get_context("spawn")
+        ctx = _engine_context()
         segments.remove_orphans()  # left by an app or engine host killed before it could unlink its own
         self._shm = segments.create_segment(TelemetryBuffer.nbytes(DROP_REASONS))
         self._telemetry = TelemetryBuffer(DROP_REASONS, self._shm.buf)
         parent, child = ctx.Pipe()
         self._conn = parent
         log = str(self.log_path) if self.log_path is not None else None
-        self._proc = ctx.Process(target=_child_main, args=(self.config, self.task, self._shm.name, child, log),
+        self._proc = ctx.Process(target=_child_main, args=(self.config, self.task, self._shm.name, child, log,
+                                                                 dict(os.environ), os.getcwd()),
                                  daemon=True)
         self._proc.start()
         child.close()
@@ -199,8 +208,19 @@ class EngineProcess:
         self.stop()
 
 
+def _engine_context() -> mp.context.BaseContext:
+    """The forkserver context whose server has the engine's modules imported (started at first use)."""
+    ctx = mp.get_context("forkserver")
+    ctx.set_forkserver_preload(ENGINE_MODULES)
+    return ctx
+
+
 def _child_main(config: EngineConfig, task_name: str | None, shm_name: str, conn: Connection,
-                log_path: str | None = None) -> None:
+                log_path: str | None, environ: dict[str, str], cwd: str) -> None:
+    # Forked from the forkserver, the child has the server's environment and folder: take the client's.
+    os.environ.clear()
+    os.environ.update(environ)
+    os.chdir(cwd)
     if log_path is not None:
         _redirect_output(log_path)
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -208,7 +228,10 @@ def _child_main(config: EngineConfig, task_name: str | None, shm_name: str, conn
     # The writer's shipping thread runs beside the loop: the loop waits at most this long for the GIL.
     sys.setswitchinterval(SWITCH_INTERVAL_S)
     # With "spawn" the child shares the client's resource tracker, so attaching adds no second owner.
-    shm = SharedMemory(name=shm_name)
+    try:
+        shm = SharedMemory(name=shm_name)
+    except FileNotFoundError:
+        return  # the client gave up on this start (interrupted) and freed the telemetry before it ran
     try:
         task = make_task(task_name) if task_name is not None else None
         engine = Engine(config, TelemetryBuffer(DROP_REASONS, shm.buf), task=task)

@@ -195,7 +195,8 @@ class EpisodeWriter:
                     self._busy -= 1
                     self._wake.notify_all()
         finally:
-            if self._child is not None:
+            if self._child is not None:  # idle: every save it was given has been answered
+                self._child.kill()
                 self._child.close()
 
     def _find(self, episode: HandedOver, store: Path) -> str | None:

@@ -138,7 +138,7 @@ def _print_summary(summary: dict) -> None:
     """The headless summary for a person: units, no Python reprs (``--json`` has every figure)."""
     loop = summary.get("loop", {})
     line = f"ticks {summary['ticks']}"
-    if loop:
+    if loop.get("achieved_rate_hz") is not None:  # a run stopped within its first ticks has no rates
         line += (f" at {loop['achieved_rate_hz']:.0f} Hz (set {summary['rate_hz']:g}), "
                  f"{100 * loop['on_time_fraction']:.1f}% on time, {loop['skipped_slots']} slots skipped")
     print(f"{line}, {summary['overruns']} overruns")
