@@ -167,4 +167,4 @@ async def test_a_finite_path_says_when_it_has_finished(tmp_path: Path) -> None:
     async with app.run_test(size=(80, 24)) as pilot:
         await wait_engaged(pilot)
         await wait_until(pilot, lambda: any("'reach' path has finished" in str(n.message)
-                                            for n in app._notifications), 30, "the notice that the path ended")
+                                            for n in app.notices), 30, "the notice that the path ended")

@@ -93,4 +93,4 @@ async def test_interrupted_demos_are_announced_when_the_app_starts(tmp_path: Pat
     app = replay_app(store)
     async with app.run_test(size=(80, 24)) as pilot:
         await wait_until(pilot, lambda: any("2 demos" in str(n.message) and "interrupted" in str(n.message)
-                                            for n in app._notifications), 15, "the notice of the interrupted demos")
+                                            for n in app.notices), 15, "the notice of the interrupted demos")

@@ -17,9 +17,10 @@ from vrimit_tui.hand.receiver import ReceiverConfig
 from vrimit_tui.robot.model import ARM_POINTS
 from vrimit_tui.session import SessionConfig, SyntheticConfig, TeleopSession
 from vrimit_tui.teleop.retarget import RetargetConfig
-from vrimit_tui.viewer.browser import HeadlessPage, browser_available, wait_for
+from vrimit_tui.viewer.browser import HeadlessPage, browser_available
 from vrimit_tui.viewer.config import ViewerConfig
 from vrimit_tui.viewer.live import LiveViewer
+from vrimit_tui.waiting import wait_for
 
 pytestmark = pytest.mark.skipif(browser_available() is not None, reason=str(browser_available()))
 LINKS = {"base": "link_base", "shoulder": "link1", "elbow": "link3", "wrist": "link4", "flange": "link6",

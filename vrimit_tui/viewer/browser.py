@@ -10,7 +10,6 @@ from __future__ import annotations
 import contextlib
 import shutil
 import tempfile
-import time
 from pathlib import Path
 from types import TracebackType
 from typing import Any
@@ -122,12 +121,3 @@ class HeadlessPage:
         self.close()
 
 
-def wait_for(predicate: Any, timeout_s: float, what: str) -> Any:
-    """Poll ``predicate()`` until truthy; TimeoutError naming ``what``."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(0.05)
-    raise TimeoutError(f"timed out after {timeout_s:g} s waiting for {what}")
