@@ -1,4 +1,4 @@
-"""TCP features for the networks: batched forward kinematics in torch, from the robot's URDF.
+"""TCP and IK features for the networks: batched forward kinematics and Jacobian in torch, from the robot's URDF.
 
 With ``features = "tcp"`` a network sees, besides its normalised inputs, the TCP position its
 joint inputs put the gripper at and, for every point in the input (``target_x/y/z``,

@@ -79,7 +79,7 @@ class Mapping:
     """Lower bound of each output [its units]; −inf where unbounded."""
     out_hi: np.ndarray
     features: TcpFeatures | None = None
-    """TCP features appended to the inputs (``kinematics``), or None."""
+    """TCP (and IK) features appended to the inputs (``kinematics``), or None."""
 
     @classmethod
     def fit(cls, x: np.ndarray, y: np.ndarray, in_names: tuple[str, ...], out_names: tuple[str, ...],
