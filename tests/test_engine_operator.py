@@ -17,6 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from processes import alive
 from store_helpers.episodes import make_episode
 
 from vrimit_tui.engine.engine import Engine, EngineConfig
@@ -167,7 +168,7 @@ def test_the_engine_saves_the_episode_in_progress_when_it_must_stop(tmp_path: Pa
         engine_pid = int(client.stdout.readline())
         if how == "engine_sigterm":
             os.kill(engine_pid, signal.SIGTERM)
-        wait_for(lambda: not _alive(engine_pid), 20, "the engine process to exit")
+        wait_for(lambda: not alive(engine_pid), 20, "the engine process to exit")
     finally:
         client.kill()
         client.wait()
@@ -175,13 +176,3 @@ def test_the_engine_saves_the_episode_in_progress_when_it_must_stop(tmp_path: Pa
         infos = s.episodes()
     assert [(i.label, i.seed, i.operator) for i in infos] == [(INTERRUPTED_LABEL, 11, "op")]
     assert infos[0].n_pairs >= 5
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    # A zombie (exited, not yet reaped by its vanished parent's init) counts as gone.
-    with open(f"/proc/{pid}/stat") as f:
-        return f.read().split(")")[-1].split()[0] != "Z"

@@ -22,7 +22,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import pytest
-from processes import descendants
+from processes import alive, descendants
 
 from vrimit_tui.engine.engine import EngineConfig
 from vrimit_tui.engine.process import EngineProcess
@@ -60,18 +60,6 @@ def plan(n: int, seed: int, spread_s: float) -> list[Trial]:
     rng = random.Random(seed)
     return [Trial(i, SIGNALS[i % 2], rng.uniform(0.3, spread_s), in_save=i % 4 >= 2, aim=rng.randint(1, 3))
             for i in range(n)]
-
-
-def alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(")")[-1].split()[0] != "Z"
-    except FileNotFoundError:
-        return False
 
 
 def check_store(path: Path, saved: list[str]) -> dict[str, int]:

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from processes import alive
 from test_engine import sender_for
 from ui_helpers import app_config, wait_engaged, wait_until
 
@@ -287,7 +288,7 @@ def test_sigkill_during_a_save_leaves_the_store_whole_and_writable_at_once(tmp_p
                      "the writer process to take the store's lock")
             os.kill(proc.pid, signal.SIGKILL)
             wait_for(lambda: not proc.alive, 10, "the engine to die")
-            wait_for(lambda: not _alive(writer), 10, "the writer process to die with it")
+            wait_for(lambda: not alive(writer), 10, "the writer process to die with it")
     finally:
         proc.stop(timeout_s=1.0)
     # The store opens for writing at once (no orphan holds it), whole: the cut save is not in it, or all of it is.
@@ -315,14 +316,6 @@ def _children(pid: int | None) -> list[int]:
             out += [int(c) for c in f.read().split()]
     assert out, "the engine's writer process runs from the start"
     return out
-
-
-def _alive(pid: int) -> bool:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            return f.read().split(") ")[1][0] != "Z"
-    except FileNotFoundError:
-        return False
 
 
 # -- the session and the app -------------------------------------------------------------------------

@@ -80,6 +80,7 @@ def test_live_joints_change_between_captures_and_q_quits_with_status_0(tmp_path:
         pane.wait_for("tracked", "ENGAGED", "j6", timeout_s=START_TIMEOUT_S)
         first = joint_lines(pane.text())
         pane.keys("r")  # the synthetic operator reaches once a recording runs
+        pane.wait_for("● REC", timeout_s=20)  # else q below finds no demo to ask about, and quits at once
         deadline = time.monotonic() + 10
         while joint_lines(pane.text()) == first and time.monotonic() < deadline:
             time.sleep(0.3)

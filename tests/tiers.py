@@ -61,6 +61,7 @@ MARKS_BY_FILE: dict[str, tuple[str, ...]] = {
     "test_ui_results.py": ("app",),
     "test_ui_screens_snapshots.py": ("app",),
     "test_ui_snapshots.py": ("app",),
+    "test_ui_reads.py": ("app", "engine"),
     "test_ui_teleop.py": ("app", "engine"),
     "test_ui_tmux.py": ("app", "engine", "subprocess"),
     "test_viewer.py": ("app", "slow"),

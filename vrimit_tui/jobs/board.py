@@ -8,6 +8,7 @@ and reaps the ones it started itself so an ended job never lingers as a zombie.
 from __future__ import annotations
 
 import subprocess
+import threading
 import time
 from dataclasses import replace
 from pathlib import Path
@@ -22,16 +23,22 @@ PROGRESS_FLAG = "--progress-file"
 
 
 class JobBoard:
-    """The jobs of runs root ``root`` (see the module docstring). Not thread-safe: one caller at a time."""
+    """The jobs of runs root ``root`` (see the module docstring). Thread-safe: the app reads it on a read thread
+    while its session thread starts, cancels and resumes jobs."""
 
     def __init__(self, root: Path) -> None:
         self.root = Path(root)
+        self._lock = threading.RLock()
         self._watchers: dict[str, JobWatcher] = {}
         self._children: dict[str, subprocess.Popen[bytes]] = {}
         self._unreadable: dict[Path, str] = {}
 
     def start(self, spec: JobSpec) -> JobRecord:
         """Start ``spec`` as a job; returns its record (its process already runs)."""
+        with self._lock:
+            return self._start(spec)
+
+    def _start(self, spec: JobSpec) -> JobRecord:
         job_id, folder = new_job_folder(self.root, spec.kind, spec.task)
         run_dir = None if spec.kind == "eval" else self.root / job_id
         argv = spec.command(run_dir) if run_dir is not None else spec.command()
@@ -41,6 +48,10 @@ class JobBoard:
 
     def resume(self, job_id: str) -> JobRecord:
         """Continue the run of a stopped training or augmentation from its checkpoint, as a new job."""
+        with self._lock:
+            return self._resume(job_id)
+
+    def _resume(self, job_id: str) -> JobRecord:
         old = self.status(job_id)
         if not old.resumable:
             raise ConfigError(f"job {job_id} has nothing to resume ({old.state}, no checkpoint)")
@@ -65,15 +76,22 @@ class JobBoard:
 
     def cancel(self, job_id: str, *, force: bool = False) -> None:
         """Ask a running job to stop (see ``process.cancel``)."""
-        cancel(self._watcher(job_id).record, force=force)
+        with self._lock:
+            record = self._watcher(job_id).record
+        cancel(record, force=force)
 
     def status(self, job_id: str, curves: bool = False) -> JobStatus:
-        self._reap()
-        return self._watcher(job_id).status(curves)
+        with self._lock:
+            self._reap()
+            return self._watcher(job_id).status(curves)
 
     def refresh(self) -> list[JobStatus]:
         """Every job, newest first (new folders are picked up; a folder without a readable record is skipped
         and listed in ``unreadable``)."""
+        with self._lock:
+            return self._refresh()
+
+    def _refresh(self) -> list[JobStatus]:
         self._reap()
         parent = jobs_dir(self.root)
         try:
@@ -95,7 +113,8 @@ class JobBoard:
     @property
     def unreadable(self) -> dict[Path, str]:
         """Job folders whose record could not be read, with the reason."""
-        return dict(self._unreadable)
+        with self._lock:
+            return dict(self._unreadable)
 
     def _watcher(self, job_id: str) -> JobWatcher:
         watcher = self._watchers.get(job_id)

@@ -37,6 +37,7 @@ from vrimit_tui.tasks.registry import TASK_NAMES
 from vrimit_tui.ui.config import AppConfig
 from vrimit_tui.ui.format import HEADER_FRAME_COLUMNS, duration, subtitle
 from vrimit_tui.ui.modals import ChoiceDialog, HelpDialog, SaveDialog, TaskDialog
+from vrimit_tui.ui.reads import CoalescedReads
 from vrimit_tui.ui.screens.base import NAV_KEYS, OperatorScreen
 from vrimit_tui.ui.screens.demos import DemosScreen
 from vrimit_tui.ui.screens.jobs import JobsScreen
@@ -106,6 +107,8 @@ class VrimitApp(App[None]):
         self.start_error: VrimitError | None = None
         """Why the session could not start (the app then exits with its status; the caller reports it)."""
         self._worker = concurrent.futures.ThreadPoolExecutor(max_workers=1, thread_name_prefix="vrimit-session")
+        self._reads = CoalescedReads(lambda work: self.run_worker(work, group="reads"),
+                                     lambda what, future, done: self._settle(what, future, done, None))
         self._stopping = False
         self._engine_lost = False
         self._stats_failed = False
@@ -227,6 +230,13 @@ class VrimitApp(App[None]):
         future = self._worker.submit(fn, *args)
         self.run_worker(self._settle(what, future, done, failed), group="session")
 
+    def read_in_background(self, kind: str, what: str, fn: Callable[..., Any], *args: Any,
+                           done: Callable[[Any], None]) -> None:
+        """A periodic read (``fn(*args)``) off the session thread, coalesced per ``kind`` (``ui/reads.py``), so
+        an operator's command never waits behind it; ``done(result)`` then runs on the app's loop."""
+        if not self._stopping:
+            self._reads.read(kind, what, fn, *args, done=done)
+
     async def _settle(self, what: str, future: concurrent.futures.Future, done: Callable[[Any], None] | None,
                       failed: Callable[[VrimitError], None] | None) -> None:
         try:
@@ -248,6 +258,7 @@ class VrimitApp(App[None]):
         """However the app ends, the engine and the sender end with it (an episode in memory is saved
         by the engine itself, labelled interrupted)."""
         self._stopping = True
+        self._reads.close()
         if self.viewer is not None:
             self.viewer.stop()
         self._worker.submit(self.session.stop).result(timeout=30)
@@ -299,7 +310,7 @@ class VrimitApp(App[None]):
             self._video_noticed = True  # it serves: nothing to say
 
     def poll_store(self) -> None:
-        self.call_session("reading the store", self.session.store_summary, done=self._got_store)
+        self.read_in_background("store", "reading the store", self.session.store_summary, done=self._got_store)
 
     def _got_store(self, summary: StoreSummary) -> None:
         self.store_summary = summary

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Awaitable, Callable, Iterable
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar, cast
 
 from textual.binding import Binding, BindingType
 from textual.command import DiscoveryHit, Hit, Hits, Provider
@@ -17,6 +17,9 @@ from textual.screen import Screen
 from textual.widgets import DataTable
 
 from vrimit_tui.ui.modals import HelpDialog
+
+if TYPE_CHECKING:
+    from vrimit_tui.ui.app import VrimitApp
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,6 +86,12 @@ class ScreenActions(Provider):
         return run
 
 
+def vrimit_app(screen: Screen) -> VrimitApp:
+    """The app a screen of ``ui/screens/`` runs in, typed: its session, telemetry and background work (every
+    such screen is pushed by ``VrimitApp``)."""
+    return cast("VrimitApp", screen.app)
+
+
 class OperatorScreen(Screen[None]):
     """A screen of the operator app beyond teleop: ``KEYS`` drive its footer, its ``?`` and the palette."""
 
@@ -90,6 +99,11 @@ class OperatorScreen(Screen[None]):
     """Stable name scenarios and the app refer to the screen by."""
     KEYS: ClassVar[tuple[Key, ...]] = ()
     COMMANDS: ClassVar = {ScreenActions}
+
+    @property
+    def host(self) -> VrimitApp:
+        """``vrimit_app(self)``: the app, typed."""
+        return vrimit_app(self)
 
     def action_help(self) -> None:
         self.app.push_screen(HelpDialog([(k.key, k.help) for k in (*self.KEYS, *NAV_KEYS)]))

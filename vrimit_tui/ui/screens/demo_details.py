@@ -118,7 +118,7 @@ class DemoDetailsScreen(OperatorScreen):
         with Horizontal(id="details-top"):
             yield TextBox(f"{self.info.id}", id="episode-meta")
             yield PlotPanel("Joints (rad)", id="joint-plot")
-        r = self.app.session.config.engine.retarget
+        r = self.host.session.config.engine.retarget
         yield ArmView(Box(tuple(r.workspace_min_m), tuple(r.workspace_max_m)), id="replay-arm", legend=False)
         yield FittingFooter()
 
@@ -126,7 +126,7 @@ class DemoDetailsScreen(OperatorScreen):
         self.query_one("#episode-meta", TextBox).set(describe(self.info, self.median_jerk_s3))
         self.query_one("#joint-plot", PlotPanel).message("reading the episode…")
         self._set_replay_title("replaying in the simulator…")
-        self.app.call_session("reading the episode", self._read, done=self._got_episode)
+        self.host.call_session("reading the episode", self._read, done=self._got_episode)
         self.run_worker(self._replay(), group="replay", exclusive=True)
         self.set_interval(1.0 / DEFAULT_FRAME_HZ, self._tick)
 
@@ -222,7 +222,7 @@ class DemoDetailsScreen(OperatorScreen):
         from vrimit_tui.viewer.config import ViewerConfig
         from vrimit_tui.viewer.replay import ReplayViewer
 
-        live = getattr(self.app.config, "viewer", None)
+        live = self.host.config.viewer
         # Beside the live viewer: its port + 1 (forward that too over SSH), on loopback.
         port = live.port + 1 if live is not None and live.port else 0
         r = RetargetConfig()

@@ -150,13 +150,14 @@ class DemosScreen(OperatorScreen):
     # -- reading -------------------------------------------------------------------------------
     @property
     def store_path(self) -> Path:
-        return self.app.session.store_path
+        return self.host.session.store_path
 
     def refresh_store(self) -> None:
         """Re-read the store (on the session thread) and redraw what changed."""
         if not self.is_current:
             return
-        self.app.call_session("reading the store", read_store, self.store_path, self.filter, done=self._show)
+        self.host.read_in_background("demos", "reading the store", read_store, self.store_path, self.filter,
+                                     done=self._show)
 
     def _show(self, view: StoreView) -> None:
         self.view = view
@@ -229,7 +230,7 @@ class DemosScreen(OperatorScreen):
             self.notify(done, timeout=3)
             self.refresh_store()
 
-        self.app.call_session(what, run, done=after)
+        self.host.call_session(what, run, done=after)
 
     def action_label(self) -> None:
         info = self._need_selected()
@@ -272,7 +273,7 @@ class DemosScreen(OperatorScreen):
                 dropped = [i.id for i in store.episodes(status="discarded")]
                 return dropped, reclaimable_bytes(store), len(store.episodes(status="kept"))
 
-        self.app.call_session("measuring the store", measure, done=self._ask_compact)
+        self.host.call_session("measuring the store", measure, done=self._ask_compact)
 
     def _ask_compact(self, measured: tuple[list[str], int, int]) -> None:
         dropped, freed, kept = measured
@@ -295,7 +296,7 @@ class DemosScreen(OperatorScreen):
             return (f"dropped {len(report.dropped_ids)} episode(s): {_size(report.bytes_before)} → "
                     f"{_size(report.bytes_after)}")
 
-        self.app.call_session("compacting", run, done=lambda text: (self.notify(text, timeout=5),
+        self.host.call_session("compacting", run, done=lambda text: (self.notify(text, timeout=5),
                                                                       self.refresh_store()))
 
     def action_export(self) -> None:
@@ -314,7 +315,7 @@ class DemosScreen(OperatorScreen):
             with DemoStore.open(path) as store:
                 return store.export(Path(dest), **flt.store_filters())
 
-        self.app.call_session("exporting", run,
+        self.host.call_session("exporting", run,
                               done=lambda ids: self.notify(f"exported {len(ids)} episode(s) to {dest}", timeout=5))
 
     # -- looking -------------------------------------------------------------------------------

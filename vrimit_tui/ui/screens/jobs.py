@@ -166,7 +166,7 @@ class JobsScreen(OperatorScreen):
             return
         self._busy = True
         selected = self.selected_id()
-        self.app.call_session("reading the jobs", self._collect, selected, done=self._show)
+        self.host.read_in_background("jobs", "reading the jobs", self._collect, selected, done=self._show)
 
     def _collect(self, selected: str | None) -> Collected:
         try:
@@ -249,7 +249,7 @@ class JobsScreen(OperatorScreen):
 
     # -- starting ------------------------------------------------------------------------------
     def _counts(self) -> DemoCounts | None:
-        summary = getattr(self.app, "store_summary", None)
+        summary = self.host.store_summary
         return None if summary is None or not summary.exists else summary.counts
 
     def _newest_augmented(self, task: str) -> Path | None:
@@ -260,24 +260,24 @@ class JobsScreen(OperatorScreen):
         return None
 
     def action_train(self) -> None:
-        session = self.app.session
+        session = self.host.session
         self.app.push_screen(TrainForm(session.task, session.store_path, self._counts(),
                                        self._newest_augmented(session.task)), self._start)
 
     def action_augment(self) -> None:
-        session = self.app.session
+        session = self.host.session
         self.app.push_screen(AugmentForm(session.task, session.store_path, self._counts()), self._start)
 
     def action_evaluate(self) -> None:
-        self.app.call_session("finding checkpoints", find_checkpoints, [self.board.root], done=self._eval_form)
+        self.host.call_session("finding checkpoints", find_checkpoints, [self.board.root], done=self._eval_form)
 
     def _eval_form(self, checkpoints: list[Checkpoint]) -> None:
-        self.app.push_screen(EvalForm(self.app.session.task, checkpoints), self._start)
+        self.app.push_screen(EvalForm(self.host.session.task, checkpoints), self._start)
 
     def _start(self, spec: JobSpec | None) -> None:
         if spec is None:
             return
-        self.app.call_session(f"starting the {spec.kind} job", self.board.start, spec, done=self._started)
+        self.host.call_session(f"starting the {spec.kind} job", self.board.start, spec, done=self._started)
 
     def _started(self, record: JobRecord) -> None:
         self.notify(f"started {record.id}", timeout=4)
@@ -292,7 +292,7 @@ class JobsScreen(OperatorScreen):
                 self.refresh_jobs()
 
         self._busy = True
-        self.app.call_session("reading the jobs", self._collect, job_id, done=pick)
+        self.host.read_in_background("jobs", "reading the jobs", self._collect, job_id, done=pick)
 
     # -- stopping and resuming -----------------------------------------------------------------
     def _selected_status(self) -> JobStatus | None:
@@ -317,7 +317,7 @@ class JobsScreen(OperatorScreen):
 
     def _cancel(self, job_id: str, answer: str | None) -> None:
         if answer in ("stop", "kill"):
-            self.app.call_session("cancelling", self._do_cancel, job_id, answer == "kill",
+            self.host.call_session("cancelling", self._do_cancel, job_id, answer == "kill",
                                   done=lambda _r: self.notify(f"asked {job_id} to stop"))
 
     def _do_cancel(self, job_id: str, force: bool) -> None:
@@ -330,4 +330,4 @@ class JobsScreen(OperatorScreen):
         if not s.resumable:
             self.notify(f"{s.record.id} has nothing to resume ({s.state})", severity="warning")
             return
-        self.app.call_session("resuming", self.board.resume, s.record.id, done=self._started)
+        self.host.call_session("resuming", self.board.resume, s.record.id, done=self._started)

@@ -185,7 +185,7 @@ class ResultsScreen(OperatorScreen):
         if not self.is_current:
             return
         roots = self.roots if self.roots is not None else result_roots()
-        self.app.call_session("reading the results", scan, roots, done=self._show)
+        self.host.read_in_background("results", "reading the results", scan, roots, done=self._show)
 
     def _show(self, found: tuple[list[Result], list[Problem]]) -> None:
         results, problems = found

@@ -20,6 +20,7 @@ from textual.widgets import ContentSwitcher, Header
 
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.session.session import StoreSummary
+from vrimit_tui.ui.screens.base import vrimit_app
 from vrimit_tui.ui.widgets.arm_view import ArmView, Box
 from vrimit_tui.ui.widgets.connection import ConnectionPanel
 from vrimit_tui.ui.widgets.footer import FittingFooter
@@ -118,7 +119,7 @@ class TeleopScreen(Screen[None]):
         switcher = self._switcher
         current = switcher.current or _CYCLE[0]
         switcher.current = shown = _CYCLE[(_CYCLE.index(current) + 1) % len(_CYCLE)]
-        t = getattr(self.app, "telemetry", None)
+        t = vrimit_app(self).telemetry
         if t is not None:  # draw it now, not at the next poll
             self._side[shown].show(t, force=True)
 
