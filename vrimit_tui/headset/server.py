@@ -9,6 +9,7 @@ worker thread runs it so the loop keeps signaling and sending while a frame rend
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 from collections import deque
 from collections.abc import Callable
@@ -132,7 +133,9 @@ class _Service(VideoService):
     """The SDK's service, with the hand stream's access rule and one client at a time tracked for stats.
 
     It overrides the SDK's connection callbacks (``hand-tracking-sdk`` 1.1): a client outside the
-    allow-list is closed unheard, and only the client that started the video stops it by leaving.
+    allow-list is closed unheard, only the client that started the video stops it by leaving, and a
+    headset that starts the video while another holds it takes over (the SDK would renegotiate the held
+    sender and fail): the one before may have stalled, a Quest that lost its Wi-Fi and came back.
     """
 
     def __init__(self, video: HeadsetVideoConfig, stats: VideoStats, **kwargs: Any) -> None:
@@ -153,6 +156,8 @@ class _Service(VideoService):
     async def _on_message(self, connection: SignalingConnection, message: Any) -> None:
         if id(connection) in self._refused:
             return
+        if message.type == "start_video" and self._active_connection not in (None, connection):
+            await self._replace(self._active_connection)
         if message.type == "offer":
             self._stats.state = "negotiating"
         await super()._on_message(connection, message)
@@ -160,6 +165,14 @@ class _Service(VideoService):
             self._stats.state = "playing"
         elif message.type == "stop_video":
             self._stats.state = "stopped"
+
+    async def _replace(self, held: SignalingConnection) -> None:
+        """Stop the stream the ``held`` connection started and close it (it never blocks on a stalled peer)."""
+        self._active_connection = None
+        await self._stop_sender()
+        self._stats.state = "replaced"
+        with contextlib.suppress(Exception):  # whatever state its socket is in, it is done with
+            await asyncio.wait_for(held.websocket.close(code=1000, reason="another headset took over"), 1.0)
 
     async def _on_disconnect(self, connection: SignalingConnection) -> None:
         if id(connection) in self._refused:
