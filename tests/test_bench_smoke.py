@@ -101,3 +101,18 @@ def test_bench_train_reports_both_baselines_and_its_target_agrees(capsys) -> Non
     # one minibatch holds every pair: both baselines take the same full-batch Adam steps from the same weights
     assert torch_loop["final_train_loss"] == pytest.approx(loader["final_train_loss"], rel=1e-4)
     assert result["targets"] == {"10k_epochs_within_60_s": fast["seconds_per_10k_epochs"] <= 60.0}
+
+
+def test_bench_headset_video_alternates_its_windows_and_its_target_agrees(capsys) -> None:
+    result = _bench(capsys, "headset-video", "--seconds", "2", "--rounds", "2", "--neighbour", "--size", "160x120")
+    assert result["rounds"] == 2
+    for kind in ("without", "with", "neighbour"):
+        assert len(result[f"on_time_{kind}"]) == 2 and all(0.0 <= v <= 1.0 for v in result[f"on_time_{kind}"])
+    assert result["fps_delivered"] > 0 and result["frame_age_ms"].keys() == {"p50", "p99"}
+    assert result["renderer_cpu_share"] > 0.0 and result["neighbour_cpu_share"] > 0.0
+    assert result["on_time_ratio_with_to_without"] == round(
+        result["on_time_with_median"] / result["on_time_without_median"], 5
+    )
+    assert result["targets"] == {
+        "on_time_with_within_spread_without": result["on_time_with_median"] >= min(result["on_time_without"])
+    }
