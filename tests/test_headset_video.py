@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import asyncio
-import itertools
 import json
 import os
 import socket
@@ -24,8 +23,7 @@ from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.errors import ConfigError
 from vrimit_tui.hand.protocol import encode_hts_head
 from vrimit_tui.hand.receiver import ReceiverConfig
-from vrimit_tui.hand.sender import HandSender, SenderConfig
-from vrimit_tui.hand.synthetic import DEFAULT_CENTER_M, make_path
+from vrimit_tui.hand.synthetic import DEFAULT_CENTER_M
 from vrimit_tui.headset.config import HeadsetVideoConfig
 from vrimit_tui.headset.peer import HeadsetPeer
 from vrimit_tui.headset.process import HeadsetVideo
@@ -36,8 +34,8 @@ from vrimit_tui.ui.keys import press_keys
 from vrimit_tui.waiting import wait_for
 
 FIXTURE = Path(__file__).parent / "fixtures" / "telemetry-pick-idle.json"
-FRAMES_DIR = Path(os.environ.get("VRIMIT_HEADSET_FRAMES", "/work/notes"))
-"""Where the pick test saves a few decoded frames as PNG (for the issue's closing note), if it exists."""
+FRAMES_DIR = Path(os.environ["VRIMIT_HEADSET_FRAMES"]) if os.environ.get("VRIMIT_HEADSET_FRAMES") else None
+"""Where the pick test saves decoded frames as PNG (to look at them), when ``VRIMIT_HEADSET_FRAMES`` names one."""
 
 
 def looking_at(eye: np.ndarray, at: np.ndarray) -> np.ndarray:
@@ -101,6 +99,16 @@ def serve(telemetry, coro_fn, **config):
 def patch(image: np.ndarray, cr: tuple[int, int], r: int = 7) -> np.ndarray:
     c, row = cr
     return image[max(0, row - r) : row + r + 1, max(0, c - r) : c + r + 1].astype(float)
+
+
+def test_the_engine_and_the_session_import_nothing_of_the_media_stack() -> None:
+    code = (
+        "import sys; import vrimit_tui.engine.process, vrimit_tui.engine.engine, vrimit_tui.store.store, "
+        "vrimit_tui.session.session, vrimit_tui.headset.config, vrimit_tui.tasks.registry; "
+        "print(sorted(m for m in ('aiortc', 'av', 'cv2', 'websockets', 'hand_tracking_sdk') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=120)
+    assert out.stdout.strip() == "[]"
 
 
 def test_signaling_and_frames_reach_the_peer_and_the_gripper_shows_in_them() -> None:
@@ -167,6 +175,71 @@ def test_a_headset_can_leave_and_come_back() -> None:
     assert left == "waiting" and len(again) == 2
 
 
+class StalledHeadset(threading.Thread):
+    """A headset that negotiates, takes a few frames and then freezes (its whole event loop blocks, as a
+    Quest's app does when it hangs or its Wi-Fi drops): it reads nothing, answers nothing, says no goodbye."""
+
+    def __init__(self, port: int) -> None:
+        super().__init__(daemon=True)
+        self.port, self.playing, self.release = port, threading.Event(), threading.Event()
+        self.error: BaseException | None = None
+
+    def run(self) -> None:
+        async def main():
+            async with HeadsetPeer(self.port, "stalled") as peer:
+                await peer.frames(2)
+                self.playing.set()
+                self.release.wait(60)  # blocks this loop: nothing of this headset runs meanwhile
+
+        try:
+            asyncio.run(main())
+        except BaseException as exc:  # the server closed it while it was frozen: expected
+            self.error = exc
+
+
+def test_a_stalled_headset_is_replaced_by_the_next_that_starts_the_video() -> None:
+    live = LiveTelemetry(fixture_telemetry())
+
+    async def run(server):
+        stalled = StalledHeadset(server.port)
+        stalled.start()
+        while not stalled.playing.is_set():
+            await asyncio.sleep(0.05)
+        try:
+            async with HeadsetPeer(server.port, "next") as peer:
+                frames = await peer.frames(3)
+                state = server.stats.state
+        finally:
+            stalled.release.set()
+            await asyncio.get_running_loop().run_in_executor(None, stalled.join, 30)
+        return frames, state
+
+    frames, state = serve(live, run)
+    assert len(frames) == 3 and frames[-1].shape == (360, 480, 3)
+    assert state == "playing"
+
+
+def test_every_thread_of_the_renderer_yields_and_keeps_off_the_loops_cpu() -> None:
+    cpus = sorted(os.sched_getaffinity(0))
+    loop_cpu = cpus[-1]
+    with HeadsetVideo(HeadsetVideoConfig(port=0, render=RenderConfig(160, 120))) as video:
+        video.attach(None, "pick_place", loop_cpu)
+
+        async def run():
+            async with HeadsetPeer(video.port) as peer:
+                await peer.frames(3)  # the encoder's and the sender's threads exist now
+                return [int(t) for t in os.listdir(f"/proc/{video.pid}/task")]
+
+        threads = asyncio.run(run())
+        policies = {os.sched_getscheduler(t) for t in threads}
+        nices = {os.getpriority(os.PRIO_PROCESS, t) for t in threads}
+        affinities = {frozenset(os.sched_getaffinity(t)) for t in threads}
+    assert len(threads) > 3
+    assert policies == {os.SCHED_IDLE} and nices == {19}
+    expected = set(cpus) - {loop_cpu} if len(cpus) > 1 else set(cpus)
+    assert affinities == {frozenset(expected)}
+
+
 def test_a_client_outside_the_allow_list_is_refused() -> None:
     async def run(server):
         with pytest.raises(Exception):  # noqa: B017 - closed by the server before hello_ack
@@ -201,51 +274,72 @@ def test_beyond_loopback_needs_an_allow_list_and_a_taken_port_is_one_line() -> N
     assert out.returncode == 2 and "--allow" in out.stderr and "Traceback" not in out.stderr
 
 
-def test_the_stream_follows_the_engine_during_a_pick_and_the_engine_keeps_running() -> None:
+def test_the_stream_follows_the_synthetic_operators_pick_and_the_engine_keeps_running(tmp_path: Path) -> None:
+    from vrimit_tui.operators.synthetic import TaskOperator, telemetry_reader
+
     cfg = replace(EngineConfig(), receiver=ReceiverConfig(port=0))
     start = np.array(DEFAULT_CENTER_M["right"])
     # The operator's head 30 cm to the right of the hand, 30 cm above it, 10 cm behind, looking at the table
     # below the hand (headset frame: +X right, +Y up, +Z back).
     head_xr = start + [0.30, 0.30, 0.10]
     head_quat = looking_at(head_xr, start + [0.0, -0.10, 0.0])
+    seed = 3
     with EngineProcess(cfg, task="pick_place") as engine, HeadsetVideo(HeadsetVideoConfig(port=0)) as video:
-        sender = HandSender(SenderConfig(target=engine.address, fmt="hts", rate_hz=90.0), make_path("pick"))
-        sender.start()
+        engine.command("reset_episode", seed=seed)
+        operator = TaskOperator("pick_place", engine.address, telemetry_reader(engine.snapshot), seed=seed)
+        operator.start()
         heads = HeadStream(engine.address, head_xr, head_quat)
         heads.start()
         video.attach(engine.telemetry_name, "pick_place")
+        engine.command("record_start", operator="tester", store=str(tmp_path / "s.zarr"))
+        operator.scene_ready(seed)
         before = engine.snapshot()
-        saved: list[np.ndarray] = []
+        saved: list[tuple[np.ndarray, Telemetry]] = []
+        lifted_z = [before.object_pos_m[2]]
+        cameras = set()
 
-        def switch(k: int) -> None:
-            if k == 24:
-                video.set_camera("overview")
+        changes: list[float] = []
 
-        async def run():
+        async def run() -> None:
             async with HeadsetPeer(video.port) as peer:
-                frames = await peer.frames(36, between=switch)
-                saved.extend(frames[3::6])
-                return frames
+                t0, previous, n = time.monotonic(), None, 0
+                while not operator.finished and time.monotonic() - t0 < 90.0:
+                    frame, t, n = await peer.frame(), engine.snapshot(), n + 1
+                    lifted_z.append(t.object_pos_m[2])
+                    if previous is not None:
+                        changes.append(np.abs(frame.astype(float) - previous).mean())
+                    previous = frame
+                    # The head camera for 3 s, then the overview for 3 s, and so on.
+                    camera = "head" if int((time.monotonic() - t0) / 3.0) % 2 == 0 else "overview"
+                    if camera != video.camera:
+                        video.set_camera(camera)
+                    cameras.add(camera)
+                    if not saved or t.recording_s - saved[-1][1].recording_s >= 0.75:
+                        saved.append((frame, t))
 
         try:
-            frames = asyncio.run(run())
+            asyncio.run(run())
             after = engine.snapshot()
-            # The renderer publishes its statistics every STATS_PERIOD_S: wait for the ones that count these frames.
-            stats = wait_for(lambda: (s := video.stats()).get("frames", 0) >= len(frames) and s, 10,
-                             "the renderer's statistics to count the frames the headset received")
+            stats = wait_for(lambda: (s := video.stats()).get("state") == "waiting" and s, 10, "the headset to leave")
         finally:
-            sender.stop()
+            operator.stop()
             heads.stop.set()
-    changes = [np.abs(a.astype(float) - b).mean() for a, b in itertools.pairwise(frames)]
+    assert operator.finished, f"the operator did not finish its pick (phase {operator.phase!r})"
     assert max(changes) > 2.0, "the frames never changed while the arm moved"
     assert after.tick - before.tick > 0.5 * (after.t_ns - before.t_ns) * 1e-9 * cfg.rate_hz
-    assert after.engaged and np.isfinite(after.head_pos_m).all()
-    assert stats["camera"] == "overview" and stats["frames"] >= 36
-    if FRAMES_DIR.is_dir():
+    assert np.isfinite(after.head_pos_m).all() and cameras == {"overview", "head"}
+    assert stats["frames"] > len(changes)
+    lifted_cm = (max(lifted_z) - before.object_pos_m[2]) * 100  # the operator misses some on purpose: not judged
+    print(
+        f"{len(changes) + 1} frames over {after.recording_s:.1f} s, cube lifted {lifted_cm:.1f} cm, {len(saved)} saved"
+    )
+    if FRAMES_DIR is not None:
         import cv2
 
-        for k, image in enumerate(saved):
-            cv2.imwrite(str(FRAMES_DIR / f"issue-27-frame-{k}.png"), image[:, :, ::-1])
+        FRAMES_DIR.mkdir(parents=True, exist_ok=True)
+        for k, (image, t) in enumerate(saved):
+            name = f"frame-{k:02d}-{t.recording_s:04.1f}s.png"
+            cv2.imwrite(str(FRAMES_DIR / name), image[:, :, ::-1])
 
 
 async def test_the_app_serves_the_headset_shows_its_client_and_switches_the_camera(tmp_path: Path) -> None:
