@@ -26,7 +26,7 @@ from vrimit_tui.hand.receiver import ReceiverConfig
 from vrimit_tui.hand.synthetic import DEFAULT_CENTER_M
 from vrimit_tui.headset.config import HeadsetVideoConfig
 from vrimit_tui.headset.peer import HeadsetPeer
-from vrimit_tui.headset.process import HeadsetVideo
+from vrimit_tui.headset.process import RENDER_NICE, HeadsetVideo
 from vrimit_tui.headset.scene import OVERVIEW, RenderConfig, SceneMirror
 from vrimit_tui.headset.server import HeadsetVideoServer
 from vrimit_tui.transforms import matrix_to_quat
@@ -219,11 +219,9 @@ def test_a_stalled_headset_is_replaced_by_the_next_that_starts_the_video() -> No
     assert state == "playing"
 
 
-def test_every_thread_of_the_renderer_yields_and_keeps_off_the_loops_cpu() -> None:
-    cpus = sorted(os.sched_getaffinity(0))
-    loop_cpu = cpus[-1]
+def test_every_thread_of_the_renderer_runs_at_its_priority_the_encoders_too() -> None:
     with HeadsetVideo(HeadsetVideoConfig(port=0, render=RenderConfig(160, 120))) as video:
-        video.attach(None, "pick_place", loop_cpu)
+        video.attach(None, "pick_place")
 
         async def run():
             async with HeadsetPeer(video.port) as peer:
@@ -233,11 +231,9 @@ def test_every_thread_of_the_renderer_yields_and_keeps_off_the_loops_cpu() -> No
         threads = asyncio.run(run())
         policies = {os.sched_getscheduler(t) for t in threads}
         nices = {os.getpriority(os.PRIO_PROCESS, t) for t in threads}
-        affinities = {frozenset(os.sched_getaffinity(t)) for t in threads}
     assert len(threads) > 3
-    assert policies == {os.SCHED_IDLE} and nices == {19}
-    expected = set(cpus) - {loop_cpu} if len(cpus) > 1 else set(cpus)
-    assert affinities == {frozenset(expected)}
+    assert policies == {os.SCHED_BATCH}
+    assert nices == {max(RENDER_NICE, os.getpriority(os.PRIO_PROCESS, 0))}
 
 
 def test_a_client_outside_the_allow_list_is_refused() -> None:

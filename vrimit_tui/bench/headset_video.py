@@ -48,6 +48,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="a window per round with a CPU-bound process at the renderer's priority",
     )
     parser.add_argument(
+        "--no-adapt", action="store_true", help="render at --fps always (no cut while the engine is late)"
+    )
+    parser.add_argument(
         "--no-realtime",
         action="store_true",
         help="the engine at normal scheduling, as for a user without an rtprio grant",
@@ -70,12 +73,12 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     from vrimit_tui.engine.engine import EngineConfig
     from vrimit_tui.engine.process import EngineProcess
-    from vrimit_tui.engine.realtime import RealtimeConfig
+    from vrimit_tui.engine.realtime import RealtimeConfig, lower_priority
     from vrimit_tui.engine.source import SyntheticSource
     from vrimit_tui.errors import ConfigError
     from vrimit_tui.hand.receiver import ReceiverConfig
     from vrimit_tui.headset.config import HeadsetVideoConfig
-    from vrimit_tui.headset.process import HeadsetVideo, lower_to_renderer_priority
+    from vrimit_tui.headset.process import HeadsetVideo
     from vrimit_tui.headset.scene import RenderConfig
     from vrimit_tui.session.config import SyntheticConfig
 
@@ -83,7 +86,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         width, height = (int(v) for v in args.size.lower().split("x"))
     except ValueError:
         raise ConfigError(f"--size must be WIDTHxHEIGHT, got {args.size!r}") from None
-    video_config = HeadsetVideoConfig(port=0, fps=args.fps, render=RenderConfig(width, height))
+    video_config = HeadsetVideoConfig(port=0, fps=args.fps, render=RenderConfig(width, height), adapt=not args.no_adapt)
     config = replace(
         EngineConfig(),
         rate_hz=args.rate,
@@ -97,12 +100,10 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             SyntheticSource(engine.address, SyntheticConfig(path="pick").sender_args("right")),
             HeadsetVideo(video_config) as video,
         ):
-            video.attach(
-                engine.telemetry_name, "pick_place", engine.scheduling.cpu if engine.scheduling is not None else None
-            )
+            video.attach(engine.telemetry_name, "pick_place")
             # From here on this thread and the threads it starts (the peer's decoder) yield to everything:
             # the peer stands in for the headset, which decodes on its own CPU.
-            lower_to_renderer_priority()
+            lower_priority()
             time.sleep(WARMUP_S)
             bench = _Bench(engine, video, args.seconds)
             kinds = ("without", "with", "neighbour") if args.neighbour else ("without", "with")
@@ -121,6 +122,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "rounds": args.rounds,
         "rate_hz": args.rate,
         "fps_asked": args.fps,
+        "adapt": not args.no_adapt,
         "size": f"{width}x{height}",
         "engine_scheduling": scheduling.panel_line() if scheduling is not None else "",
         "loadavg_before": [round(v, 2) for v in load_before],
@@ -146,7 +148,7 @@ class _Bench:
             first, last, stream = asyncio.run(self._watch())
             self.streams.append(stream)
         elif kind == "neighbour":
-            proc = _start_neighbour(os.sched_getaffinity(self.video.pid))
+            proc = _start_neighbour()
             try:
                 time.sleep(PEER_WARMUP_S)
                 first, cpu0, t0 = self.engine.snapshot().counters(), _cpu_s(proc.pid), time.monotonic()
@@ -190,7 +192,7 @@ class _Bench:
                 "render_p50": stats.get("render_ms_p50", float("nan")),
                 "renderer_cpu": (cpu1 - cpu0) / elapsed,
                 "peer_cpu": (own1 - own0) / elapsed,
-                "fps_rendered": stats.get("fps", float("nan")),
+                "fps_cap": stats.get("fps_cap", float("nan")),
             },
         )
 
@@ -204,6 +206,7 @@ class _Bench:
             "frame_age_ms": {"p50": med("age_p50", 1), "p99": med("age_p99", 1)},
             "render_ms_p50": med("render_p50", 1),
             "renderer_cpu_share": med("renderer_cpu", 3),
+            "fps_cap_at_window_end": [round(s["fps_cap"], 1) for s in self.streams],
             "peer_cpu_share": med("peer_cpu", 3),
             "on_time_without": self.on_time["without"],
             "on_time_with": self.on_time["with"],
@@ -228,12 +231,8 @@ class _Bench:
         return out
 
 
-def _start_neighbour(cpus: set[int]) -> subprocess.Popen[bytes]:
-    """A process that burns one core at the renderer's priority and on its CPUs: any such neighbour."""
+def _start_neighbour() -> subprocess.Popen[bytes]:
+    """A process that burns one core at the renderer's priority: any such neighbour."""
     from vrimit_tui.headset.process import lower_to_renderer_priority
 
-    def lower() -> None:
-        lower_to_renderer_priority()
-        os.sched_setaffinity(0, cpus)
-
-    return subprocess.Popen([sys.executable, "-c", "while True: pass"], preexec_fn=lower)
+    return subprocess.Popen([sys.executable, "-c", "while True: pass"], preexec_fn=lower_to_renderer_priority)

@@ -31,6 +31,8 @@ class HeadsetVideoConfig:
     camera: str = "head"
     """The camera at start (``CAMERA_MODES``); a key in the app switches it."""
     overlay: bool = True
+    adapt: bool = True
+    """Render less while the engine is late (``headset.governor``); False: always ``fps``."""
 
     def __post_init__(self) -> None:
         try:

@@ -1,9 +1,10 @@
 """The headset video in a process of its own: it reads the engine's shared-memory telemetry and serves HTS.
 
 The engine never waits for it: the renderer copies telemetry snapshots under the buffer's sequence lock
-(the writer never blocks) and runs at a lower priority (nice 10), on its own GIL. The client (the
-session) sends it ``attach`` (the engine's telemetry and task; again after a task switch) and
-``camera`` commands over a pipe and reads its statistics from the same pipe, never blocking either.
+(the writer never blocks), on its own GIL, at nice 10 under SCHED_BATCH on every thread (the encoder's
+too), and renders less while the engine is late (``headset.governor``). The client (the session) sends
+it ``attach`` (the engine's telemetry and task; again after a task switch) and ``camera`` commands over
+a pipe and reads its statistics from the same pipe, never blocking either.
 """
 
 from __future__ import annotations
@@ -20,13 +21,12 @@ from multiprocessing.connection import Connection
 from multiprocessing.shared_memory import SharedMemory
 from typing import Any
 
+from vrimit_tui.engine.realtime import lower_priority
 from vrimit_tui.engine.telemetry import Telemetry, TelemetryBuffer
 from vrimit_tui.errors import ConfigError
 from vrimit_tui.hand.protocol import DROP_REASONS
 from vrimit_tui.headset.config import CAMERA_MODES, HeadsetVideoConfig
 
-RENDER_NICE = 10
-"""The renderer's niceness: the UI and the engine come first on a two-core machine."""
 STATS_PERIOD_S = 0.5
 _MEDIA_MODULES = ("aiortc", "av", "cv2", "websockets", "hand_tracking_sdk")
 
@@ -185,9 +185,20 @@ def _child_main(config: HeadsetVideoConfig, conn: Connection) -> None:
     _quiet_output()
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGHUP, signal.SIG_IGN)
-    with contextlib.suppress(OSError):
-        os.nice(RENDER_NICE)
+    lower_to_renderer_priority()
     asyncio.run(_serve(config, conn))
+
+
+RENDER_NICE = 10
+"""The renderer's niceness, the app's drawing thread's too: above jobs (nice 19), so the operator's view
+stays smooth while a training runs; SCHED_IDLE bought the real-time loop nothing and starved the view
+under load (docs/headset-video.md)."""
+
+
+def lower_to_renderer_priority() -> None:
+    """Nice 10 under SCHED_BATCH (it never preempts on waking) for this process's threads and the ones
+    they start later (the render worker, the encoder's and the sender's)."""
+    lower_priority(nice=RENDER_NICE)
 
 
 def _quiet_output() -> None:

@@ -25,6 +25,7 @@ from hand_tracking_sdk.video.webrtc_sender import VideoWebRTCSender
 
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.headset.config import HeadsetVideoConfig
+from vrimit_tui.headset.governor import FrameRateGovernor
 from vrimit_tui.headset.overlay import draw_overlay
 from vrimit_tui.headset.scene import OVERVIEW, SceneMirror, head_camera
 
@@ -42,13 +43,21 @@ class FrameMaker:
         self.task = ""
         self.camera_mode = config.camera
         self.scene = SceneMirror(config.render)
+        self.governor = FrameRateGovernor(config.fps) if config.adapt else None
         self._blank = np.zeros((config.render.height, config.render.width, 3), dtype=np.uint8)
+
+    @property
+    def fps(self) -> float:
+        """The rate to render at now: the governor's, or the configured one."""
+        return self.governor.fps if self.governor is not None else self.config.fps
 
     def make(self) -> tuple[np.ndarray, int, str]:
         """One frame, the telemetry time [ns, wall clock] it shows (0 = no engine), and the camera used."""
         t = self.read()
         if t is None:
             return self._blank.copy(), 0, "no engine"
+        if self.governor is not None:
+            self.governor.observe(t.counters(), time.monotonic())
         self.scene.update(t)
         camera = OVERVIEW
         if (
@@ -74,6 +83,8 @@ class VideoStats:
         self.age_ms: deque[float] = deque(maxlen=_WINDOW)
         self.render_ms: deque[float] = deque(maxlen=_WINDOW)
         self.camera = ""
+        self.fps_cap = 0.0
+        """The render rate the governor allows now [Hz]."""
 
     def to_json(self) -> dict[str, Any]:
         now = time.time_ns()
@@ -89,6 +100,7 @@ class VideoStats:
             "age_ms_p99": float(np.percentile(ages, 99)),
             "render_ms_p50": float(np.median(renders)),
             "camera": self.camera,
+            "fps_cap": self.fps_cap,
         }
 
 
@@ -99,7 +111,6 @@ class TelemetrySource(VideoSourceAdapter):
         self._maker, self._worker, self._stats = maker, worker, stats
         c = maker.config
         self._format = VideoFormat(width=c.render.width, height=c.render.height, fps=round(c.fps))
-        self._period_ns = round(1e9 / c.fps)
         self._next_ns = 0
 
     async def start(self) -> None:
@@ -115,7 +126,7 @@ class TelemetrySource(VideoSourceAdapter):
         wait_ns = self._next_ns - time.monotonic_ns()
         if wait_ns > 0:
             await asyncio.sleep(wait_ns * 1e-9)
-        self._next_ns = max(self._next_ns + self._period_ns, time.monotonic_ns())
+        self._next_ns = max(self._next_ns + round(1e9 / self._maker.fps), time.monotonic_ns())
         t0 = time.perf_counter_ns()
         image, state_ns, camera = await asyncio.get_running_loop().run_in_executor(self._worker, self._maker.make)
         s = self._stats
@@ -126,6 +137,7 @@ class TelemetrySource(VideoSourceAdapter):
         s.sent_ns.append(now)
         s.frames += 1
         s.camera = camera
+        s.fps_cap = self._maker.fps
         return av.VideoFrame.from_ndarray(image, format="rgb24")
 
 
