@@ -1,4 +1,5 @@
-"""The headset view's frame-rate governor: pure logic over the engine's cumulative counters (fast tier)."""
+"""The headset view's frame-rate governor over the engine's cumulative counters, and the panel line that shows its cut
+(pure logic, fast tier)."""
 
 from __future__ import annotations
 
@@ -47,3 +48,13 @@ def test_a_headset_after_a_long_pause_starts_a_new_window() -> None:
     # No frames for a minute (no headset) while the engine was late for reasons of its own: not the view's doing.
     assert g.observe(engine.run(30000, 0.5), 60.0) == 12.0
     assert g.observe(engine.run(1000, 1.0), 62.0) == 12.0
+
+
+def test_the_connection_panel_says_when_the_loop_cut_the_view() -> None:
+    from vrimit_tui.ui.widgets.connection import video_line
+
+    stats = {"client": "192.168.1.57:40211", "state": "playing", "fps": 4.6, "age_ms_p50": 90.0, "camera": "head"}
+    full = video_line({**stats, "fps_cap": 15.0, "fps_max": 15.0}).plain
+    cut = video_line({**stats, "fps_cap": 3.75, "fps_max": 15.0}).plain
+    assert full == "headset 192.168.1.57:40211 playing 5 fps age 90 ms [head]"
+    assert cut == "headset 192.168.1.57:40211 playing 5 fps (loop late: cap 4) age 90 ms [head]"

@@ -75,7 +75,9 @@ class FrameMaker:
 class VideoStats:
     """What the app's Connection panel shows: the client, its state, fps delivered, frame age, render time."""
 
-    def __init__(self) -> None:
+    def __init__(self, fps_max: float = 0.0) -> None:
+        self.fps_max = fps_max
+        """The rate asked for; the governor's cap is at most this [Hz]."""
         self.client: str = ""
         self.state: str = "waiting"
         self.frames = 0
@@ -101,6 +103,7 @@ class VideoStats:
             "render_ms_p50": float(np.median(renders)),
             "camera": self.camera,
             "fps_cap": self.fps_cap,
+            "fps_max": self.fps_max,
         }
 
 
@@ -202,7 +205,7 @@ class HeadsetVideoServer:
 
     def __init__(self, config: HeadsetVideoConfig, read: Callable[[], Telemetry | None]) -> None:
         self.config = config
-        self.stats = VideoStats()
+        self.stats = VideoStats(config.fps)
         self.maker = FrameMaker(config, read)
         self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="headset-render")
         """The one thread that renders (and re-attaches the telemetry, so no frame reads a closed buffer)."""

@@ -62,5 +62,7 @@ def video_line(stats: dict[str, Any]) -> Text:
         return Text(f"headset video :{stats.get('port')} waiting for HTS", style="dim")
     age = stats.get("age_ms_p50", float("nan"))
     age_text = f"{age:.0f} ms" if age == age else "–"
-    return Text(f"headset {stats['client']} {stats.get('state', '')} {stats.get('fps', 0):.0f} fps "
+    cap, most = stats.get("fps_cap", 0.0), stats.get("fps_max", 0.0)
+    cut = f" (loop late: cap {cap:.0f})" if 0 < cap < most else ""
+    return Text(f"headset {stats['client']} {stats.get('state', '')} {stats.get('fps', 0):.0f} fps{cut} "
                 f"age {age_text} [{stats.get('camera') or '–'}]")
