@@ -28,7 +28,7 @@ from vrimit_tui.headset.config import HeadsetVideoConfig
 from vrimit_tui.headset.peer import HeadsetPeer
 from vrimit_tui.headset.process import RENDER_NICE, HeadsetVideo
 from vrimit_tui.headset.scene import OVERVIEW, RenderConfig, SceneMirror
-from vrimit_tui.headset.server import HeadsetVideoServer
+from vrimit_tui.headset.server import FrameMaker, HeadsetVideoServer
 from vrimit_tui.transforms import matrix_to_quat
 from vrimit_tui.ui.keys import press_keys
 from vrimit_tui.waiting import wait_for
@@ -234,6 +234,30 @@ def test_every_thread_of_the_renderer_runs_at_its_priority_the_encoders_too() ->
     assert len(threads) > 3
     assert policies == {os.SCHED_BATCH}
     assert nices == {max(RENDER_NICE, os.getpriority(os.PRIO_PROCESS, 0))}
+
+
+def test_the_view_gives_way_to_a_late_engine_only_when_the_engine_is_not_real_time() -> None:
+    base, slots = fixture_telemetry(), [0]
+
+    def late_engine() -> Telemetry:  # half its ticks late, the counters advancing as a running engine's
+        slots[0] += 500
+        return replace(base, t_ns=time.time_ns(), slots_total=slots[0], late_ticks=slots[0] // 2, slots_skipped=0)
+
+    maker = FrameMaker(HeadsetVideoConfig(port=0, render=RenderConfig(160, 120)), late_engine)
+    rates = {}
+    try:
+        for realtime in (False, True):
+            maker.adapt_to(realtime=realtime)
+            if maker.governor is not None:
+                maker.governor.window_s = 0.3
+            for _ in range(5):
+                maker.make()
+                time.sleep(0.35)
+            rates[realtime] = maker.fps
+    finally:
+        maker.scene.close()
+    assert rates[False] < maker.config.fps / 2, "the view kept its rate while a normal-scheduled engine was late"
+    assert rates[True] == maker.config.fps, "the view was cut for a real-time engine it does not disturb"
 
 
 def test_a_client_outside_the_allow_list_is_refused() -> None:

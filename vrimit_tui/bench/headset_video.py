@@ -100,7 +100,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             SyntheticSource(engine.address, SyntheticConfig(path="pick").sender_args("right")),
             HeadsetVideo(video_config) as video,
         ):
-            video.attach(engine.telemetry_name, "pick_place")
+            video.attach(
+                engine.telemetry_name, "pick_place", engine.scheduling is not None and engine.scheduling.realtime
+            )
             # From here on this thread and the threads it starts (the peer's decoder) yield to everything:
             # the peer stands in for the headset, which decodes on its own CPU.
             lower_priority()

@@ -2,9 +2,10 @@
 
 The engine never waits for it: the renderer copies telemetry snapshots under the buffer's sequence lock
 (the writer never blocks), on its own GIL, at nice 10 under SCHED_BATCH on every thread (the encoder's
-too), and renders less while the engine is late (``headset.governor``). The client (the session) sends
-it ``attach`` (the engine's telemetry and task; again after a task switch) and ``camera`` commands over
-a pipe and reads its statistics from the same pipe, never blocking either.
+too), and renders less while an engine without real-time scheduling is late (``headset.governor``).
+The client (the session) sends it ``attach`` (the engine's telemetry, task and whether its loop is
+real-time; again after a task switch) and ``camera`` commands over a pipe and reads its statistics from
+the same pipe, never blocking either.
 """
 
 from __future__ import annotations
@@ -98,9 +99,10 @@ class HeadsetVideo:
             with contextlib.suppress(BrokenPipeError, OSError):
                 self._conn.send(message)
 
-    def attach(self, telemetry_name: str | None, task: str) -> None:
-        """Render the engine whose telemetry lives in shared memory ``telemetry_name`` (None: none now)."""
-        self._send("attach", telemetry_name, task)
+    def attach(self, telemetry_name: str | None, task: str, realtime: bool = False) -> None:
+        """Render the engine whose telemetry lives in shared memory ``telemetry_name`` (None: none now);
+        ``realtime``: its loop runs under real-time scheduling (no cut of the rate for it, FrameMaker.adapt_to)."""
+        self._send("attach", telemetry_name, task, realtime)
 
     def set_camera(self, mode: str) -> None:
         """``head`` (the operator's head pose, the overview without one) or ``overview``."""
@@ -241,6 +243,7 @@ async def _serve(config: HeadsetVideoConfig, conn: Connection) -> None:
                     if kind == "attach":
                         await loop.run_in_executor(server.worker, reader.attach, args[0])
                         server.maker.task = args[1]
+                        server.maker.adapt_to(realtime=args[2])
                     elif kind == "camera":
                         server.maker.camera_mode = args[0]
             except (EOFError, OSError):

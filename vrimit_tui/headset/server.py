@@ -43,21 +43,30 @@ class FrameMaker:
         self.task = ""
         self.camera_mode = config.camera
         self.scene = SceneMirror(config.render)
-        self.governor = FrameRateGovernor(config.fps) if config.adapt else None
+        self.governor: FrameRateGovernor | None = None
+        self.adapt_to(realtime=False)
         self._blank = np.zeros((config.render.height, config.render.width, 3), dtype=np.uint8)
+
+    def adapt_to(self, realtime: bool) -> None:
+        """A governor for an engine without real-time scheduling (any CPU-bound neighbour costs it on-time);
+        none for a real-time one, which the renderer was measured not to disturb: there a late loop is
+        other load's doing, and cutting the view would cost the operator for nothing."""
+        self.governor = FrameRateGovernor(self.config.fps) if self.config.adapt and not realtime else None
 
     @property
     def fps(self) -> float:
         """The rate to render at now: the governor's, or the configured one."""
-        return self.governor.fps if self.governor is not None else self.config.fps
+        governor = self.governor  # swapped by adapt_to on the loop's thread
+        return governor.fps if governor is not None else self.config.fps
 
     def make(self) -> tuple[np.ndarray, int, str]:
         """One frame, the telemetry time [ns, wall clock] it shows (0 = no engine), and the camera used."""
         t = self.read()
         if t is None:
             return self._blank.copy(), 0, "no engine"
-        if self.governor is not None:
-            self.governor.observe(t.counters(), time.monotonic())
+        governor = self.governor
+        if governor is not None:
+            governor.observe(t.counters(), time.monotonic())
         self.scene.update(t)
         camera = OVERVIEW
         if (

@@ -169,9 +169,9 @@ class TeleopSession:
             engine.stop()
             self._engine = None
             raise
-        self._attach_video(engine.telemetry_name)
+        self._attach_video(engine.telemetry_name, engine.scheduling is not None and engine.scheduling.realtime)
 
-    def _attach_video(self, telemetry_name: str | None) -> None:
+    def _attach_video(self, telemetry_name: str | None, realtime: bool = False) -> None:
         """Start the headset video on first use, without waiting for it (a failure is a notice, never an
         error) and point it at the engine's telemetry; a task switch points it at the new engine."""
         config = self.config.headset_video
@@ -187,7 +187,7 @@ class TeleopSession:
                 self.video_notice = exc.message
                 return
             self._video = video
-        self._video.attach(telemetry_name, self.task)
+        self._video.attach(telemetry_name, self.task, realtime)
 
     def video_stats(self) -> dict[str, Any] | None:
         """The headset video's client, state, fps and frame age (``notice`` when it is off); None unconfigured."""
