@@ -16,13 +16,14 @@ import statistics
 import time
 
 from vrimit_tui.cli.args import int_in, int_list_in
+from vrimit_tui.tasks.registry import TASK_NAMES
 
 NAME = "backends"
 HELP = "time one evaluation on the local backend and on Ray, alternating rounds: Ray's overhead per episode"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--task", choices=("reach", "pick_place"), default="reach", help="task (reach)")
+    parser.add_argument("--task", choices=TASK_NAMES, default="reach", help="task (reach)")
     parser.add_argument("--policy", default="random", help="policy: checkpoint, expert or random (random)")
     parser.add_argument("--episodes", type=int_list_in(1, 10_000, "episodes"), default=(10, 40), metavar="N,M",
                         help="the two evaluation sizes [episodes] (10,40)")

@@ -13,6 +13,7 @@ import argparse
 import time
 
 from vrimit_tui.cli.args import int_in
+from vrimit_tui.tasks.registry import TASK_NAMES
 
 NAME = "eval"
 HELP = "time 100-episode evaluations (reach, pick_place) against a plain one-env loop"
@@ -24,7 +25,7 @@ BUDGET_S = {"reach": 30.0, "pick_place": 90.0}
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--episodes", type=int_in(1, 10_000, "episodes"), default=100, help="episodes per task (100)")
     parser.add_argument("--policy", default="expert", help="policy to roll out (expert)")
-    parser.add_argument("--task", action="append", choices=("reach", "pick_place"),
+    parser.add_argument("--task", action="append", choices=TASK_NAMES,
                         help="task to bench (repeatable; default both)")
     parser.add_argument("--workers", type=int_in(1, 64, "workers"), default=None,
                         help="worker processes of the parallel runner (default: one per core)")
@@ -79,7 +80,7 @@ def run(args: argparse.Namespace) -> dict:
 
     check_policy_spec(args.policy, CHECKPOINTS)
     workers = args.workers or default_workers()
-    tasks = args.task or ["reach", "pick_place"]
+    tasks = args.task or list(TASK_NAMES)
     result: dict = {"policy": args.policy, "episodes": args.episodes, "workers": workers,
                     "method": "the plain loop and the parallel runner each roll out the same seeds and each is timed "
                               "whole: nothing is projected, and every outcome is compared",

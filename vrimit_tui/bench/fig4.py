@@ -16,13 +16,14 @@ from pathlib import Path
 from vrimit_tui.cli.args import float_in, int_in, int_list_in
 from vrimit_tui.cli.backend import add_backend_arguments, backend_from_args
 from vrimit_tui.cli.commands.train import add_training_arguments, training_config
+from vrimit_tui.tasks.registry import TASK_NAMES
 
 NAME = "fig4"
 HELP = "Figure 4: success vs epochs of pure BC and BC + augmentation (+ equal gradient steps, seeds, demo sweep)"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--task", required=True, choices=("reach", "pick_place"), help="task of the demos")
+    parser.add_argument("--task", required=True, choices=TASK_NAMES, help="task of the demos")
     parser.add_argument("--store", type=Path, default=None,
                         help="demo store (default: OUT/demos, collected by the scripted operator as needed)")
     parser.add_argument("--demos", type=int_list_in(1, None, "numbers of demos"), default=(10,), metavar="N[,N…]",

@@ -10,11 +10,11 @@ from pathlib import Path
 from vrimit_tui.cli.args import float_in, int_in
 from vrimit_tui.cli.engine_options import add_engine_options, engine_config_from
 from vrimit_tui.hand.protocol import FORMAT_NAMES
+from vrimit_tui.tasks.registry import TASK_NAMES
 
 NAME = "app"
 HELP = "the operator app (the default command): teleoperate the arm, watch it, record demos"
 
-TASKS = ("reach", "pick_place")
 TASK_OPERATOR = "task"
 SYNTHETIC_PATHS = (TASK_OPERATOR, "line", "circle", "reach", "pick", "still")
 """``session.config.SYNTHETIC_PATHS``, spelled out so that ``vrimit --help`` loads no engine (a test checks)."""
@@ -22,7 +22,7 @@ SYNTHETIC_PATHS = (TASK_OPERATOR, "line", "circle", "reach", "pick", "still")
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_engine_options(parser)
-    parser.add_argument("--task", choices=TASKS, default="reach", help="task whose scene the arm works in (reach)")
+    parser.add_argument("--task", choices=TASK_NAMES, default="reach", help="task whose scene the arm works in (reach)")
     parser.add_argument("--store", type=Path, metavar="DIR",
                         help="demo store (created on the first save; default $VRIMIT_RUNS or runs/, then "
                              "demos-TASK.zarr, one store per task)")

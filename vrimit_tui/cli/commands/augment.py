@@ -14,6 +14,7 @@ from vrimit_tui.cli.commands.train import (
     add_training_arguments,
     training_config,
 )
+from vrimit_tui.tasks.registry import TASK_NAMES
 
 NAME = "augment"
 HELP = "train BC and IBC on the demos of a task, then draw new state-action pairs into an augmented store"
@@ -28,7 +29,7 @@ def note_skipped(skipped: list[str]) -> None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--store", required=True, type=Path, help="demo store to augment")
-    parser.add_argument("--task", required=True, choices=("reach", "pick_place"), help="task of the demos")
+    parser.add_argument("--task", required=True, choices=TASK_NAMES, help="task of the demos")
     parser.add_argument("--per-state", type=int_in(1, 1000, "per state"), default=4, metavar="K",
                         help="new pairs drawn per demo state (4)")
     parser.add_argument("--std-scale", type=float_in(0.0, 10.0, "std scale"), default=1.0,

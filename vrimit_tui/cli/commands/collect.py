@@ -8,13 +8,14 @@ import sys
 
 from vrimit_tui.cli.args import float_in, int_in
 from vrimit_tui.hand.protocol import FORMAT_NAMES
+from vrimit_tui.tasks.registry import TASK_NAMES
 
 NAME = "collect"
 HELP = "record scripted-operator demos of a task through the real pipeline into a demo store"
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--task", required=True, choices=("reach", "pick_place"), help="task to demonstrate")
+    parser.add_argument("--task", required=True, choices=TASK_NAMES, help="task to demonstrate")
     parser.add_argument("--episodes", type=int_in(1, 100_000, "episodes"), default=10, help="demos to record (10)")
     parser.add_argument("--store", default=None,
                         help="demo store directory, created when absent; it holds one task's demos "

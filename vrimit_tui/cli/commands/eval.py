@@ -10,6 +10,7 @@ import time
 from vrimit_tui.cli.args import float_in, int_in
 from vrimit_tui.cli.backend import add_backend_arguments, backend_from_args
 from vrimit_tui.cli.commands.train import add_progress_file_argument
+from vrimit_tui.tasks.registry import TASK_NAMES
 
 NAME = "eval"
 HELP = "evaluate a policy (checkpoint, 'expert' or 'random') by closed-loop rollouts in the simulator"
@@ -18,7 +19,7 @@ HELP = "evaluate a policy (checkpoint, 'expert' or 'random') by closed-loop roll
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--policy", required=True, metavar="CKPT",
                         help="checkpoint written by `vrimit train`, or a built-in: expert, random")
-    parser.add_argument("--task", required=True, choices=("reach", "pick_place"), help="task to evaluate on")
+    parser.add_argument("--task", required=True, choices=TASK_NAMES, help="task to evaluate on")
     parser.add_argument("--episodes", type=int_in(1, 100_000, "episodes"), default=100, help="rollouts (100)")
     parser.add_argument("--seed", type=int_in(0, None, "seed"), default=0,
                         help="rollout i uses seed 1000000 + seed + i: never a demo's seed (0); the JSON names "

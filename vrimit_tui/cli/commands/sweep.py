@@ -12,6 +12,7 @@ from pathlib import Path
 from vrimit_tui.cli.args import int_in, int_list_in
 from vrimit_tui.cli.backend import add_backend_arguments, backend_from_args
 from vrimit_tui.cli.commands.train import add_training_arguments, training_config
+from vrimit_tui.tasks.registry import TASK_NAMES
 
 NAME = "sweep"
 HELP = "train one run per point of a grid (presets, demos, seeds, training options) and tabulate their success"
@@ -23,7 +24,7 @@ VARIABLE = ("batch-size", "lr", "hidden", "members", "parametrisation", "feature
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--store", required=True, type=Path, help="demo store to train on")
-    parser.add_argument("--task", required=True, choices=("reach", "pick_place"), help="task of the demos")
+    parser.add_argument("--task", required=True, choices=TASK_NAMES, help="task of the demos")
     parser.add_argument("--presets", type=_presets, default=("paper",), metavar="P[,P…]",
                         help="training presets, e.g. paper,strong (paper)")
     parser.add_argument("--demos", type=int_list_in(1, 1_000_000, "numbers of demos"), default=(None,),

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 
 from vrimit_tui.cli.args import float_in, int_in, int_list_in
+from vrimit_tui.tasks.registry import TASK_NAMES
 
 NAME = "train"
 HELP = "train a BC policy on the demos of a task (optionally + augmented pairs), evaluating every K epochs"
@@ -82,7 +83,7 @@ def training_config(args: argparse.Namespace):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--store", required=True, type=Path, help="demo store to train on")
-    parser.add_argument("--task", required=True, choices=("reach", "pick_place"), help="task of the demos")
+    parser.add_argument("--task", required=True, choices=TASK_NAMES, help="task of the demos")
     parser.add_argument("--augmented", type=Path, default=None, metavar="STORE",
                         help="store of augmented pairs (`vrimit augment`) to train on as well")
     parser.add_argument("--demos", type=int_in(1, 1_000_000, "demos"), default=None,
