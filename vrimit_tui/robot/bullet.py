@@ -25,3 +25,17 @@ def pybullet_module() -> ModuleType:
         os.close(saved)
         os.close(devnull)
     return pybullet
+
+
+class _LazyPybullet:
+    """``pybullet`` imported at first use (a module naming it at import would load the C extension into every
+    command that only parses its arguments); each name is looked up once, then read as a plain attribute."""
+
+    def __getattr__(self, name: str) -> object:
+        value = getattr(pybullet_module(), name)
+        setattr(self, name, value)
+        return value
+
+
+pb = _LazyPybullet()
+"""Stands for the ``pybullet`` module in code that runs the simulation."""

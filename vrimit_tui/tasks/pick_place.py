@@ -24,11 +24,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from vrimit_tui.errors import ConfigError
-from vrimit_tui.robot.bullet import pybullet_module
+from vrimit_tui.robot.bullet import pb
 from vrimit_tui.robot.sim import TABLE_TOP_Z_M, Sim
 from vrimit_tui.tasks.base import ACTION_NAMES, JOINT_STATE_NAMES, TARGET_STATE_NAMES, check_box
-
-pb = pybullet_module()
 
 EXTRA_STATE_NAMES: tuple[str, ...] = ("gripper_open", "cube_x", "cube_y", "cube_z")
 """The fields pick-and-place appends to the common state."""

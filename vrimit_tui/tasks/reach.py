@@ -15,12 +15,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from vrimit_tui.errors import ConfigError
-from vrimit_tui.robot.bullet import pybullet_module
+from vrimit_tui.robot.bullet import pb
 from vrimit_tui.robot.model import HOME_TCP_POS_M
 from vrimit_tui.robot.sim import Sim
 from vrimit_tui.tasks.base import ACTION_NAMES, JOINT_STATE_NAMES, TARGET_STATE_NAMES, check_box
-
-pb = pybullet_module()
 
 
 @dataclass(frozen=True, slots=True)
