@@ -9,6 +9,7 @@ worker thread runs it so the loop keeps signaling and sending while a frame rend
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import time
 from collections import deque
 from collections.abc import Callable
@@ -24,6 +25,7 @@ from hand_tracking_sdk.video.webrtc_sender import VideoWebRTCSender
 
 from vrimit_tui.engine.telemetry import Telemetry
 from vrimit_tui.headset.config import HeadsetVideoConfig
+from vrimit_tui.headset.governor import FrameRateGovernor
 from vrimit_tui.headset.overlay import draw_overlay
 from vrimit_tui.headset.scene import OVERVIEW, SceneMirror, head_camera
 
@@ -41,13 +43,30 @@ class FrameMaker:
         self.task = ""
         self.camera_mode = config.camera
         self.scene = SceneMirror(config.render)
+        self.governor: FrameRateGovernor | None = None
+        self.adapt_to(realtime=False)
         self._blank = np.zeros((config.render.height, config.render.width, 3), dtype=np.uint8)
+
+    def adapt_to(self, realtime: bool) -> None:
+        """A governor for an engine without real-time scheduling (any CPU-bound neighbour costs it on-time);
+        none for a real-time one, which the renderer was measured not to disturb: there a late loop is
+        other load's doing, and cutting the view would cost the operator for nothing."""
+        self.governor = FrameRateGovernor(self.config.fps) if self.config.adapt and not realtime else None
+
+    @property
+    def fps(self) -> float:
+        """The rate to render at now: the governor's, or the configured one."""
+        governor = self.governor  # swapped by adapt_to on the loop's thread
+        return governor.fps if governor is not None else self.config.fps
 
     def make(self) -> tuple[np.ndarray, int, str]:
         """One frame, the telemetry time [ns, wall clock] it shows (0 = no engine), and the camera used."""
         t = self.read()
         if t is None:
             return self._blank.copy(), 0, "no engine"
+        governor = self.governor
+        if governor is not None:
+            governor.observe(t.counters(), time.monotonic())
         self.scene.update(t)
         camera = OVERVIEW
         if (
@@ -65,7 +84,9 @@ class FrameMaker:
 class VideoStats:
     """What the app's Connection panel shows: the client, its state, fps delivered, frame age, render time."""
 
-    def __init__(self) -> None:
+    def __init__(self, fps_max: float = 0.0) -> None:
+        self.fps_max = fps_max
+        """The rate asked for; the governor's cap is at most this [Hz]."""
         self.client: str = ""
         self.state: str = "waiting"
         self.frames = 0
@@ -73,6 +94,8 @@ class VideoStats:
         self.age_ms: deque[float] = deque(maxlen=_WINDOW)
         self.render_ms: deque[float] = deque(maxlen=_WINDOW)
         self.camera = ""
+        self.fps_cap = 0.0
+        """The render rate the governor allows now [Hz]."""
 
     def to_json(self) -> dict[str, Any]:
         now = time.time_ns()
@@ -88,6 +111,8 @@ class VideoStats:
             "age_ms_p99": float(np.percentile(ages, 99)),
             "render_ms_p50": float(np.median(renders)),
             "camera": self.camera,
+            "fps_cap": self.fps_cap,
+            "fps_max": self.fps_max,
         }
 
 
@@ -98,7 +123,6 @@ class TelemetrySource(VideoSourceAdapter):
         self._maker, self._worker, self._stats = maker, worker, stats
         c = maker.config
         self._format = VideoFormat(width=c.render.width, height=c.render.height, fps=round(c.fps))
-        self._period_ns = round(1e9 / c.fps)
         self._next_ns = 0
 
     async def start(self) -> None:
@@ -114,7 +138,7 @@ class TelemetrySource(VideoSourceAdapter):
         wait_ns = self._next_ns - time.monotonic_ns()
         if wait_ns > 0:
             await asyncio.sleep(wait_ns * 1e-9)
-        self._next_ns = max(self._next_ns + self._period_ns, time.monotonic_ns())
+        self._next_ns = max(self._next_ns + round(1e9 / self._maker.fps), time.monotonic_ns())
         t0 = time.perf_counter_ns()
         image, state_ns, camera = await asyncio.get_running_loop().run_in_executor(self._worker, self._maker.make)
         s = self._stats
@@ -125,6 +149,7 @@ class TelemetrySource(VideoSourceAdapter):
         s.sent_ns.append(now)
         s.frames += 1
         s.camera = camera
+        s.fps_cap = self._maker.fps
         return av.VideoFrame.from_ndarray(image, format="rgb24")
 
 
@@ -132,7 +157,9 @@ class _Service(VideoService):
     """The SDK's service, with the hand stream's access rule and one client at a time tracked for stats.
 
     It overrides the SDK's connection callbacks (``hand-tracking-sdk`` 1.1): a client outside the
-    allow-list is closed unheard, and only the client that started the video stops it by leaving.
+    allow-list is closed unheard, only the client that started the video stops it by leaving, and a
+    headset that starts the video while another holds it takes over (the SDK would renegotiate the held
+    sender and fail): the one before may have stalled, a Quest that lost its Wi-Fi and came back.
     """
 
     def __init__(self, video: HeadsetVideoConfig, stats: VideoStats, **kwargs: Any) -> None:
@@ -153,6 +180,8 @@ class _Service(VideoService):
     async def _on_message(self, connection: SignalingConnection, message: Any) -> None:
         if id(connection) in self._refused:
             return
+        if message.type == "start_video" and self._active_connection not in (None, connection):
+            await self._replace(self._active_connection)
         if message.type == "offer":
             self._stats.state = "negotiating"
         await super()._on_message(connection, message)
@@ -160,6 +189,14 @@ class _Service(VideoService):
             self._stats.state = "playing"
         elif message.type == "stop_video":
             self._stats.state = "stopped"
+
+    async def _replace(self, held: SignalingConnection) -> None:
+        """Stop the stream the ``held`` connection started and close it (it never blocks on a stalled peer)."""
+        self._active_connection = None
+        await self._stop_sender()
+        self._stats.state = "replaced"
+        with contextlib.suppress(Exception):  # whatever state its socket is in, it is done with
+            await asyncio.wait_for(held.websocket.close(code=1000, reason="another headset took over"), 1.0)
 
     async def _on_disconnect(self, connection: SignalingConnection) -> None:
         if id(connection) in self._refused:
@@ -177,7 +214,7 @@ class HeadsetVideoServer:
 
     def __init__(self, config: HeadsetVideoConfig, read: Callable[[], Telemetry | None]) -> None:
         self.config = config
-        self.stats = VideoStats()
+        self.stats = VideoStats(config.fps)
         self.maker = FrameMaker(config, read)
         self.worker = ThreadPoolExecutor(max_workers=1, thread_name_prefix="headset-render")
         """The one thread that renders (and re-attaches the telemetry, so no frame reads a closed buffer)."""
