@@ -53,6 +53,24 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]):
                            f"or make it not need it")
 
 
+def _scheduling() -> tuple[int, int]:
+    return os.sched_getscheduler(0), os.getpriority(os.PRIO_PROCESS, 0)
+
+
+@pytest.fixture(autouse=True)
+def _the_suite_keeps_its_priority():
+    """A test that lowers the suite's own process (a bench run in-process that calls ``lower_priority()``)
+    would hand nice 19 and SCHED_BATCH to every engine and command started after it: it fails here, and the
+    suite's priority is put back for the tests after it."""
+    before = _scheduling()
+    yield
+    after = _scheduling()
+    if after != before:
+        os.sched_setscheduler(0, before[0], os.sched_param(0))
+        os.setpriority(os.PRIO_PROCESS, 0, before[1])
+        pytest.fail(f"the test changed the suite's scheduling (policy, nice) from {before} to {after}")
+
+
 def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
     if _too_slow_for_fast:
         terminalreporter.section(f"fast tests over {FAST_LIMIT_S:g} s: give each its tier (tests/tiers.py or a mark)")

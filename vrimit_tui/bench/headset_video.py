@@ -19,7 +19,9 @@ import os
 import statistics
 import subprocess
 import sys
+import threading
 import time
+from collections.abc import Callable
 from typing import Any
 
 from vrimit_tui.cli.args import float_in
@@ -73,7 +75,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
 
     from vrimit_tui.engine.engine import EngineConfig
     from vrimit_tui.engine.process import EngineProcess
-    from vrimit_tui.engine.realtime import RealtimeConfig, lower_priority
+    from vrimit_tui.engine.realtime import RealtimeConfig
     from vrimit_tui.engine.source import SyntheticSource
     from vrimit_tui.errors import ConfigError
     from vrimit_tui.hand.receiver import ReceiverConfig
@@ -103,21 +105,9 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
             video.attach(
                 engine.telemetry_name, "pick_place", engine.scheduling is not None and engine.scheduling.realtime
             )
-            # From here on this thread and the threads it starts (the peer's decoder) yield to everything:
-            # the peer stands in for the headset, which decodes on its own CPU.
-            lower_priority()
-            time.sleep(WARMUP_S)
             bench = _Bench(engine, video, args.seconds)
             kinds = ("without", "with", "neighbour") if args.neighbour else ("without", "with")
-            for r in range(args.rounds):
-                for kind in kinds:
-                    print(
-                        f"vrimit bench headset-video: round {r + 1}/{args.rounds}, {kind} ({args.seconds:g} s)",
-                        file=sys.stderr,
-                        flush=True,
-                    )
-                    bench.window(kind)
-                    time.sleep(SETTLE_S)
+            _run_lowered(lambda: _windows(bench, kinds, args.rounds, args.seconds))
             scheduling = engine.scheduling
     return {
         "seconds": args.seconds,
@@ -132,6 +122,38 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         "cpu_count": os.cpu_count(),
         **bench.summary(),
     }
+
+
+def _windows(bench: _Bench, kinds: tuple[str, ...], rounds: int, seconds: float) -> None:
+    time.sleep(WARMUP_S)
+    for r in range(rounds):
+        for kind in kinds:
+            print(f"vrimit bench headset-video: round {r + 1}/{rounds}, {kind} ({seconds:g} s)", file=sys.stderr,
+                  flush=True)
+            bench.window(kind)
+            time.sleep(SETTLE_S)
+
+
+def _run_lowered(work: Callable[[], None]) -> None:
+    """``work()`` on a thread of its own at the lowest priority (it and the threads it starts, the peer's
+    decoder among them, yield to everything: the peer stands in for the headset, which decodes on its own
+    CPU), so the process that runs the bench, a test suite say, keeps its own priority."""
+    from vrimit_tui.engine.realtime import lower_this_thread
+
+    failed: list[BaseException] = []
+
+    def run() -> None:
+        lower_this_thread()
+        try:
+            work()
+        except BaseException as exc:  # handed to the caller's thread
+            failed.append(exc)
+
+    thread = threading.Thread(target=run, name="vrimit-bench-peer")
+    thread.start()
+    thread.join()
+    if failed:
+        raise failed[0]
 
 
 class _Bench:

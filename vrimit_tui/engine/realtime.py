@@ -206,10 +206,22 @@ def lower_priority(pid: int | None = None, nice: int = 19, batch: bool = True) -
     if not 0 <= nice <= 19:
         raise ConfigError(f"a lowered nice value must be in 0..19, got {nice}")
     for tid in _threads(pid):
-        with contextlib.suppress(ProcessLookupError):  # a thread that ended meanwhile
-            if batch:
-                os.sched_setscheduler(tid, os.SCHED_BATCH, os.sched_param(0))
-            os.setpriority(os.PRIO_PROCESS, tid, max(nice, os.getpriority(os.PRIO_PROCESS, tid)))
+        _lower(tid, nice, batch)
+
+
+def lower_this_thread(nice: int = 19, batch: bool = True) -> None:
+    """``lower_priority`` for the calling thread alone (and the threads it starts from then on): a bench's
+    stand-in for a headset yields to the loop while the process that ran the bench keeps its priority."""
+    if not 0 <= nice <= 19:
+        raise ConfigError(f"a lowered nice value must be in 0..19, got {nice}")
+    _lower(threading.get_native_id(), nice, batch)
+
+
+def _lower(tid: int, nice: int, batch: bool) -> None:
+    with contextlib.suppress(ProcessLookupError):  # a thread that ended meanwhile
+        if batch:
+            os.sched_setscheduler(tid, os.SCHED_BATCH, os.sched_param(0))
+        os.setpriority(os.PRIO_PROCESS, tid, max(nice, os.getpriority(os.PRIO_PROCESS, tid)))
 
 
 # -- the requests ---------------------------------------------------------------------------------
