@@ -54,14 +54,16 @@ def pytest_runtest_makereport(item: pytest.Item, call: pytest.CallInfo[None]):
 
 
 def _scheduling() -> tuple[int, int]:
-    return os.sched_getscheduler(0), os.getpriority(os.PRIO_PROCESS, 0)
+    nice = os.getpriority(os.PRIO_PROCESS, 0) if os.geteuid() == 0 else 0
+    return os.sched_getscheduler(0), nice
 
 
 @pytest.fixture(autouse=True)
 def _the_suite_keeps_its_priority():
     """A test that lowers the suite's own process (a bench run in-process that calls ``lower_priority()``)
     would hand nice 19 and SCHED_BATCH to every engine and command started after it: it fails here, and the
-    suite's priority is put back for the tests after it."""
+    suite's priority is put back for the tests after it. The nice value is checked as root (CI), where an app
+    run by a test can give back the nice 10 it took; a user cannot raise it again, so there only the policy."""
     before = _scheduling()
     yield
     after = _scheduling()

@@ -15,11 +15,12 @@ from typing import Any
 
 from vrimit_tui.errors import VrimitError
 from vrimit_tui.hand.protocol import FORMAT_NAMES, TCP_DEFAULT_FORMAT, TCP_FORMAT_NAMES
+from vrimit_tui.hand.synthetic import PATH_NAMES
 from vrimit_tui.scenario.predicates import Predicate, parse_predicate
 from vrimit_tui.tasks.registry import TASK_NAMES
 
 TASKS = TASK_NAMES
-PATHS = ("operator", "task", "line", "circle", "reach", "pick", "still")
+PATHS = ("operator", "task", *PATH_NAMES)
 """``operator``: the task's scripted operator, played per episode by ``hand = "play"`` steps; ``task``:
 the app's own synthetic operator (``vrimit --synthetic``), which starts each episode by itself; the
 others: a ``vrimit send`` path that runs from the start."""

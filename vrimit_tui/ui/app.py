@@ -112,6 +112,8 @@ class VrimitApp(App[None]):
         self._stopping = False
         self._engine_lost = False
         self._stats_failed = False
+        self._drawing_nice: int | None = None
+        """The drawing thread's nice value before the app lowered it (given back when the app ends)."""
         self._save_labels: dict[int, str] = {}
         """Label of each save handed to the engine whose outcome has not been shown yet, by ticket."""
         self._collecting = False
@@ -153,7 +155,8 @@ class VrimitApp(App[None]):
     def _started(self, _result: object) -> None:
         with contextlib.suppress(OSError):
             tid = threading.get_native_id()
-            os.setpriority(os.PRIO_PROCESS, tid, max(APP_NICE, os.getpriority(os.PRIO_PROCESS, tid)))
+            self._drawing_nice = os.getpriority(os.PRIO_PROCESS, tid)
+            os.setpriority(os.PRIO_PROCESS, tid, max(APP_NICE, self._drawing_nice))
         engine = self.session.engine
         scheduling = getattr(engine, "scheduling", None)
         screen = TeleopScreen(
@@ -263,6 +266,11 @@ class VrimitApp(App[None]):
             self.viewer.stop()
         self._worker.submit(self.session.stop).result(timeout=30)
         self._worker.shutdown(wait=True)
+        if self._drawing_nice is not None:
+            # An app run inside another program (a test, a script) gives its thread's priority back where it
+            # may (raising it again needs the privilege to); a real app's process ends here anyway.
+            with contextlib.suppress(OSError):
+                os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), self._drawing_nice)
 
     # -- polling -------------------------------------------------------------------------------
     def poll(self) -> None:

@@ -15,11 +15,11 @@ from collections.abc import Iterator
 from vrimit_tui.cli.args import float_in
 from vrimit_tui.cli.engine_options import add_engine_options, engine_config_from
 from vrimit_tui.hand.protocol import FORMAT_NAMES, TCP_DEFAULT_FORMAT
+from vrimit_tui.hand.synthetic import PATH_NAMES
 
 NAME = "engine"
 HELP = "run the teleop engine (UDP hand stream → IK → simulated arm); headless with --headless"
 
-PATHS = ("line", "circle", "reach", "pick", "still")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -28,7 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--duration", type=float_in(0.1, None, "duration"),
                         help="stop after S seconds (with --synthetic, counted from the sender's first datagram)")
     parser.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    parser.add_argument("--synthetic", choices=PATHS, help="feed the built-in synthetic hand along this path")
+    parser.add_argument("--synthetic", choices=PATH_NAMES, help="feed the built-in synthetic hand along this path")
     parser.add_argument("--synthetic-format", choices=FORMAT_NAMES,
                         help="wire format of the synthetic hand (default binary; hts over tcp://)")
     parser.add_argument("--synthetic-rate", type=float_in(30, 120, "synthetic rate"), default=90.0,

@@ -10,11 +10,11 @@ import sys
 from vrimit_tui.cli.args import DEFAULT_LISTEN, Endpoint, endpoint, float_in, int_in
 from vrimit_tui.cli.engine_options import add_key_options
 from vrimit_tui.hand.protocol import FORMAT_NAMES
+from vrimit_tui.hand.synthetic import PATH_NAMES
 
 NAME = "send"
 HELP = "stream a synthetic hand over UDP or TCP (vrimit json/binary or Hand Tracking Streamer text)"
 
-PATHS = ("line", "circle", "reach", "pick", "still")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -31,7 +31,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--hand", choices=("right", "left"), default="right", help="which hand it is (right)")
     parser.add_argument("--layout", choices=("openxr26", "mediapipe21"), default="openxr26",
                         help="joint layout of json/binary datagrams (hts always sends 21 landmarks)")
-    parser.add_argument("--path", choices=PATHS, default="circle", help="wrist motion (default circle)")
+    parser.add_argument("--path", choices=PATH_NAMES, default="circle", help="wrist motion (default circle)")
     parser.add_argument("--duration", type=float_in(0, None, "duration"), default=None, metavar="S",
                         help="seconds to stream (default: the path's length; line/circle/still run until Ctrl-C)")
     parser.add_argument("--noise-mm", type=float_in(0, 100, "noise"), default=0.0, help="white noise std per axis [mm]")
