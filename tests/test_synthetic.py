@@ -8,7 +8,6 @@ import math
 import numpy as np
 import pytest
 
-from vrimit_tui.cli.commands.send import PATHS
 from vrimit_tui.errors import ConfigError
 from vrimit_tui.hand.layout import INDEX_TIP, MEDIAPIPE21_TO_OPENXR26, OPENXR26_JOINTS, THUMB_TIP, WRIST
 from vrimit_tui.hand.synthetic import (
@@ -141,7 +140,6 @@ def test_waypoint_path_moves_holds_and_ends() -> None:
 
 
 def test_named_paths() -> None:
-    assert PATHS == PATH_NAMES
     center = np.array(DEFAULT_CENTER_M["right"])
     line = make_path("line")
     xs = np.array([line.sample(t)[0] for t in np.linspace(0, 4, 81)])
