@@ -382,8 +382,8 @@ class Engine:
             self.recorder.on_tick(
                 t_ns, self.q_rad, self.q_cmd_rad, self.gripper_cmd, self._sample_state, not hand.tracked,
             )
-        elif self.writer.held:
-            self.take_back_failed()
+        elif self.writer.held and self.take_back_failed():
+            self._published_at_ns = 0  # published this tick: a client that reads the failure finds it back
         t6 = perf()
 
         stage_ns = [t1 - t0, t2 - t1, t3 - t2, t4 - t3, t5 - t4, t6 - t5, self._last_publish_ns]

@@ -268,7 +268,8 @@ class _Commands:
         """Where an episode in memory goes if the engine has to save it by itself."""
         self._terminate = False
         self._took_back = False
-        """Whether the last ``SaveOutcomes`` put a failed episode back in memory (the telemetry then changed)."""
+        """Whether the last ``SaveOutcomes`` reported an outcome or put a failed episode back in memory (the
+        telemetry then changed)."""
         e = engine
         self._table: dict[type, Callable[[Any], Any]] = {
             p.Engage: lambda _c: e.engage(),
@@ -336,7 +337,9 @@ class _Commands:
         """The ended saves; a failed one is back in the recorder first if it is free, so a client that
         reads the failure finds the episode in memory."""
         outcomes = self.engine.writer.outcomes()  # a failed one is held before its outcome is out
-        self._took_back = self.engine.take_back_failed()
+        # Fresh telemetry with any outcome: the loop itself may have taken a failed episode back since the
+        # last publish, and the client reads the telemetry next.
+        self._took_back = self.engine.take_back_failed() or bool(outcomes)
         return [p.outcome_to_wire(o) for o in outcomes]
 
     def rescue(self) -> None:
