@@ -47,9 +47,10 @@ POLL_EVERY_TICKS = 10
 """Commands are picked up every N ticks (10 ms at 1 kHz): a pipe poll is a syscall."""
 RESCUE_WAIT_S = 5.0
 """How long the rescue save waits for a store another tool holds locked [s]."""
-ENGINE_MODULES = ["vrimit_tui.engine.process", "vrimit_tui.tasks", "vrimit_tui.store.store", "filterpy.kalman",
-                  "pybullet", "placo"]
-"""What the forkserver imports once for every engine it forks (the engine's own imports come with the first)."""
+ENGINE_MODULES = ["vrimit_tui.engine.process", "vrimit_tui.tasks", "vrimit_tui.store.store", "filterpy.kalman", "placo"]
+"""What the forkserver imports once for every engine it forks (the engine's own imports come with the first).
+Not pybullet: its C extension prints a build banner on the client's terminal at import; each engine imports
+it with that silenced (``robot/bullet.py``)."""
 DRAIN_S = 3.0
 """How long a stopping engine waits for the saves in flight [s]; then it stops its writer process (the
 save it is in is cut, which the store survives) and saves that episode and the queued ones itself."""
