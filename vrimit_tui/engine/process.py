@@ -255,7 +255,8 @@ def _child_main(config: EngineConfig, task_name: str | None, shm_name: str, conn
 
 
 _READING = (p.Summary, p.SaveOutcomes)
-"""Commands that only read: their replies need no fresh telemetry (the app polls them often)."""
+"""Commands that only read: their replies need no fresh telemetry (the app polls them often); ``SaveOutcomes``
+publishes itself when it puts a failed episode back."""
 
 
 class _Commands:
@@ -268,9 +269,6 @@ class _Commands:
         self.store: str | None = None
         """Where an episode in memory goes if the engine has to save it by itself."""
         self._terminate = False
-        self._took_back = False
-        """Whether the last ``SaveOutcomes`` reported an outcome or put a failed episode back in memory (the
-        telemetry then changed)."""
         e = engine
         self._table: dict[type, Callable[[Any], Any]] = {
             p.Engage: lambda _c: e.engage(),
@@ -302,8 +300,7 @@ class _Commands:
                 if isinstance(cmd, p.Stop):
                     return True
                 reply = self._handle(cmd)
-                if type(cmd) not in _READING or self._took_back:
-                    self._took_back = False
+                if type(cmd) not in _READING:
                     self.engine.publish_now()  # the reply's reader then finds its effect in the telemetry
                 self.conn.send(reply)
         except (EOFError, OSError):
@@ -338,9 +335,9 @@ class _Commands:
         """The ended saves; a failed one is back in the recorder first if it is free, so a client that
         reads the failure finds the episode in memory."""
         outcomes = self.engine.writer.outcomes()  # a failed one is held before its outcome is out
-        # Fresh telemetry with any outcome: the loop itself may have taken a failed episode back since the
-        # last publish, and the client reads the telemetry next.
-        self._took_back = self.engine.take_back_failed() or bool(outcomes)
+        # One the loop took back was published on that tick (``Engine.tick``); one taken back here is now.
+        if self.engine.take_back_failed():
+            self.engine.publish_now()
         return [p.outcome_to_wire(o) for o in outcomes]
 
     def rescue(self) -> None:
